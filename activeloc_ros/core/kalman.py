@@ -1,0 +1,157 @@
+"""
+Kalman filter for a static 2-D point target, in information form.
+
+Update (paper eq. 1b):  P+ = (P^-1 + Q^-1)^-1,   x+ = P+ (P^-1 x + Q^-1 y).
+
+Computed without forming P^-1 or Q^-1 explicitly: with S = P + Q (the innovation
+covariance) and gain K = P S^-1, P+ = P - K P = P S^-1 Q, which is the same matrix in
+exact arithmetic, and then symmetrised and checked for positive definiteness.
+"""
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+from scipy import stats
+
+
+class FilterInputError(ValueError):
+    """A state, measurement or covariance that the filter refuses to use."""
+
+
+def check_vector(name: str, v, dim: int = 2) -> np.ndarray:
+    """Return v as a finite float vector (dim,) or raise FilterInputError naming it."""
+    arr = np.asarray(v, dtype=float)
+    if arr.shape != (dim,):
+        raise FilterInputError(f'{name} must have shape ({dim},), got {arr.shape}')
+    if not np.all(np.isfinite(arr)):
+        raise FilterInputError(f'{name} must be finite, got {arr.tolist()}')
+    return arr
+
+
+def check_cov(name: str, cov, dim: int = 2, max_abs: float = 1e12,
+              sym_tol: float = 1e-9) -> np.ndarray:
+    """
+    Return cov as a symmetric positive-definite (dim, dim) matrix or raise.
+
+    Rejects non-finite entries, entries above `max_abs` (a 1e308 covariance would overflow
+    every later product), asymmetry beyond `sym_tol` relative to the largest entry, and
+    matrices whose Cholesky factorisation fails.
+    """
+    arr = np.asarray(cov, dtype=float)
+    if arr.shape != (dim, dim):
+        raise FilterInputError(f'{name} must have shape ({dim}, {dim}), got {arr.shape}')
+    if not np.all(np.isfinite(arr)):
+        raise FilterInputError(f'{name} must be finite, got {arr.tolist()}')
+    scale = float(np.max(np.abs(arr)))
+    if scale > max_abs:
+        raise FilterInputError(f'{name} has an entry of magnitude {scale:g} > {max_abs:g}')
+    if np.max(np.abs(arr - arr.T)) > sym_tol * max(scale, 1e-300):
+        raise FilterInputError(f'{name} must be symmetric, got {arr.tolist()}')
+    arr = 0.5 * (arr + arr.T)
+    try:
+        np.linalg.cholesky(arr)
+    except np.linalg.LinAlgError:
+        raise FilterInputError(
+            f'{name} must be positive definite, got {arr.tolist()}') from None
+    return arr
+
+
+def fuse_cov(P, Q):
+    """
+    Fused covariance (P^-1 + Q^-1)^-1 for stacks of SPD 2x2 matrices.
+
+    Uses the closed-form 2x2 expression P (P + Q)^-1 Q, symmetrised. No input checks: this
+    is the solver's vectorised hot path, fed by matrices it built itself.
+
+    :param P: (..., 2, 2) prior covariances.
+    :param Q: (..., 2, 2) measurement covariances.
+    :return: (..., 2, 2).
+    """
+    P = np.asarray(P, dtype=float)
+    Q = np.asarray(Q, dtype=float)
+    S = P + Q
+    det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
+    S_inv = np.empty(np.broadcast_shapes(P.shape, Q.shape))
+    S_inv[..., 0, 0] = S[..., 1, 1] / det
+    S_inv[..., 1, 1] = S[..., 0, 0] / det
+    S_inv[..., 0, 1] = -S[..., 0, 1] / det
+    S_inv[..., 1, 0] = -S[..., 1, 0] / det
+    out = P @ S_inv @ Q  # P+ = P (P + Q)^-1 Q = (P^-1 + Q^-1)^-1
+    return 0.5 * (out + np.swapaxes(out, -1, -2))
+
+
+def chi2_gate(probability: float, dof: int = 2) -> float:
+    """Return the chi-square threshold that a true Mahalanobis distance^2 stays below."""
+    if not 0.0 < probability < 1.0:
+        raise ValueError(f'gate probability must be in (0, 1), got {probability}')
+    return float(stats.chi2.ppf(probability, dof))
+
+
+@dataclass
+class UpdateResult:
+    """Outcome of one update: whether it was fused, and the squared Mahalanobis distance."""
+
+    accepted: bool
+    mahalanobis2: float
+    reason: str = ''
+
+
+class StaticTargetKF:
+    """
+    Static 2-D target filter: state x (2,), covariance P (2, 2).
+
+    :param x: prior mean (2,).
+    :param P: prior covariance (2, 2), symmetric positive definite.
+    :param gate: chi-square threshold on the innovation's squared Mahalanobis distance,
+        or None to fuse everything.
+    """
+
+    def __init__(self, x, P, gate: Optional[float] = None):
+        self.x = check_vector('prior mean', x)
+        self.P = check_cov('prior covariance', P)
+        if gate is not None and not (np.isfinite(gate) and gate > 0.0):
+            raise ValueError(f'gate must be a positive finite threshold, got {gate}')
+        self.gate = gate
+        self.n_fused = 0
+
+    def innovation(self, y, Q):
+        """Return (nu, S): innovation y - x (2,) and its covariance P + Q (2, 2)."""
+        return y - self.x, self.P + Q
+
+    def update(self, y, Q) -> UpdateResult:
+        """
+        Fuse measurement y (2,) with covariance Q (2, 2).
+
+        Raises FilterInputError for a malformed y or Q (the state is left unchanged).
+        Returns accepted=False, without changing the state, when the gate rejects it.
+        """
+        y = check_vector('measurement', y)
+        Q = check_cov('measurement covariance', Q)
+        nu, S = self.innovation(y, Q)
+        m2 = float(nu @ np.linalg.solve(S, nu))  # d^2 = nu^T S^-1 nu
+        if self.gate is not None and m2 > self.gate:
+            return UpdateResult(False, m2, f'outside gate: d^2 = {m2:.3g} > {self.gate:.3g}')
+        K = np.linalg.solve(S.T, self.P.T).T  # K = P S^-1
+        x_new = self.x + K @ nu  # x+ = x + K (y - x)
+        P_new = fuse_cov(self.P, Q)  # P+ = (P^-1 + Q^-1)^-1
+        try:
+            np.linalg.cholesky(P_new)
+        except np.linalg.LinAlgError:
+            return UpdateResult(False, m2, 'posterior covariance not positive definite')
+        if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(P_new))):
+            return UpdateResult(False, m2, 'posterior not finite')
+        self.x, self.P = x_new, P_new
+        self.n_fused += 1
+        return UpdateResult(True, m2)
+
+
+def kf_update(x, P, y, Q):
+    """
+    Procedural form of one information-form update.
+
+    :return: (x+ (2,), P+ (2, 2)).
+    """
+    kf = StaticTargetKF(x, P)
+    kf.update(y, Q)
+    return kf.x, kf.P
