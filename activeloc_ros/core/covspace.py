@@ -6,9 +6,8 @@ T = {pi (j - 1) / N_T}, j = 1..N. Index 0 is the zero matrix; index
 1 + (l N_A + a) N_T + t holds R_theta diag(lambda, alpha lambda) R_theta^T.
 """
 
-import numpy as np
-
 from activeloc_ros.core.mission import CovSpaceConfig
+import numpy as np
 
 
 def eig2(cov):

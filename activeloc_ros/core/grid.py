@@ -6,9 +6,8 @@ view index (k-1) N_phi + a; at every view the rig faces the grid centre. The bou
 (entry views) is the outer ring in bearing order.
 """
 
-import numpy as np
-
 from activeloc_ros.core.mission import GridConfig
+import numpy as np
 
 
 class ViewGrid:
@@ -43,10 +42,10 @@ class ViewGrid:
         return self.offsets.shape[0]
 
     def positions(self, centre) -> np.ndarray:
-        """Return world positions (V, 2) of the views around centre (2,)."""
+        """Return the world coordinates (V, 2) of the views around a centre (2,)."""
         return np.asarray(centre, dtype=float) + self.offsets
 
     def nearest_view(self, centre, position) -> int:
-        """Return the view index nearest to a world position (first index on ties)."""
+        """Return the index of the view nearest to a world position (first on ties)."""
         d = np.sum((self.positions(centre) - np.asarray(position, dtype=float)) ** 2, -1)
         return int(np.argmin(d))

@@ -17,15 +17,14 @@ cycles of equal-trace members.
 from dataclasses import dataclass
 from typing import List
 
-import numpy as np
-from scipy.sparse import csr_matrix
-from scipy.sparse.csgraph import connected_components
-
 from activeloc_ros.core.covspace import CovarianceSet
 from activeloc_ros.core.grid import ViewGrid
 from activeloc_ros.core.kalman import fuse_cov
 from activeloc_ros.core.mission import CovSpaceConfig, GridConfig, SensorConfig
 from activeloc_ros.core.stereo import StereoModel
+import numpy as np
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import connected_components
 
 
 class LocalProblem:
@@ -83,7 +82,7 @@ class LocalProblem:
 
     def q_values(self, value: np.ndarray, cov_idx) -> np.ndarray:
         """
-        Action values Q(p, c, a) for covariances `cov_idx` (n,), as (n, V_p, V_a).
+        Compute Q(p, c, a) for covariances `cov_idx` (n,), as (n, V_p, V_a).
 
         :param value: (V, C) state values.
         """

@@ -12,12 +12,11 @@ import os
 import time
 from typing import Callable, Dict, List, Optional
 
-import numpy as np
-
 from activeloc_ros.core.global_dp import GlobalInputs, solve_global, start_decision
 from activeloc_ros.core.local_dp import LocalProblem, LocalSolution, solve_local
 from activeloc_ros.core.mission import GridConfig, Mission
 from activeloc_ros.core.trajectories import entry_trajectories, pad_trajectories
+import numpy as np
 
 
 @dataclass

@@ -13,9 +13,8 @@ Cameras sit at +/- b/2 along the baseline; u_L = f(X + b/2)/Z, u_R = f(X - b/2)/
 import math
 from typing import Optional, Tuple
 
-import numpy as np
-
 from activeloc_ros.core.mission import SensorConfig
+import numpy as np
 
 
 def rotation(heading):
