@@ -74,7 +74,7 @@ class CovarianceSet:
 
     @property
     def size(self) -> int:
-        """Number of members |C| (the zero matrix included)."""
+        """Return the number of members |C| (the zero matrix included)."""
         return self.matrices.shape[0]
 
     def index(self, l_idx, a_idx, t_idx):

@@ -38,7 +38,7 @@ class ViewGrid:
 
     @property
     def n_views(self) -> int:
-        """Number of views V."""
+        """Return the number of views V."""
         return self.offsets.shape[0]
 
     def positions(self, centre) -> np.ndarray:

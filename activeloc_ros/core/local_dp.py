@@ -72,12 +72,12 @@ class LocalProblem:
 
     @property
     def n_views(self) -> int:
-        """Number of views V."""
+        """Return the number of views V."""
         return self.grid.n_views
 
     @property
     def n_cov(self) -> int:
-        """Number of covariance members C."""
+        """Return the number of covariance members C."""
         return self.covset.size
 
     def q_values(self, value: np.ndarray, cov_idx) -> np.ndarray:

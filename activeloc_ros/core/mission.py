@@ -45,7 +45,7 @@ class GridConfig:
 
     @property
     def n_views(self) -> int:
-        """Number of views V = N_r * N_phi."""
+        """Return the number of views V = N_r * N_phi."""
         return self.rings * self.bearings
 
 
@@ -118,7 +118,7 @@ class Mission:
 
     @property
     def n_targets(self) -> int:
-        """Number of targets M."""
+        """Return the number of targets M."""
         return len(self.targets)
 
     def target_grid(self, i: int) -> GridConfig:
