@@ -4,6 +4,7 @@ import copy
 import dataclasses
 import math
 import pathlib
+import pickle
 import sys
 
 from activeloc_ros import cli
@@ -503,3 +504,12 @@ def test_source_tree_comes_first_when_running_from_it(tmp_path, monkeypatch):
     monkeypatch.setattr(sys, 'prefix', str(tmp_path / 'prefix'))
     source_tree = pathlib.Path(config.__file__).resolve().parents[2] / 'config'
     assert config.preset_dirs()[0] == source_tree.resolve()
+
+
+def test_mission_error_parts_and_pickling():
+    error = MissionError('a.yaml', 'grid.rings', 'must be >= 1, got 0')
+    assert str(error) == 'a.yaml: grid.rings: must be >= 1, got 0'
+    assert error.source == 'a.yaml' and error.field == 'grid.rings'
+    assert error.reason == 'must be >= 1, got 0'
+    assert str(pickle.loads(pickle.dumps(error))) == str(error)
+    assert isinstance(error, ValueError)

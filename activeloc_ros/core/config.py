@@ -86,11 +86,12 @@ class MissionError(ValueError):
     """
     Invalid or unreadable mission description.
 
-    The message is ``'<source>: <field>: <reason>'`` (``'<source>: <reason>'`` for file-level
-    problems); the three parts are also kept as attributes.
+    The message is ``'<source>: <field>: <reason>'`` (empty parts are left out, e.g.
+    ``'<source>: <reason>'`` for file-level problems); the parts are kept as attributes.
+    ``MissionError('whole message')`` also works (and makes the error picklable).
     """
 
-    def __init__(self, source: str, field: str, reason: str):
+    def __init__(self, source: str, field: str = '', reason: str = ''):
         self.source = source
         self.field = field
         self.reason = reason
