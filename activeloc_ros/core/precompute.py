@@ -24,7 +24,7 @@ class Policy:
     """
     A solved mission: every array the planner needs (layouts in README, 'Policy file').
 
-    Arrays: views (G, V, 2), covariances (G, C, 2, 2), local_value / local_policy (G, V, C),
+    Arrays: views (G, V, 2), covariances (G, C, 2, 2), local_beta (G,), local_value / local_policy (G, V, C),
     local_next_cov (G, C, V), entry_views (E,), target_local (M,), target_centers (M, 2),
     entry_cov (M,), trajectory_view / trajectory_cov (M, E, K + 1), trajectory_steps (M, E),
     global_value / global_policy (2^M, M, E, K + 1), value_at_start (), start_target (),
@@ -132,6 +132,7 @@ def precompute(mission: Mission, progress: Optional[Callable[[str, float], None]
     arrays = {
         'views': views,
         'covariances': covs,
+        'local_beta': np.array([p.covset.beta for p in problems]),
         'local_value': np.stack([s.value for s in solutions]),
         'local_policy': np.stack([s.policy for s in solutions]).astype(np.int32),
         'local_next_cov': np.stack([p.next_cov for p in problems]).astype(np.int32),

@@ -1,0 +1,152 @@
+"""
+Direct (ROS-free) mission loop: planner, kinematic robot, stereo sensor, Kalman filters.
+
+It runs exactly the cycle the four nodes run over DDS (goal -> drive -> observe ->
+measurement -> estimate -> next decision) in one Python loop, so benchmarks over many
+seeds are fast. Random streams: one numpy Generator per target, seeded from
+(seed, target index), so a target's n-th measurement draws the same noise whatever the
+planner does elsewhere; truths are the mission's or drawn by the caller.
+"""
+
+from dataclasses import dataclass, field
+import math
+import time
+from typing import Callable, List, Optional
+
+from activeloc_ros.core.kalman import FilterInputError, StaticTargetKF
+from activeloc_ros.core.mission import Mission
+from activeloc_ros.core.planner import CLOSED, FAILED, OPEN, Planner
+from activeloc_ros.core.scenarios import draw_true_positions
+from activeloc_ros.core.stereo import StereoModel
+import numpy as np
+
+
+def noise_streams(seed: int, n: int) -> List[np.random.Generator]:
+    """One independent Generator per target, derived from (seed, index)."""
+    return [np.random.default_rng([int(seed), i]) for i in range(n)]
+
+
+def draw_truths(mission: Mission, seed: int, max_sigma: float = 1.5) -> np.ndarray:
+    """Truths (M, 2) drawn from the priors within `max_sigma`, as the presets' were."""
+    return draw_true_positions([t.prior_mean for t in mission.targets],
+                               [t.prior_cov for t in mission.targets], seed, max_sigma)
+
+
+def mission_truths(mission: Mission) -> np.ndarray:
+    """The mission's true positions (M, 2); a target without one uses its prior mean."""
+    return np.array([t.true_position if t.true_position is not None else t.prior_mean
+                     for t in mission.targets], dtype=float)
+
+
+@dataclass
+class TargetResult:
+    """Final state of one target."""
+
+    name: str
+    true_position: List[float]
+    final_estimate: List[float]
+    covariance: List[List[float]]
+    error_m: float
+    nees: float
+    trace: float
+    measurements: int
+    misses: int
+    status: str
+
+
+@dataclass
+class MissionResult:
+    """Outcome of one mission run (the fields of summary.json)."""
+
+    planner: str
+    noise: str
+    seed: int
+    targets: List[TargetResult]
+    distance_m: float
+    steps: int
+    objective_H: float
+    completed: bool
+    done_reason: str
+    wall_seconds: float
+    path: List[List[float]] = field(default_factory=list)
+    decision_seconds: List[float] = field(default_factory=list)
+
+
+def target_status(log, n_measurements: int) -> str:
+    """Report a target as localized only if it was measured and not given up on."""
+    if log.status == FAILED:
+        return 'failed'
+    if n_measurements == 0:
+        return 'unobserved'
+    return 'localized'
+
+
+def summarize(mission: Mission, planner: Planner, filters, truths, path, distance, steps,
+              noise, seed, wall, latencies, completed) -> MissionResult:
+    """Build the MissionResult from the final filters and the planner's logs."""
+    rho = mission.planner.rho
+    results = []
+    for i, (t, kf) in enumerate(zip(mission.targets, filters)):
+        err = kf.x - truths[i]
+        results.append(TargetResult(
+            name=t.name, true_position=truths[i].tolist(), final_estimate=kf.x.tolist(),
+            covariance=kf.P.tolist(), error_m=float(np.linalg.norm(err)),
+            nees=float(err @ np.linalg.solve(kf.P, err)), trace=float(np.trace(kf.P)),
+            measurements=planner.targets[i].measurements, misses=planner.targets[i].misses,
+            status=target_status(planner.targets[i], planner.targets[i].measurements)))
+    objective = (1.0 - rho) * sum(math.sqrt(r.trace) for r in results) + rho * distance
+    return MissionResult(
+        planner=planner.name, noise=noise, seed=int(seed), targets=results,
+        distance_m=float(distance), steps=int(steps), objective_H=float(objective),
+        completed=bool(completed), done_reason=planner.done_reason, wall_seconds=wall,
+        path=[list(map(float, p)) for p in path], decision_seconds=latencies)
+
+
+def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 'gaussian',
+                truths: Optional[np.ndarray] = None, max_steps: int = 10000,
+                gate: Optional[float] = None,
+                on_step: Optional[Callable[[int], None]] = None) -> MissionResult:
+    """
+    Run one mission to completion with the direct loop.
+
+    :param truths: (M, 2) true target positions; default: the mission's.
+    :param gate: optional chi-square gate for the filters (None: fuse everything).
+    """
+    t0 = time.perf_counter()
+    truths = mission_truths(mission) if truths is None else np.asarray(truths, dtype=float)
+    stereo = StereoModel(mission.sensor)
+    rngs = noise_streams(seed, mission.n_targets)
+    filters = [StaticTargetKF(t.prior_mean, t.prior_cov, gate=gate) for t in mission.targets]
+    position = np.array(mission.robot.start, dtype=float)
+    path = [position.copy()]
+    distance, steps, latencies = 0.0, 0, []
+    completed = False
+    for _ in range(max_steps):
+        estimates = [(kf.x, kf.P) for kf in filters]
+        tic = time.perf_counter()
+        action = planner.next_action(position, estimates)
+        latencies.append(time.perf_counter() - tic)
+        if action is None:
+            completed = True
+            break
+        distance += float(np.linalg.norm(action.position - position))
+        position = np.array(action.position, dtype=float)
+        path.append(position.copy())
+        steps += 1
+        i = action.target
+        meas = stereo.simulate(truths[i], position, action.heading, rngs[i], mode=noise)
+        fused = False
+        if meas is not None:
+            try:
+                fused = filters[i].update(*meas).accepted
+            except FilterInputError:
+                fused = False
+        planner.report(fused)
+        if on_step is not None:
+            on_step(steps)
+    return summarize(mission, planner, filters, truths, path, distance, steps, noise, seed,
+                     time.perf_counter() - t0, latencies, completed)
+
+
+__all__ = ['CLOSED', 'FAILED', 'OPEN', 'MissionResult', 'TargetResult', 'draw_truths',
+           'mission_truths', 'noise_streams', 'run_mission']

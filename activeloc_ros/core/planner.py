@@ -1,0 +1,271 @@
+"""
+Online decision logic, shared by the planner node and the direct simulation loop.
+
+A planner is asked for the next action (where to go, which target to observe) given the
+robot position and the live estimates, and is told whether that observation produced a
+measurement. It never touches ROS: the node converts messages and publishes.
+
+The DP planner executes the precomputed policy in closed loop (DESIGN section 2, "Online
+execution"): it re-centres the current target's grid on the live estimate, maps the
+robot to its nearest view and the live covariance through Pi, and takes the local
+policy's action from that real state; the global policy, read at the step of the current
+trajectory whose predicted covariance best matches the live one, decides when to switch.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import List, Optional, Sequence, Tuple
+
+from activeloc_ros.core.covspace import CovarianceSet
+from activeloc_ros.core.precompute import Policy
+import numpy as np
+
+Estimate = Tuple[np.ndarray, np.ndarray]  # (x (2,), P (2, 2))
+
+OPEN, CLOSED, FAILED = 'open', 'closed', 'failed'
+
+
+@dataclass
+class Action:
+    """Drive to `position` (2,) facing `heading`, then observe target `target`."""
+
+    target: int
+    position: np.ndarray
+    heading: float
+    view: int = -1
+    radius: float = math.nan
+    note: str = ''
+
+
+@dataclass
+class TargetLog:
+    """Per-target counters kept by every planner."""
+
+    status: str = OPEN
+    measurements: int = 0
+    misses: int = 0
+    consecutive_misses: int = 0
+    miss_radius: Optional[float] = None
+
+
+class Planner:
+    """
+    Interface of every planner (the DP planner and the baselines).
+
+    Call `next_action(robot_position, estimates)`; execute the action; call
+    `report(measured)`; repeat until `next_action` returns None (mission complete).
+    """
+
+    name = 'planner'
+
+    def __init__(self, n_targets: int, max_misses: int = 5):
+        if max_misses < 1:
+            raise ValueError(f'max_misses must be >= 1, got {max_misses}')
+        self.max_misses = int(max_misses)
+        self.targets: List[TargetLog] = [TargetLog() for _ in range(n_targets)]
+        self.last: Optional[Action] = None
+        self.done = False
+        self.done_reason = ''
+
+    def next_action(self, robot_position, estimates: Sequence[Estimate]) -> Optional[Action]:
+        """Return the next action, or None when the mission is complete."""
+        if self.done:
+            return None
+        action = self._decide(np.asarray(robot_position, dtype=float), estimates)
+        if action is None:
+            self.done = True
+            self.done_reason = self.done_reason or 'policy stops'
+        self.last = action
+        return action
+
+    def _decide(self, robot_position, estimates) -> Optional[Action]:
+        raise NotImplementedError
+
+    def report(self, measured: bool) -> None:
+        """Record whether the last action's observation produced a measurement."""
+        if self.last is None:
+            raise RuntimeError('report() called before any action')
+        log = self.targets[self.last.target]
+        if measured:
+            log.measurements += 1
+            log.consecutive_misses = 0
+            log.miss_radius = None
+            return
+        log.misses += 1
+        log.consecutive_misses += 1
+        if math.isfinite(self.last.radius):
+            # Exclude views at or beyond the closest radius that missed so far.
+            log.miss_radius = min(self.last.radius, log.miss_radius or math.inf)
+        if log.consecutive_misses >= self.max_misses and log.status != FAILED:
+            log.status = FAILED
+
+    def planned_path(self, estimates: Sequence[Estimate]) -> List[np.ndarray]:
+        """Return the positions the planner expects to visit next (for display)."""
+        return [] if self.last is None else [self.last.position]
+
+
+def facing(position, target) -> float:
+    """Return the heading (rad) from position towards target."""
+    d = np.asarray(target, dtype=float) - np.asarray(position, dtype=float)
+    return math.atan2(d[1], d[0])
+
+
+@dataclass
+class _Local:
+    """Read-only per-local-problem tables derived from the policy arrays."""
+
+    views: np.ndarray
+    radii: np.ndarray
+    dist: np.ndarray
+    covariances: np.ndarray
+    traces: np.ndarray
+    value: np.ndarray
+    policy: np.ndarray
+    next_cov: np.ndarray
+    cov_reward: np.ndarray
+    covset: CovarianceSet
+
+
+class DPPlanner(Planner):
+    """Closed-loop execution of a precomputed local + global policy."""
+
+    name = 'dp'
+
+    def __init__(self, policy: Policy, max_misses: Optional[int] = None):
+        mission = policy.mission
+        super().__init__(mission.n_targets, max_misses or mission.planner.max_misses)
+        self.policy = policy
+        self.rho = mission.planner.rho
+        self.gamma_local = mission.planner.gamma_local
+        self.gamma_global = mission.planner.gamma_global
+        a = policy.arrays
+        self.locals: List[_Local] = []
+        for g in range(a['views'].shape[0]):
+            views = a['views'][g]
+            covs = a['covariances'][g]
+            traces = covs[:, 0, 0] + covs[:, 1, 1]
+            nxt = a['local_next_cov'][g].astype(np.int64)
+            gain = np.sqrt(np.maximum(0.0, traces[:, None] - traces[nxt]))
+            self.locals.append(_Local(
+                views=views, radii=np.linalg.norm(views, axis=1),
+                dist=np.linalg.norm(views[:, None] - views[None], axis=-1),
+                covariances=covs, traces=traces, value=a['local_value'][g],
+                policy=a['local_policy'][g], next_cov=nxt,
+                cov_reward=(1.0 - self.rho) * gain,
+                covset=CovarianceSet(mission.cov_space, float(a['local_beta'][g]))))
+        self.target_local = a['target_local']
+        self.entry_views = a['entry_views']
+        self.traj_view = a['trajectory_view']
+        self.traj_cov = a['trajectory_cov']
+        self.global_value = a['global_value']
+        self.global_policy = a['global_policy']
+        m = mission.n_targets
+        self.v = (1 << m) - 1
+        self.current: Optional[Tuple[int, int]] = None  # (target i, entry j)
+        self.step = 0
+
+    # --- helpers -----------------------------------------------------------------
+    def _entry_choice(self, target: int, centre, position) -> Tuple[int, float]:
+        loc = self.locals[self.target_local[target]]
+        pts = np.asarray(centre) + loc.views[self.entry_views]
+        d = np.linalg.norm(pts - position, axis=1)
+        j = int(np.argmin(d))  # eq. 15, first index on ties
+        return j, float(d[j])
+
+    def _best_switch(self, v_after: int, position, estimates, exclude: int):
+        """Best target to go to next: argmax_i' -rho d + gamma V(v', i', j*, 0)."""
+        best = (-np.inf, None, None)
+        for i2 in range(len(self.targets)):
+            if i2 == exclude:
+                continue
+            j2, d = self._entry_choice(i2, estimates[i2][0], position)
+            q = -self.rho * d + self.gamma_global * self.global_value[v_after, i2, j2, 0]
+            if q > best[0]:
+                best = (q, i2, j2)
+        return best
+
+    def matched_step(self, target: int, entry: int, cov) -> int:
+        """Return the step k whose predicted covariance is nearest (Frobenius) the live one."""
+        loc = self.locals[self.target_local[target]]
+        pred = loc.covariances[self.traj_cov[target, entry]]
+        err = np.sum((pred - np.asarray(cov)[None]) ** 2, axis=(1, 2))
+        return int(np.argmin(err))
+
+    def _local_action(self, target: int, view: int, estimates) -> Action:
+        loc = self.locals[self.target_local[target]]
+        x, cov = estimates[target]
+        c = int(loc.covset.project(np.asarray(cov, dtype=float)))
+        a = int(loc.policy[view, c])
+        log = self.targets[target]
+        note = 'policy'
+        if log.miss_radius is not None:
+            allowed = loc.radii < log.miss_radius - 1e-9
+            if not allowed.any():
+                allowed = loc.radii <= loc.radii.min() + 1e-9
+            if not allowed[a]:
+                # Q(p, c, a) = R(c, a) - rho D(p, a) + gamma V(a, next(c, a))
+                q = (loc.cov_reward[c] - self.rho * loc.dist[view]
+                     + self.gamma_local * loc.value[np.arange(loc.views.shape[0]),
+                                                    loc.next_cov[c]])
+                q = np.where(allowed, q, -np.inf)
+                a = int(np.argmax(q))
+                note = 'best remaining view after a miss'
+        goal = np.asarray(x) + loc.views[a]
+        return Action(target=target, position=goal, heading=facing(goal, x), view=a,
+                      radius=float(loc.radii[a]), note=note)
+
+    def nearest_view(self, target: int, centre, position) -> int:
+        """Return the view of target's grid (centred on `centre`) nearest to `position`."""
+        loc = self.locals[self.target_local[target]]
+        d = np.sum((np.asarray(centre) + loc.views - position) ** 2, axis=1)
+        return int(np.argmin(d))
+
+    def _switch_to(self, target: int, position, estimates, clear: Optional[int]) -> Action:
+        if clear is not None:
+            self.v &= ~(1 << clear)
+            if self.targets[clear].status == OPEN:
+                self.targets[clear].status = CLOSED
+        j, _ = self._entry_choice(target, estimates[target][0], position)
+        self.current = (target, j)
+        self.step = 0
+        # From the entry state, go straight to the local policy's first view: the entry
+        # is only a waypoint, and skipping it never lengthens the path.
+        return self._local_action(target, int(self.entry_views[j]), estimates)
+
+    # --- decision ----------------------------------------------------------------
+    def _decide(self, position, estimates) -> Optional[Action]:
+        if self.current is None:
+            q, i2, _ = self._best_switch(self.v, position, estimates, exclude=-1)
+            if i2 is None or q <= 0.0:
+                self.done_reason = 'nothing is worth a measurement from the start'
+                return None
+            return self._switch_to(i2, position, estimates, clear=None)
+        i, j = self.current
+        if self.targets[i].status == FAILED:
+            v_after = self.v & ~(1 << i)
+            q, i2, _ = self._best_switch(v_after, position, estimates, exclude=i)
+            if i2 is None or q <= 0.0:
+                self.v = v_after
+                self.done_reason = f'target {i} failed and nothing else is worth a visit'
+                return None
+            return self._switch_to(i2, position, estimates, clear=i)
+        self.step = self.matched_step(i, j, estimates[i][1])
+        u = int(self.global_policy[self.v, i, j, self.step])
+        if u == 0:
+            self.done_reason = 'global policy: null action (mission complete)'
+            return None
+        if u == i + 1:
+            view = self.nearest_view(i, estimates[i][0], position)
+            return self._local_action(i, view, estimates)
+        return self._switch_to(u - 1, position, estimates, clear=i)
+
+    def planned_path(self, estimates: Sequence[Estimate]) -> List[np.ndarray]:
+        """Predicted remaining views of the current target, on its live centre."""
+        if self.current is None:
+            return []
+        i, j = self.current
+        loc = self.locals[self.target_local[i]]
+        views = self.traj_view[i, j, self.step:]
+        keep = np.r_[True, views[1:] != views[:-1]]
+        centre = np.asarray(estimates[i][0])
+        return [centre + loc.views[v] for v in views[keep]]

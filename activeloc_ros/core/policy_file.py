@@ -1,0 +1,203 @@
+"""
+Policy files: one .npz, written atomically, read without pickle and validated whole.
+
+The file carries `format_version`, the mission's canonical YAML (`mission_yaml`) and its
+sha256 (`mission_sha256`) beside the arrays of :class:`~activeloc_ros.core.precompute.Policy`.
+Loading checks every array's dtype, shape, finiteness and index ranges against the mission
+embedded in the file, and, when the caller passes the mission it expects, the hash.
+"""
+
+import hashlib
+import io
+import os
+from pathlib import Path
+import tempfile
+import zipfile
+
+from activeloc_ros.core.config import load_mission_text
+from activeloc_ros.core.mission import Mission
+from activeloc_ros.core.precompute import Policy
+import numpy as np
+
+FORMAT_VERSION = 1
+
+# name: (dtype kind, shape spec); shape letters are resolved from the mission/arrays:
+# G local problems, V views, C covariances, E entries, M targets, K1 = K + 1, S = 2^M.
+SCHEMA = {
+    'views': ('f', ('G', 'V', 2)),
+    'covariances': ('f', ('G', 'C', 2, 2)),
+    'local_beta': ('f', ('G',)),
+    'local_value': ('f', ('G', 'V', 'C')),
+    'local_policy': ('i', ('G', 'V', 'C')),
+    'local_next_cov': ('i', ('G', 'C', 'V')),
+    'entry_views': ('i', ('E',)),
+    'target_local': ('i', ('M',)),
+    'target_centers': ('f', ('M', 2)),
+    'entry_cov': ('i', ('M',)),
+    'trajectory_view': ('i', ('M', 'E', 'K1')),
+    'trajectory_cov': ('i', ('M', 'E', 'K1')),
+    'trajectory_steps': ('i', ('M', 'E')),
+    'global_value': ('f', ('S', 'M', 'E', 'K1')),
+    'global_policy': ('i', ('S', 'M', 'E', 'K1')),
+    'value_at_start': ('f', ()),
+    'start_target': ('i', ()),
+    'start_entry': ('i', ()),
+}
+
+# Integer arrays and the exclusive upper bound of their values.
+RANGES = {
+    'local_policy': 'V',
+    'local_next_cov': 'C',
+    'entry_views': 'V',
+    'target_local': 'G',
+    'entry_cov': 'C',
+    'trajectory_view': 'V',
+    'trajectory_cov': 'C',
+    'trajectory_steps': 'K1',
+    'global_policy': 'M1',
+    'start_target': 'M',
+    'start_entry': 'E',
+}
+
+
+class PolicyFileError(ValueError):
+    """A policy file that is missing, corrupt, or does not match the expected mission."""
+
+
+def save_policy(policy: Policy, path) -> Path:
+    """
+    Write a policy atomically (temporary file in the same folder, then rename).
+
+    :return: the path written.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = dict(policy.arrays)
+    payload['format_version'] = np.array(FORMAT_VERSION, dtype=np.int64)
+    payload['mission_yaml'] = np.array(policy.mission.canonical_yaml)
+    payload['mission_sha256'] = np.array(policy.mission.sha256)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=path.parent)
+    try:
+        with os.fdopen(fd, 'wb') as fh:
+            np.savez(fh, **payload)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def _read_npz(path: Path) -> dict:
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise PolicyFileError(f'{path}: policy file not found') from None
+    except OSError as exc:
+        raise PolicyFileError(f'{path}: cannot read policy file: {exc.strerror}') from None
+    if not data:
+        raise PolicyFileError(f'{path}: policy file is empty')
+    if not zipfile.is_zipfile(io.BytesIO(data)):
+        raise PolicyFileError(f'{path}: not an .npz policy file (not a zip archive; '
+                              'truncated or corrupt?)')
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            return {name: npz[name] for name in npz.files}
+    except ValueError as exc:
+        if 'pickle' in str(exc):
+            raise PolicyFileError(f'{path}: contains object (pickled) arrays, which are '
+                                  'refused') from None
+        raise PolicyFileError(f'{path}: corrupt array data: {exc}') from None
+    except (OSError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+        raise PolicyFileError(f'{path}: corrupt policy file: {exc}') from None
+
+
+def _text(path, arrays, name) -> str:
+    arr = arrays.get(name)
+    if arr is None:
+        raise PolicyFileError(f'{path}: missing entry {name!r}')
+    if arr.shape != () or arr.dtype.kind != 'U':
+        raise PolicyFileError(f'{path}: {name} must be a text scalar, got dtype {arr.dtype} '
+                              f'shape {arr.shape}')
+    return str(arr[()])
+
+
+def load_policy(path, expected: Mission = None) -> Policy:
+    """
+    Load and validate a policy file.
+
+    :param expected: the mission the caller is about to run; its sha256 must match the
+        file's. Without it the file's own embedded mission is used.
+    :raises PolicyFileError: naming the file and what is wrong.
+    """
+    path = Path(path)
+    arrays = _read_npz(path)
+    version = arrays.pop('format_version', None)
+    if version is None:
+        raise PolicyFileError(f'{path}: missing entry format_version')
+    if version.shape != () or version.dtype.kind not in 'iu':
+        raise PolicyFileError(f'{path}: format_version must be an integer scalar')
+    if int(version) != FORMAT_VERSION:
+        raise PolicyFileError(f'{path}: format_version is {int(version)}, this build reads '
+                              f'version {FORMAT_VERSION}; re-run activeloc precompute')
+    text = _text(path, arrays, 'mission_yaml')
+    sha = _text(path, arrays, 'mission_sha256')
+    arrays.pop('mission_yaml')
+    arrays.pop('mission_sha256')
+    if hashlib.sha256(text.encode('utf-8')).hexdigest() != sha:
+        raise PolicyFileError(f'{path}: embedded mission does not match its sha256 '
+                              '(file edited or corrupt)')
+    if expected is not None and expected.sha256 != sha:
+        raise PolicyFileError(
+            f'{path}: policy was computed for mission sha256 {sha[:12]}..., but the mission '
+            f'{expected.name!r} ({expected.source}) has sha256 {expected.sha256[:12]}...; '
+            're-run activeloc precompute')
+    try:
+        mission = load_mission_text(text, source=f'{path} (embedded mission)')
+    except ValueError as exc:
+        raise PolicyFileError(f'{path}: embedded mission is invalid: {exc}') from None
+    validate_arrays(arrays, mission, str(path))
+    return Policy(mission=expected or mission, arrays=arrays)
+
+
+def validate_arrays(arrays: dict, mission: Mission, where: str = 'policy') -> None:
+    """Check names, dtypes, shapes, finiteness and index ranges; raise PolicyFileError."""
+    missing = sorted(set(SCHEMA) - set(arrays))
+    if missing:
+        raise PolicyFileError(f'{where}: missing arrays {missing}')
+    unknown = sorted(set(arrays) - set(SCHEMA))
+    if unknown:
+        raise PolicyFileError(f'{where}: unexpected arrays {unknown}')
+    m = mission.n_targets
+    grid = mission.grid
+    views = arrays['views']
+    dims = {
+        'M': m, 'S': 1 << m, 'M1': m + 1,
+        'V': grid.n_views, 'E': grid.bearings, 'C': mission.cov_space.size,
+        'G': views.shape[0] if views.ndim == 3 else -1,
+        'K1': arrays['trajectory_view'].shape[-1] if arrays['trajectory_view'].ndim == 3
+        else -1,
+    }
+    for name, (kind, spec) in SCHEMA.items():
+        arr = arrays[name]
+        if arr.dtype.kind not in ('iu' if kind == 'i' else 'f'):
+            raise PolicyFileError(f'{where}: {name} has dtype {arr.dtype}, expected '
+                                  f'{"integer" if kind == "i" else "float"}')
+        shape = tuple(dims[s] if isinstance(s, str) else s for s in spec)
+        if arr.shape != shape:
+            raise PolicyFileError(f'{where}: {name} has shape {arr.shape}, expected {shape} '
+                                  f'for mission {mission.name!r}')
+        if kind == 'f' and not np.all(np.isfinite(arr)):
+            raise PolicyFileError(f'{where}: {name} contains non-finite values')
+    for name, bound in RANGES.items():
+        arr = arrays[name]
+        hi = dims[bound]
+        if arr.size and (arr.min() < 0 or arr.max() >= hi):
+            raise PolicyFileError(f'{where}: {name} has values in [{arr.min()}, {arr.max()}],'
+                                  f' outside [0, {hi - 1}]')
+    if dims['G'] < 1 or dims['K1'] < 1:
+        raise PolicyFileError(f'{where}: empty local problems or trajectories')
