@@ -22,7 +22,7 @@ import numpy as np
 
 
 def noise_streams(seed: int, n: int) -> List[np.random.Generator]:
-    """One independent Generator per target, derived from (seed, index)."""
+    """Return one independent Generator per target, derived from (seed, index)."""
     return [np.random.default_rng([int(seed), i]) for i in range(n)]
 
 
@@ -33,7 +33,7 @@ def draw_truths(mission: Mission, seed: int, max_sigma: float = 1.5) -> np.ndarr
 
 
 def mission_truths(mission: Mission) -> np.ndarray:
-    """The mission's true positions (M, 2); a target without one uses its prior mean."""
+    """Return the true positions (M, 2); a target without one uses its prior mean."""
     return np.array([t.true_position if t.true_position is not None else t.prior_mean
                      for t in mission.targets], dtype=float)
 
