@@ -1,0 +1,1 @@
+"""Numerical core: sensor model, Kalman filter, covariance set, planners (no rclpy)."""

@@ -1,0 +1,1 @@
+"""rclpy nodes: planner, stereo sensor, Kalman filter and robot simulator."""
