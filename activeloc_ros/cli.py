@@ -82,7 +82,26 @@ def _cmd_config_list(args) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
-# precompute (offline local/global DP solve into a policy file): _register_precompute here
+# precompute (offline local/global DP solve into a policy file)
+
+
+def _register_precompute(subparsers):
+    parser = subparsers.add_parser(
+        'precompute', help='solve the local and global DPs into a policy file',
+        description='Solve the local DP of every distinct target grid, the local '
+                    'trajectories and the global DP of a mission, and write a validated '
+                    'policy file (.npz, written atomically).')
+    _add_mission_argument(parser)
+    parser.add_argument('-o', '--output', required=True, metavar='FILE',
+                        help='policy file to write (.npz)')
+    parser.add_argument('--json', action='store_true',
+                        help='print exactly one JSON object with the statistics on stdout')
+    parser.set_defaults(func=_cmd_precompute)
+
+
+def _cmd_precompute(args) -> int:
+    from .offline import run_precompute
+    return run_precompute(args.mission, args.output, as_json=args.json)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -90,7 +109,49 @@ def _cmd_config_list(args) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
-# bench (benchmarks, e.g. M = 2..16 via core.scenarios.make_hex_mission): _register_bench here
+# bench (benchmarks)
+
+
+def _register_bench(subparsers):
+    parser = subparsers.add_parser(
+        'bench', help='benchmarks (solver scaling, ...)',
+        description='Benchmarks. Numbers are measured on this machine; nothing is asserted.')
+    commands = parser.add_subparsers(dest='bench_command', metavar='SUBCOMMAND')
+    commands.required = True
+    solver = commands.add_parser(
+        'solver', help='states, seconds and peak memory of the solves for M = 2..16',
+        description='Precompute hexagonal-lattice missions (make_hex_mission) for each M, '
+                    'each in a fresh process, and report local/global states, seconds and '
+                    'peak RSS as a markdown table and JSON.')
+    solver.add_argument('--targets', default='2-16', metavar='RANGE',
+                        help='M values, e.g. "2-16" or "4,10,14" (default: 2-16)')
+    solver.add_argument('--repeats', type=int, default=1,
+                        help='runs per M; the median total is reported (default: 1)')
+    solver.add_argument('-o', '--output', default='bench/solver.json', metavar='FILE',
+                        help='JSON output (default: bench/solver.json)')
+    solver.set_defaults(func=_cmd_bench_solver)
+
+
+def _parse_range(text: str):
+    values = []
+    for part in text.split(','):
+        lo, _, hi = part.partition('-')
+        try:
+            lo_i, hi_i = int(lo), int(hi or lo)
+        except ValueError:
+            raise MissionError('--targets', '', f'not a range of integers: {text!r}') from None
+        values.extend(range(lo_i, hi_i + 1))
+    if not values or min(values) < 1 or max(values) > 20:
+        raise MissionError('--targets', '', f'M must be within 1..20, got {text!r}')
+    return values
+
+
+def _cmd_bench_solver(args) -> int:
+    from pathlib import Path
+    from .bench import solver
+    if args.repeats < 1:
+        raise MissionError('--repeats', '', f'must be >= 1, got {args.repeats}')
+    return solver.main(_parse_range(args.targets), args.repeats, Path(args.output))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -106,9 +167,9 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers = parser.add_subparsers(dest='command', metavar='COMMAND')
     subparsers.required = True
     _register_config(subparsers)
-    # _register_precompute(subparsers)
+    _register_precompute(subparsers)
     # _register_sim(subparsers)
-    # _register_bench(subparsers)
+    _register_bench(subparsers)
     return parser
 
 

@@ -118,25 +118,16 @@ def _condensation_levels(next_cov: np.ndarray) -> List[np.ndarray]:
     key = np.unique(label[rows[keep]] * n_comp + label[cols[keep]])
     edges = np.stack([key // n_comp, key % n_comp], 1)
     edges = edges[edges[:, 0] != edges[:, 1]]
-    # Kahn's algorithm from the sinks: level = 1 + max level of successors.
-    out_deg = np.bincount(edges[:, 0], minlength=n_comp)
-    preds = [[] for _ in range(n_comp)]
-    for a, b in edges:
-        preds[b].append(a)
+    # Longest path to a sink of the (acyclic) condensation, by relaxation over its edges:
+    # at most (number of levels + 1) vectorised passes.
     level = np.zeros(n_comp, dtype=np.int64)
-    frontier = list(np.flatnonzero(out_deg == 0))
-    seen = 0
-    while frontier:
-        nxt_frontier = []
-        for comp in frontier:
-            seen += 1
-            for p in preds[comp]:
-                level[p] = max(level[p], level[comp] + 1)
-                out_deg[p] -= 1
-                if out_deg[p] == 0:
-                    nxt_frontier.append(p)
-        frontier = nxt_frontier
-    if seen != n_comp:
+    for _ in range(n_comp + 1):
+        new = np.zeros(n_comp, dtype=np.int64)
+        np.maximum.at(new, edges[:, 0], level[edges[:, 1]] + 1)
+        if np.array_equal(new, level):
+            break
+        level = new
+    else:
         raise RuntimeError('covariance condensation is not acyclic (internal error)')
     node_level = level[label]
     order = np.argsort(node_level, kind='stable')

@@ -77,7 +77,10 @@ def save_policy(policy: Policy, path) -> Path:
     payload['mission_yaml'] = np.array(policy.mission.canonical_yaml)
     payload['mission_sha256'] = np.array(policy.mission.sha256)
     fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=path.parent)
+    umask = os.umask(0)
+    os.umask(umask)
     try:
+        os.fchmod(fd, 0o666 & ~umask)  # mkstemp creates 0600; give the usual file mode
         with os.fdopen(fd, 'wb') as fh:
             np.savez(fh, **payload)
             fh.flush()

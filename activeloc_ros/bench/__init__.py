@@ -1,0 +1,1 @@
+"""Benchmarks: solver scaling, planner comparison, estimator consistency, figures."""
