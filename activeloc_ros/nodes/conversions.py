@@ -1,0 +1,267 @@
+"""
+Convert between ROS messages and numpy: the only module that does.
+
+Conventions (DESIGN.md section 4):
+
+* Planar poses live in the x-y plane of the message frame (``map``); the heading (yaw) is a
+  rotation about +z, stored as the quaternion (0, 0, sin(yaw/2), cos(yaw/2)). Reading a
+  quaternion accepts any non-zero scale (it need not be normalised) and ignores roll/pitch
+  by projecting on the plane; the yaw returned is in (-pi, pi].
+* ``PoseWithCovarianceStamped.pose.covariance`` is the 6x6 row-major matrix over
+  (x, y, z, rot_x, rot_y, rot_z). A 2-D estimate (x (2,), P (2, 2)) fills the top-left 2x2
+  block: indices 0 (xx), 1 (xy), 6 (yx), 7 (yy). Every other entry, including the z and
+  rotation variances, is written as :data:`UNUSED_COVARIANCE` = 0.0, as Nav2's AMCL does for
+  the components a planar estimate does not have (z is fixed by the plane, a point target
+  has no orientation); a zero-variance z also makes RViz draw the 2-D ellipse as a flat
+  disc. Readers use only the 2x2 block and ignore the rest. The pose orientation of an
+  estimate is the identity quaternion.
+* Stamps: ``builtin_interfaces/Time`` <-> float seconds (non-negative, finite).
+
+Every reader and writer raises ValueError naming the offending field and value when a number
+is not finite (or a shape is wrong); structural checks on covariances (symmetry, positive
+definiteness) are left to :func:`activeloc_ros.core.kalman.check_cov`.
+"""
+
+import math
+from typing import Iterable, Optional, Sequence, Tuple, Union
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Quaternion
+import numpy as np
+
+UNUSED_COVARIANCE = 0.0
+"""Value written to every 6x6 covariance entry outside the top-left x-y block."""
+
+COV_XY_INDICES = (0, 1, 6, 7)
+"""Row-major indices of P[0, 0], P[0, 1], P[1, 0], P[1, 1] in the 6x6 covariance."""
+
+_NANOSECONDS = 1_000_000_000
+_INT32_MAX = 2 ** 31 - 1
+
+DiagnosticLevel = Union[int, bytes]
+
+
+def _finite(name: str, value) -> float:
+    """Return value as a float, or raise ValueError naming it if it is not finite."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be a number, got {value!r}') from None
+    if not math.isfinite(number):
+        raise ValueError(f'{name} must be finite, got {number!r}')
+    return number
+
+
+def _finite_array(name: str, values, shape: Tuple[int, ...]) -> np.ndarray:
+    """Return values as a float array of `shape`, or raise ValueError naming it."""
+    try:
+        arr = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be numeric, got {values!r}') from None
+    if arr.shape != shape:
+        raise ValueError(f'{name} must have shape {shape}, got {arr.shape}')
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f'{name} must be finite, got {arr.tolist()}')
+    return arr
+
+
+# --- stamps -------------------------------------------------------------------------------
+
+
+def stamp_to_seconds(stamp: Time) -> float:
+    """Return a builtin_interfaces/Time as float seconds."""
+    return float(stamp.sec) + float(stamp.nanosec) * 1e-9
+
+
+def seconds_to_stamp(seconds: float) -> Time:
+    """
+    Return float seconds as a builtin_interfaces/Time (nanoseconds rounded to nearest).
+
+    :raises ValueError: if `seconds` is not finite, negative, or beyond the int32 range.
+    """
+    value = _finite('stamp seconds', seconds)
+    if value < 0.0:
+        raise ValueError(f'stamp seconds must be >= 0, got {value!r}')
+    # Split first: value * 1e9 in floating point would lose nanoseconds of a Unix time.
+    sec = math.floor(value)
+    nanosec = int(round((value - sec) * _NANOSECONDS))  # value - sec is exact
+    if nanosec == _NANOSECONDS:
+        sec, nanosec = sec + 1, 0
+    if sec > _INT32_MAX:
+        raise ValueError(f'stamp seconds must be <= {_INT32_MAX}, got {value!r}')
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def stamp_is_zero(stamp: Time) -> bool:
+    """Return True for the all-zero stamp (the 'unset' value of a fresh message)."""
+    return stamp.sec == 0 and stamp.nanosec == 0
+
+
+# --- orientation --------------------------------------------------------------------------
+
+
+def yaw_to_quaternion(yaw: float) -> Quaternion:
+    """Return the unit quaternion of a rotation by `yaw` (rad) about +z."""
+    half = 0.5 * _finite('yaw', yaw)
+    return Quaternion(x=0.0, y=0.0, z=math.sin(half), w=math.cos(half))
+
+
+def quaternion_to_yaw(q: Quaternion) -> float:
+    """
+    Return the yaw (rad, in (-pi, pi]) of a quaternion, which need not be normalised.
+
+    Uses yaw = atan2(2 (w z + x y), w^2 + x^2 - y^2 - z^2), where both arguments scale with
+    |q|^2, so any non-zero multiple of a unit quaternion gives the same yaw.
+
+    :raises ValueError: if a component is not finite, the quaternion is zero, or its
+        heading is undefined (the body x axis points along +-z).
+    """
+    x = _finite('quaternion.x', q.x)
+    y = _finite('quaternion.y', q.y)
+    z = _finite('quaternion.z', q.z)
+    w = _finite('quaternion.w', q.w)
+    norm2 = x * x + y * y + z * z + w * w
+    if not norm2 > 0.0 or not math.isfinite(norm2):
+        raise ValueError(f'quaternion must be non-zero and finite, got {(x, y, z, w)!r}')
+    sin_part = 2.0 * (w * z + x * y)
+    cos_part = w * w + x * x - y * y - z * z
+    if math.hypot(sin_part, cos_part) <= 1e-12 * norm2:
+        raise ValueError(f'quaternion has no defined yaw (x axis along z): {(x, y, z, w)!r}')
+    return math.atan2(sin_part, cos_part)
+
+
+# --- poses --------------------------------------------------------------------------------
+
+
+def pose_stamped_to_pose2d(msg: PoseStamped) -> Tuple[np.ndarray, float]:
+    """
+    Return (position (2,), yaw) of a PoseStamped; z and the frame are not checked.
+
+    :raises ValueError: on a non-finite coordinate or an unusable quaternion.
+    """
+    p = msg.pose.position
+    position = np.array([_finite('position.x', p.x), _finite('position.y', p.y)])
+    return position, quaternion_to_yaw(msg.pose.orientation)
+
+
+def pose2d_to_pose_stamped(position, yaw: float, stamp: Optional[Time] = None,
+                           frame_id: str = 'map') -> PoseStamped:
+    """
+    Build a PoseStamped at (position (2,), yaw) with z = 0.
+
+    :param stamp: header stamp (default: zero).
+    :raises ValueError: on a non-finite position or yaw.
+    """
+    xy = _finite_array('position', position, (2,))
+    msg = PoseStamped()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.pose.position.x = float(xy[0])
+    msg.pose.position.y = float(xy[1])
+    msg.pose.position.z = 0.0
+    msg.pose.orientation = yaw_to_quaternion(yaw)
+    return msg
+
+
+def pose_cov_to_numpy(msg: PoseWithCovarianceStamped) -> Tuple[np.ndarray, np.ndarray]:
+    """
+    Return (x (2,), P (2, 2)) of a PoseWithCovarianceStamped.
+
+    P is read from the top-left 2x2 block of the 6x6 row-major covariance as is (not
+    symmetrised); the other 32 entries and the orientation are ignored.
+
+    :raises ValueError: on a non-finite x, y or 2x2 covariance entry.
+    """
+    p = msg.pose.pose.position
+    x = np.array([_finite('position.x', p.x), _finite('position.y', p.y)])
+    cov = msg.pose.covariance
+    if len(cov) != 36:
+        raise ValueError(f'covariance must have 36 entries, got {len(cov)}')
+    names = ('covariance[0] (xx)', 'covariance[1] (xy)', 'covariance[6] (yx)',
+             'covariance[7] (yy)')
+    entries = [_finite(n, cov[i]) for n, i in zip(names, COV_XY_INDICES)]
+    return x, np.array(entries).reshape(2, 2)
+
+
+def numpy_to_pose_cov(x, P, stamp: Optional[Time] = None,
+                      frame_id: str = 'map') -> PoseWithCovarianceStamped:
+    """
+    Build a PoseWithCovarianceStamped from x (2,) and P (2, 2).
+
+    Position z = 0, orientation identity, covariance entries outside the x-y block are
+    :data:`UNUSED_COVARIANCE`.
+
+    :param stamp: header stamp (default: zero).
+    :raises ValueError: on a wrong shape or a non-finite entry.
+    """
+    xy = _finite_array('x', x, (2,))
+    cov2 = _finite_array('P', P, (2, 2))
+    msg = PoseWithCovarianceStamped()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.pose.pose.position.x = float(xy[0])
+    msg.pose.pose.position.y = float(xy[1])
+    msg.pose.pose.position.z = 0.0
+    msg.pose.pose.orientation = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)
+    cov6 = np.full(36, UNUSED_COVARIANCE)
+    cov6[list(COV_XY_INDICES)] = cov2.ravel()
+    msg.pose.covariance = cov6.tolist()
+    return msg
+
+
+# --- diagnostics --------------------------------------------------------------------------
+
+
+def _level_bytes(level: DiagnosticLevel) -> bytes:
+    """Return a diagnostic level (int 0..3 or the message's 1-byte constant) as bytes."""
+    if isinstance(level, (bytes, bytearray)):
+        if len(level) != 1:
+            raise ValueError(f'diagnostic level must be one byte, got {level!r}')
+        value = level[0]
+    else:
+        value = int(level)
+    if value not in (0, 1, 2, 3):
+        raise ValueError(f'diagnostic level must be OK, WARN, ERROR or STALE, got {level!r}')
+    return bytes([value])
+
+
+def make_status(name: str, level: DiagnosticLevel, message: str,
+                values: Iterable[Tuple[str, object]] = (),
+                hardware_id: str = '') -> DiagnosticStatus:
+    """
+    Build a DiagnosticStatus; every value is converted with str() (floats with repr).
+
+    :param level: DiagnosticStatus.OK/WARN/ERROR/STALE (bytes) or the int 0..3.
+    :param values: (key, value) pairs, kept in order.
+    """
+    status = DiagnosticStatus()
+    status.level = _level_bytes(level)
+    status.name = name
+    status.message = message
+    status.hardware_id = hardware_id
+    status.values = [KeyValue(key=str(k), value=_value_text(v)) for k, v in values]
+    return status
+
+
+def _value_text(value) -> str:
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def make_diagnostic_array(statuses: Sequence[DiagnosticStatus],
+                          stamp: Optional[Time] = None) -> DiagnosticArray:
+    """Build a DiagnosticArray holding `statuses`, stamped `stamp` (default: zero)."""
+    msg = DiagnosticArray()
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.status = list(statuses)
+    return msg
+
+
+def status_values(status: DiagnosticStatus) -> dict:
+    """Return a DiagnosticStatus's key/values as a dict (a later duplicate key wins)."""
+    return {kv.key: kv.value for kv in status.values}
