@@ -157,6 +157,8 @@ class StereoModel:
 
         :return: (y (2,), Q (2, 2)) in the world frame, or None if nothing is measured.
         """
+        if mode not in ('gaussian', 'pixel'):  # reject a bad mode even when nothing is seen
+            raise ValueError(f"noise mode must be 'gaussian' or 'pixel', got {mode!r}")
         true_point = np.asarray(true_point, dtype=float)
         centre = np.asarray(centre, dtype=float)
         cam = world_to_camera(true_point, centre, heading)
