@@ -1,0 +1,227 @@
+"""
+Baseline planners behind the same interface as the DP planner.
+
+* ``greedy``: next-best-view. Each step, the view of any open target that maximises
+  (1 - rho) w sqrt(tr P - tr P+) - rho |p - view|, with P+ the exact KF update from that
+  view, traces measured on the DP's discrete set C (so the gain of yet another picture
+  from the same place reaches 0), and w the visible fraction of the estimate's 2-sigma
+  ellipse from that view; the mission stops when no step has a positive value.
+* ``nearest``: nearest target first, a fixed number of views per target, spread evenly in
+  bearing on the ring that minimises that target's predicted (1 - rho) sqrt(tr P_n) +
+  rho (distance to the ring + distance around it), among the rings from which the
+  estimate's 2-sigma ellipse is fully in view (the outer ring if none is).
+* ``random``: targets in random order, a fixed number of uniformly random views each.
+
+All three use the same view grids as the DP planner (centred on the live estimate, facing
+it) and the same miss rules: a miss excludes views at or beyond its radius for that target
+until a measurement arrives, and `max_misses` consecutive misses mark the target failed.
+"""
+
+import math
+from typing import List, Optional
+
+from activeloc_ros.core.covspace import CovarianceSet
+from activeloc_ros.core.grid import ViewGrid
+from activeloc_ros.core.kalman import fuse_cov
+from activeloc_ros.core.mission import Mission
+from activeloc_ros.core.planner import Action, CLOSED, FAILED, facing, OPEN, Planner
+from activeloc_ros.core.stereo import StereoModel
+import numpy as np
+
+
+class _GridPlanner(Planner):
+    """Shared plumbing: per-target grids, view covariances and the miss exclusion."""
+
+    def __init__(self, mission: Mission, max_misses: Optional[int] = None):
+        super().__init__(mission.n_targets, max_misses or mission.planner.max_misses)
+        self.mission = mission
+        self.rho = mission.planner.rho
+        stereo = StereoModel(mission.sensor)
+        self.stereo = stereo
+        self.covsets = []
+        self.grids: List[ViewGrid] = []
+        self.view_cov = []
+        for i in range(mission.n_targets):
+            grid = ViewGrid(mission.target_grid(i))
+            self.grids.append(grid)
+            # Q of a target at the grid centre, seen from each view (faces the centre).
+            self.view_cov.append(stereo.world_cov(np.zeros(2), grid.offsets, grid.headings))
+            beta = float(np.max(np.trace(self.view_cov[-1], axis1=1, axis2=2)))
+            self.covsets.append(CovarianceSet(mission.cov_space, beta))
+
+    def visibility(self, i: int, x, P) -> np.ndarray:
+        """
+        Return, per view (V,), the fraction of the estimate's 2-sigma ellipse that is visible.
+
+        Nine points (the mean and eight on the 2-sigma ellipse) stand in for where the
+        target may be; a view that sees none of them would most likely miss.
+        """
+        grid = self.grids[i]
+        angles = np.linspace(0.0, 2.0 * np.pi, 8, endpoint=False)
+        circle = np.concatenate([[[0.0, 0.0]], 2.0 * np.stack([np.cos(angles),
+                                                               np.sin(angles)], 1)])
+        pts = np.asarray(x) + circle @ np.linalg.cholesky(np.asarray(P)).T  # (9, 2)
+        centres = np.asarray(x) + grid.offsets
+        seen = self.stereo.visible(pts[None, :, :], centres[:, None, :],
+                                   grid.headings[:, None])
+        return seen.mean(axis=1)
+
+    def projected_gain(self, i: int, P, fused) -> np.ndarray:
+        """
+        Return sqrt(max(0, tr Pi(P) - tr Pi(P+))) per candidate (the DP's reward model).
+
+        Measured on the discrete set C like the DP's reward, so that staying in place
+        stops paying once the covariance no longer changes cell (the raw trace decrease
+        would stay positive forever).
+        """
+        cs = self.covsets[i]
+        before = cs.traces[cs.project(np.asarray(P))]
+        after = cs.traces[cs.project(fused)]
+        return np.sqrt(np.maximum(0.0, before - after))
+
+    def allowed(self, i: int) -> np.ndarray:
+        """Return the views (V,) of target i not excluded by a miss."""
+        grid, log = self.grids[i], self.targets[i]
+        if log.miss_radius is None:
+            return np.ones(grid.n_views, dtype=bool)
+        ok = grid.radii < log.miss_radius - 1e-9
+        return ok if ok.any() else grid.radii <= grid.radii.min() + 1e-9
+
+    def action(self, i: int, view: int, estimates, note: str = '') -> Action:
+        """Return the action that observes target i from `view` of its live grid."""
+        x = np.asarray(estimates[i][0])
+        goal = x + self.grids[i].offsets[view]
+        return Action(target=i, position=goal, heading=facing(goal, x), view=int(view),
+                      radius=float(self.grids[i].radii[view]), note=note)
+
+    def open_targets(self) -> List[int]:
+        """Return the indices of targets neither closed nor failed."""
+        return [i for i, t in enumerate(self.targets) if t.status == OPEN]
+
+
+class GreedyPlanner(_GridPlanner):
+    """Myopic next-best-view over every open target."""
+
+    name = 'greedy'
+
+    def _decide(self, position, estimates) -> Optional[Action]:
+        best = (0.0, None, None)
+        for i in self.open_targets():
+            x, P = estimates[i]
+            fused = fuse_cov(np.asarray(P)[None], self.view_cov[i])  # (P^-1 + Q^-1)^-1
+            gain = self.visibility(i, x, P) * self.projected_gain(i, P, fused)
+            dist = np.linalg.norm(np.asarray(x) + self.grids[i].offsets - position, axis=1)
+            value = (1.0 - self.rho) * gain - self.rho * dist
+            value = np.where(self.allowed(i), value, -np.inf)
+            a = int(np.argmax(value))
+            if value[a] > best[0]:
+                best = (float(value[a]), i, a)
+        if best[1] is None:
+            self.done_reason = 'no view has a positive greedy value'
+            return None
+        return self.action(best[1], best[2], estimates, 'greedy')
+
+
+class NearestFirstPlanner(_GridPlanner):
+    """Nearest target first, `views_per_target` views on its best ring."""
+
+    name = 'nearest'
+
+    def __init__(self, mission: Mission, views_per_target: int = 6,
+                 max_misses: Optional[int] = None):
+        super().__init__(mission, max_misses)
+        if views_per_target < 1:
+            raise ValueError(f'views_per_target must be >= 1, got {views_per_target}')
+        self.n_views = int(views_per_target)
+        self.current: Optional[int] = None
+        self.queue: List[int] = []
+        self.taken = 0
+
+    def _ring_plan(self, i: int, x, P, entry_bearing: int) -> List[int]:
+        """Return the views of the ring minimising predicted cost, starting near entry."""
+        grid = self.grids[i]
+        n_phi, n_r = grid.config.bearings, grid.config.rings
+        step = max(1, n_phi // self.n_views)
+        best = (math.inf, [])
+        seen = self.visibility(i, x, P)
+        for k in range(n_r):
+            views = [k * n_phi + (entry_bearing + s * step) % n_phi for s in range(self.n_views)]
+            if seen[views[0]] < 1.0 and k < n_r - 1:
+                continue  # the 2-sigma ellipse does not fit in view: expect misses
+            cov = np.asarray(P, dtype=float)
+            for v in views:
+                cov = fuse_cov(cov, self.view_cov[i][v])
+            pts = grid.offsets[views]
+            travel = (grid.config.radius_m - grid.radii[views[0]]
+                      + float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))))
+            cost = (1.0 - self.rho) * math.sqrt(np.trace(cov)) + self.rho * travel
+            if cost < best[0]:
+                best = (cost, views)
+        return best[1]
+
+    def _start_target(self, position, estimates) -> Optional[Action]:
+        candidates = self.open_targets()
+        if not candidates:
+            self.done_reason = 'every target visited'
+            return None
+        dist = [np.linalg.norm(np.asarray(estimates[i][0]) - position) for i in candidates]
+        i = candidates[int(np.argmin(dist))]
+        x = np.asarray(estimates[i][0])
+        bearing = math.atan2(position[1] - x[1], position[0] - x[0])
+        n_phi = self.grids[i].config.bearings
+        entry = int(round(bearing / (2 * math.pi) * n_phi)) % n_phi
+        self.current = i
+        self.queue = self._ring_plan(i, x, estimates[i][1], entry)
+        self.taken = 0
+        return self._next_view(position, estimates)
+
+    def _next_view(self, position, estimates) -> Optional[Action]:
+        i = self.current
+        allowed = self.allowed(i)
+        while self.queue and not allowed[self.queue[0]]:
+            # Excluded by a miss: move the planned view inwards to the nearest allowed one.
+            v = self.queue.pop(0)
+            grid = self.grids[i]
+            d = np.where(allowed, np.linalg.norm(grid.offsets - grid.offsets[v], axis=1),
+                         np.inf)
+            self.queue.insert(0, int(np.argmin(d)))
+        return self.action(i, self.queue[0], estimates, 'nearest-first ring view')
+
+    def report(self, measured: bool) -> None:
+        """Advance along the ring plan after a measurement."""
+        super().report(measured)
+        if measured and self.queue:
+            self.queue.pop(0)
+            self.taken += 1
+
+    def _decide(self, position, estimates) -> Optional[Action]:
+        i = self.current
+        if i is not None and (self.targets[i].status == FAILED or not self.queue):
+            if self.targets[i].status == OPEN:
+                self.targets[i].status = CLOSED
+            i = self.current = None
+        if i is None:
+            return self._start_target(position, estimates)
+        return self._next_view(position, estimates)
+
+
+class RandomPlanner(NearestFirstPlanner):
+    """Targets in random order, `views_per_target` uniformly random views each."""
+
+    name = 'random'
+
+    def __init__(self, mission: Mission, views_per_target: int = 6, seed: int = 0,
+                 max_misses: Optional[int] = None):
+        super().__init__(mission, views_per_target, max_misses)
+        self.rng = np.random.default_rng(seed)
+
+    def _start_target(self, position, estimates) -> Optional[Action]:
+        candidates = self.open_targets()
+        if not candidates:
+            self.done_reason = 'every target visited'
+            return None
+        i = int(self.rng.choice(candidates))
+        self.current = i
+        self.queue = [int(v) for v in self.rng.integers(0, self.grids[i].n_views,
+                                                        self.n_views)]
+        return self._next_view(position, estimates)
