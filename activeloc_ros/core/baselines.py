@@ -24,7 +24,7 @@ from activeloc_ros.core.covspace import CovarianceSet
 from activeloc_ros.core.grid import ViewGrid
 from activeloc_ros.core.kalman import fuse_cov
 from activeloc_ros.core.mission import Mission
-from activeloc_ros.core.planner import Action, CLOSED, FAILED, facing, OPEN, Planner
+from activeloc_ros.core.planner import Action, CLOSED, facing, FAILED, OPEN, Planner
 from activeloc_ros.core.stereo import StereoModel
 import numpy as np
 
