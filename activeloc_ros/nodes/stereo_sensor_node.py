@@ -1,0 +1,244 @@
+"""
+Simulated stereo camera: node ``stereo_sensor``.
+
+On each ``observe_target`` request (std_msgs/String, the target name) the node measures the
+TRUE position of that target (the mission's ``true_position``; a target without one is
+measured at its prior mean, and a WARN status says so at start) from the latest
+``robot_pose`` (centre = position, heading = yaw) with
+:meth:`activeloc_ros.core.stereo.StereoModel.simulate` and publishes the result.
+
+Topics (relative names, QoS from :mod:`activeloc_ros.nodes.qos`):
+
+* subscribes ``robot_pose`` (geometry_msgs/PoseStamped, frame ``map``; the latest valid one
+  is kept) and ``observe_target`` (std_msgs/String);
+* publishes ``targets/<name>/measurement`` (geometry_msgs/PoseWithCovarianceStamped, frame
+  ``map``, stamp = the stamp of the pose it was taken from, or now if that stamp is zero;
+  covariance layout as in :mod:`activeloc_ros.nodes.conversions`);
+* publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray, one status per array).
+
+Diagnostics contract. Every ``observe_target`` message gets exactly ONE status named
+``stereo_sensor`` (hardware_id = the node's fully qualified name), published after the
+measurement (on a hit), with these keys, all values strings, in this order:
+
+==============  ==========================================================================
+key             value
+==============  ==========================================================================
+target          the requested name, as received
+result          ``hit`` | ``miss`` | ``error``
+reason          hit: ``''``; miss: ``not visible`` | ``dropout``;
+                error: ``unknown target`` | ``no robot pose``
+observation     1, 2, 3, ...: count of observe_target messages received by this node
+stamp           float seconds of the pose used (miss / hit), ``''`` on error
+detail          free text ('' when there is nothing to add)
+==============  ==========================================================================
+
+Levels and messages: hit -> OK, 'measurement'; miss -> WARN, 'no measurement';
+error -> ERROR, 'observation refused'. ``not visible`` means outside the field of view,
+behind the rig, or beyond the disparity limit; in ``pixel`` mode a measured disparity below
+d_min is also ``not visible`` (detail says so). ``dropout`` happens with probability
+``dropout`` when the target is visible. A subscriber that counts results filters
+``status.name == 'stereo_sensor'`` and reads ``result``; other status names this node uses
+(``stereo_sensor/config`` at start, ``stereo_sensor/input`` for a rejected robot_pose) never
+carry a ``result`` key.
+
+Parameters: ``mission`` (read-only), ``noise_mode`` ('gaussian' | 'pixel', may change at run
+time), ``seed`` (read-only int >= 0), ``dropout`` (probability in [0, 1]).
+Random streams: ``numpy.random.SeedSequence(seed).spawn(2)`` gives one generator for the
+measurement noise and one for dropout; one dropout number is drawn per observation of a
+known target with a pose, so a run is reproducible from the seed and the request sequence.
+"""
+
+from activeloc_ros.core.config import load_mission
+from activeloc_ros.core.stereo import StereoModel
+from activeloc_ros.nodes import qos
+from activeloc_ros.nodes.conversions import (
+    make_diagnostic_array, make_status, numpy_to_pose_cov, pose_stamped_to_pose2d,
+    stamp_is_zero, stamp_to_seconds,
+)
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+import numpy as np
+from rcl_interfaces.msg import (
+    FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult,
+)
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from std_msgs.msg import String
+
+NODE_NAME = 'stereo_sensor'
+STATUS_NAME = 'stereo_sensor'
+CONFIG_STATUS_NAME = 'stereo_sensor/config'
+INPUT_STATUS_NAME = 'stereo_sensor/input'
+FRAME_ID = 'map'
+NOISE_MODES = ('gaussian', 'pixel')
+
+RESULT_HIT = 'hit'
+RESULT_MISS = 'miss'
+RESULT_ERROR = 'error'
+REASON_NOT_VISIBLE = 'not visible'
+REASON_DROPOUT = 'dropout'
+REASON_UNKNOWN_TARGET = 'unknown target'
+REASON_NO_POSE = 'no robot pose'
+
+
+class StereoSensorNode(Node):
+    """
+    Answer observe_target requests with simulated stereo measurements.
+
+    :param kwargs: forwarded to :class:`rclpy.node.Node`.
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        mission_name = self.declare_parameter(
+            'mission', 'hex10', ParameterDescriptor(
+                description='Mission preset name or YAML path (sensor, true positions).',
+                read_only=True)).value
+        self.declare_parameter(
+            'noise_mode', 'gaussian', ParameterDescriptor(
+                description='Measurement noise model.',
+                additional_constraints="one of 'gaussian', 'pixel'"))
+        seed = self.declare_parameter(
+            'seed', 0, ParameterDescriptor(
+                description='Seed of the noise and dropout generators.',
+                integer_range=[IntegerRange(from_value=0, to_value=2 ** 31 - 1, step=1)],
+                read_only=True)).value
+        self.declare_parameter(
+            'dropout', 0.0, ParameterDescriptor(
+                description='Probability of no measurement although the target is visible.',
+                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0,
+                                                         step=0.0)]))
+
+        mission = load_mission(mission_name)
+        self._model = StereoModel(mission.sensor)
+        noise_seq, dropout_seq = np.random.SeedSequence(seed).spawn(2)
+        self._noise_rng = np.random.default_rng(noise_seq)
+        self._dropout_rng = np.random.default_rng(dropout_seq)
+        self._truth = {}
+        without_truth = []
+        for target in mission.targets:
+            if target.true_position is None:
+                without_truth.append(target.name)
+                self._truth[target.name] = np.array(target.prior_mean, dtype=float)
+            else:
+                self._truth[target.name] = np.array(target.true_position, dtype=float)
+        self._pose = None  # (centre (2,), heading, stamp) of the latest valid robot_pose
+        self._observations = 0
+
+        self._diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
+                                               qos.DIAGNOSTICS_QOS)
+        self._measurement_pubs = {
+            name: self.create_publisher(PoseWithCovarianceStamped,
+                                        qos.measurement_topic(name), qos.MEASUREMENT_QOS)
+            for name in self._truth}
+        self._pose_sub = self.create_subscription(PoseStamped, qos.ROBOT_POSE_TOPIC,
+                                                  self._on_pose, qos.ROBOT_POSE_QOS)
+        self._observe_sub = self.create_subscription(String, qos.OBSERVE_TARGET_TOPIC,
+                                                     self._on_observe, qos.OBSERVE_TARGET_QOS)
+
+        config = [('mission', mission.name), ('targets', ','.join(self._truth)),
+                  ('no_true_position', ','.join(without_truth)), ('seed', seed)]
+        if without_truth:
+            message = 'targets without true_position are measured at their prior mean'
+            self.get_logger().warning(f'{message}: {", ".join(without_truth)}')
+            self._publish(CONFIG_STATUS_NAME, DiagnosticStatus.WARN, message, config)
+        else:
+            self._publish(CONFIG_STATUS_NAME, DiagnosticStatus.OK, 'started', config)
+
+    # --- parameters -----------------------------------------------------------------------
+    def _validate_parameters(self, parameters) -> SetParametersResult:
+        for parameter in parameters:
+            if parameter.name == 'noise_mode' and parameter.value not in NOISE_MODES:
+                return SetParametersResult(
+                    successful=False,
+                    reason=f'noise_mode must be one of {NOISE_MODES}, got {parameter.value!r}')
+        return SetParametersResult(successful=True)
+
+    # --- callbacks ------------------------------------------------------------------------
+    def _on_pose(self, msg: PoseStamped) -> None:
+        if msg.header.frame_id != FRAME_ID:
+            self._reject_pose(f'frame_id must be {FRAME_ID!r}, got {msg.header.frame_id!r}')
+            return
+        try:
+            centre, heading = pose_stamped_to_pose2d(msg)
+        except ValueError as exc:
+            self._reject_pose(str(exc))
+            return
+        self._pose = (centre, heading, msg.header.stamp)
+
+    def _on_observe(self, msg: String) -> None:
+        self._observations += 1
+        name = msg.data
+        if name not in self._truth:
+            self._publish_result(name, RESULT_ERROR, REASON_UNKNOWN_TARGET, '',
+                                 f'known targets: {", ".join(self._truth)}')
+            return
+        if self._pose is None:
+            self._publish_result(name, RESULT_ERROR, REASON_NO_POSE, '',
+                                 'no valid robot_pose received yet')
+            return
+        centre, heading, stamp = self._pose
+        if stamp_is_zero(stamp):
+            stamp = self.get_clock().now().to_msg()
+        stamp_text = repr(stamp_to_seconds(stamp))
+        truth = self._truth[name]
+        dropped = self._dropout_rng.random() < self.get_parameter('dropout').value
+        if not bool(self._model.visible(truth, centre, heading)):
+            self._publish_result(name, RESULT_MISS, REASON_NOT_VISIBLE, stamp_text, '')
+            return
+        if dropped:
+            self._publish_result(name, RESULT_MISS, REASON_DROPOUT, stamp_text, '')
+            return
+        mode = self.get_parameter('noise_mode').value
+        measured = self._model.simulate(truth, centre, heading, self._noise_rng, mode=mode)
+        if measured is None:
+            self._publish_result(name, RESULT_MISS, REASON_NOT_VISIBLE, stamp_text,
+                                 'measured disparity below min_disparity_px (pixel noise)')
+            return
+        y, cov = measured
+        self._measurement_pubs[name].publish(numpy_to_pose_cov(y, cov, stamp, FRAME_ID))
+        self._publish_result(name, RESULT_HIT, '', stamp_text, f'noise_mode {mode}')
+
+    # --- helpers --------------------------------------------------------------------------
+    def _publish_result(self, name: str, result: str, reason: str, stamp_text: str,
+                        detail: str) -> None:
+        level, message = {
+            RESULT_HIT: (DiagnosticStatus.OK, 'measurement'),
+            RESULT_MISS: (DiagnosticStatus.WARN, 'no measurement'),
+            RESULT_ERROR: (DiagnosticStatus.ERROR, 'observation refused'),
+        }[result]
+        self._publish(STATUS_NAME, level, message, [
+            ('target', name), ('result', result), ('reason', reason),
+            ('observation', self._observations), ('stamp', stamp_text), ('detail', detail)])
+
+    def _reject_pose(self, reason: str) -> None:
+        self.get_logger().warning(f'robot_pose rejected: {reason}', throttle_duration_sec=5.0)
+        self._publish(INPUT_STATUS_NAME, DiagnosticStatus.WARN, 'robot_pose rejected',
+                      [('reason', reason)])
+
+    def _publish(self, name: str, level, message: str, values) -> None:
+        status = make_status(name, level, message, values,
+                             hardware_id=self.get_fully_qualified_name())
+        self._diag_pub.publish(make_diagnostic_array(
+            [status], self.get_clock().now().to_msg()))
+
+
+def main(args=None):
+    """Run the stereo_sensor node until shutdown."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = StereoSensorNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
