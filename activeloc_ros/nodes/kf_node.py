@@ -1,0 +1,212 @@
+"""
+Static-target Kalman filters: node ``kf``.
+
+One :class:`activeloc_ros.core.kalman.StaticTargetKF` per mission target, started from the
+mission prior N(prior_mean, prior_cov).
+
+Topics (relative names, QoS from :mod:`activeloc_ros.nodes.qos`):
+
+* subscribes ``targets/<name>/measurement`` (geometry_msgs/PoseWithCovarianceStamped,
+  reliable, depth 10) for every target;
+* publishes ``targets/<name>/estimate`` (geometry_msgs/PoseWithCovarianceStamped, frame
+  ``map``, reliable, transient local, depth 1): the prior once at start (stamped now), then
+  the posterior after each fused measurement (stamped with the measurement's stamp, or now
+  if that is zero). Nothing is published on a rejection: the latched estimate stays valid.
+* publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray, one status per array).
+
+Diagnostics contract: every measurement message received gets exactly ONE status named
+``kf`` (hardware_id = the node's fully qualified name), level OK ('fused') or WARN
+('rejected'), with these keys, all values strings, in this order:
+
+=============  ============================================================================
+key            value
+=============  ============================================================================
+target         the target whose measurement topic it came in on
+result         ``fused`` | ``rejected``
+category       '' when fused; else ``frame_id`` (header.frame_id is not 'map'),
+               ``non_finite`` (NaN/Inf in x, y or the 2x2 covariance block),
+               ``covariance`` (asymmetric, not positive definite or larger than 1e12:
+               :class:`~activeloc_ros.core.kalman.FilterInputError`), ``gate`` (squared
+               Mahalanobis distance above the chi-square gate), ``posterior`` (the update
+               produced an unusable posterior)
+reason         '' when fused; else the human-readable reason
+fused          measurements fused so far for this target
+rejected       measurements rejected so far for this target
+last_reason    the latest rejection reason for this target ('' if none yet)
+mahalanobis2   squared Mahalanobis distance of the innovation ('' if not computed)
+trace          trace of the target's covariance after this event
+=============  ============================================================================
+
+A rejected measurement leaves that target's state unchanged and the node keeps running.
+
+Parameters: ``mission`` (read-only), ``gate_enabled`` (bool, default true),
+``gate_probability`` (in [0.001, 0.99999], default 0.999: the chi-square (2 dof) quantile
+used as gate). Both may change at run time and apply to every filter from the next
+measurement on.
+"""
+
+import functools
+
+from activeloc_ros.core.config import load_mission
+from activeloc_ros.core.kalman import chi2_gate, FilterInputError, StaticTargetKF
+from activeloc_ros.nodes import qos
+from activeloc_ros.nodes.conversions import (
+    make_diagnostic_array, make_status, numpy_to_pose_cov, pose_cov_to_numpy, stamp_is_zero,
+)
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseWithCovarianceStamped
+import numpy as np
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+NODE_NAME = 'kf'
+STATUS_NAME = 'kf'
+FRAME_ID = 'map'
+GATE_PROBABILITY_RANGE = (0.001, 0.99999)
+
+RESULT_FUSED = 'fused'
+RESULT_REJECTED = 'rejected'
+CATEGORY_FRAME = 'frame_id'
+CATEGORY_NON_FINITE = 'non_finite'
+CATEGORY_COVARIANCE = 'covariance'
+CATEGORY_GATE = 'gate'
+CATEGORY_POSTERIOR = 'posterior'
+
+
+class KalmanFilterNode(Node):
+    """
+    Fuse per-target stereo measurements and publish latched estimates.
+
+    :param kwargs: forwarded to :class:`rclpy.node.Node`.
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        mission_name = self.declare_parameter(
+            'mission', 'hex10', ParameterDescriptor(
+                description='Mission preset name or YAML path (target priors).',
+                read_only=True)).value
+        self.declare_parameter(
+            'gate_enabled', True, ParameterDescriptor(
+                description='Reject measurements outside the chi-square gate.'))
+        low, high = GATE_PROBABILITY_RANGE
+        self.declare_parameter(
+            'gate_probability', 0.999, ParameterDescriptor(
+                description='Chi-square (2 dof) probability of the gate.',
+                floating_point_range=[FloatingPointRange(from_value=low, to_value=high,
+                                                         step=0.0)]))
+        mission = load_mission(mission_name)
+        gate = self._gate_threshold()
+        self._filters = {t.name: StaticTargetKF(t.prior_mean, t.prior_cov, gate)
+                         for t in mission.targets}
+        self._fused = dict.fromkeys(self._filters, 0)
+        self._rejected = dict.fromkeys(self._filters, 0)
+        self._last_reason = dict.fromkeys(self._filters, '')
+
+        self._diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
+                                               qos.DIAGNOSTICS_QOS)
+        self._estimate_pubs = {}
+        self._measurement_subs = {}
+        for name in self._filters:
+            self._estimate_pubs[name] = self.create_publisher(
+                PoseWithCovarianceStamped, qos.estimate_topic(name), qos.ESTIMATE_QOS)
+            self._measurement_subs[name] = self.create_subscription(
+                PoseWithCovarianceStamped, qos.measurement_topic(name),
+                functools.partial(self._on_measurement, name), qos.MEASUREMENT_QOS)
+        self.add_post_set_parameters_callback(self._on_parameters_set)
+
+        now = self.get_clock().now().to_msg()
+        for name in self._filters:
+            self._publish_estimate(name, now)
+        self.get_logger().info(
+            f'mission {mission.name!r}: {len(self._filters)} filters, gate '
+            f'{"disabled" if gate is None else f"d^2 <= {gate:.4g}"}')
+
+    # --- parameters -----------------------------------------------------------------------
+    def _gate_threshold(self):
+        """Return the chi-square threshold from the parameters, or None if disabled."""
+        if not self.get_parameter('gate_enabled').value:
+            return None
+        return chi2_gate(self.get_parameter('gate_probability').value)
+
+    def _on_parameters_set(self, parameters) -> None:
+        if any(p.name in ('gate_enabled', 'gate_probability') for p in parameters):
+            gate = self._gate_threshold()
+            for kf in self._filters.values():
+                kf.gate = gate
+
+    # --- callbacks ------------------------------------------------------------------------
+    def _on_measurement(self, name: str, msg: PoseWithCovarianceStamped) -> None:
+        kf = self._filters[name]
+        if msg.header.frame_id != FRAME_ID:
+            self._reject(name, CATEGORY_FRAME,
+                         f'frame_id must be {FRAME_ID!r}, got {msg.header.frame_id!r}')
+            return
+        try:
+            y, cov = pose_cov_to_numpy(msg)
+        except ValueError as exc:
+            self._reject(name, CATEGORY_NON_FINITE, str(exc))
+            return
+        try:
+            result = kf.update(y, cov)
+        except FilterInputError as exc:
+            self._reject(name, CATEGORY_COVARIANCE, str(exc))
+            return
+        if not result.accepted:
+            gated = kf.gate is not None and result.mahalanobis2 > kf.gate
+            self._reject(name, CATEGORY_GATE if gated else CATEGORY_POSTERIOR, result.reason,
+                         result.mahalanobis2)
+            return
+        self._fused[name] += 1
+        stamp = msg.header.stamp
+        if stamp_is_zero(stamp):
+            stamp = self.get_clock().now().to_msg()
+        self._publish_estimate(name, stamp)
+        self._publish_status(name, RESULT_FUSED, '', '', result.mahalanobis2)
+
+    # --- helpers --------------------------------------------------------------------------
+    def _reject(self, name: str, category: str, reason: str, mahalanobis2=None) -> None:
+        self._rejected[name] += 1
+        self._last_reason[name] = reason
+        self.get_logger().warning(f'{name}: measurement rejected ({category}): {reason}')
+        self._publish_status(name, RESULT_REJECTED, category, reason, mahalanobis2)
+
+    def _publish_estimate(self, name: str, stamp) -> None:
+        kf = self._filters[name]
+        self._estimate_pubs[name].publish(numpy_to_pose_cov(kf.x, kf.P, stamp, FRAME_ID))
+
+    def _publish_status(self, name: str, result: str, category: str, reason: str,
+                        mahalanobis2) -> None:
+        fused = result == RESULT_FUSED
+        status = make_status(
+            STATUS_NAME, DiagnosticStatus.OK if fused else DiagnosticStatus.WARN,
+            RESULT_FUSED if fused else RESULT_REJECTED, [
+                ('target', name), ('result', result), ('category', category),
+                ('reason', reason), ('fused', self._fused[name]),
+                ('rejected', self._rejected[name]), ('last_reason', self._last_reason[name]),
+                ('mahalanobis2', '' if mahalanobis2 is None else float(mahalanobis2)),
+                ('trace', float(np.trace(self._filters[name].P)))],
+            hardware_id=self.get_fully_qualified_name())
+        self._diag_pub.publish(make_diagnostic_array(
+            [status], self.get_clock().now().to_msg()))
+
+
+def main(args=None):
+    """Run the kf node until shutdown."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = KalmanFilterNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
