@@ -1,0 +1,25 @@
+# Parameters of the activeloc_ros nodes, for `--ros-args --params-file config/nodes.yaml`.
+# Keys are node names without a namespace (they match /robot_sim, /stereo_sensor, /kf); for
+# nodes started in a namespace use '/<ns>/robot_sim:' or '/**/robot_sim:'.
+# Reference: the module docstrings of activeloc_ros/nodes/*_node.py.
+robot_sim:
+  ros__parameters:
+    mission: hex10                 # read-only: preset name or YAML path (start pose)
+    # start: [-50.0, 0.0, 0.0]     # read-only [x, y, yaw]; default: the mission's robot.start
+    # max_speed_mps: 2.0           # (0, 1000] m/s; default: the mission's robot.max_speed_mps
+    time_scale: 1.0                # [0.1, 1e4] simulated seconds per wall-clock second
+    publish_rate_hz: 20.0          # read-only, [0.1, 1000]
+    frame_id: map                  # read-only
+
+stereo_sensor:
+  ros__parameters:
+    mission: hex10                 # read-only: true target positions and sensor model
+    noise_mode: gaussian           # gaussian | pixel
+    seed: 0                        # read-only, >= 0
+    dropout: 0.0                   # [0, 1] probability of no measurement when visible
+
+kf:
+  ros__parameters:
+    mission: hex10                 # read-only: target priors
+    gate_enabled: true
+    gate_probability: 0.999        # [0.001, 0.99999] chi-square (2 dof) gate probability
