@@ -105,7 +105,61 @@ def _cmd_precompute(args) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
-# sim (closed-loop simulation): _register_sim here
+# sim (closed-loop simulation)
+
+
+def _register_sim(subparsers):
+    parser = subparsers.add_parser(
+        'sim', help='run a mission end to end through the four nodes in one process',
+        description='Precompute (or reuse a cached policy with the same mission hash), start '
+                    'robot_sim, stereo_sensor, kf and planner in one process on one executor, '
+                    'run the mission to completion and write OUT/summary.json and '
+                    'OUT/mission.png. Fast DDS uses shared memory only unless the '
+                    'environment chooses a transport.')
+    _add_mission_argument(parser)
+    parser.add_argument('--policy', metavar='FILE', default=None,
+                        help='policy file to use (default: cached or solved now)')
+    parser.add_argument('--out', metavar='DIR', default='sim_out',
+                        help='output folder (default: sim_out)')
+    parser.add_argument('--seed', type=int, default=0, help='noise seed (default: 0)')
+    parser.add_argument('--noise', choices=('gaussian', 'pixel'), default='gaussian',
+                        help='stereo noise mode (default: gaussian)')
+    parser.add_argument('--planner', choices=('dp', 'greedy', 'nearest', 'random'),
+                        default='dp', help='planner (default: dp)')
+    parser.add_argument('--time-scale', type=float, default=200.0,
+                        help='simulated seconds per wall second for the robot (default: 200)')
+    parser.add_argument('--timeout', type=float, default=600.0,
+                        help='wall-clock limit in seconds (default: 600)')
+    parser.add_argument('--dropout', type=float, default=0.0,
+                        help='probability that a visible target yields nothing (default: 0)')
+    parser.add_argument('--quiet', action='store_true', help='no progress output')
+    parser.set_defaults(func=_cmd_sim)
+
+
+def _cmd_sim(args) -> int:
+    from .core.policy_file import PolicyFileError
+    from .sim import run_sim
+    if not 0.0 <= args.dropout <= 1.0:
+        raise MissionError('--dropout', '', f'must be in [0, 1], got {args.dropout}')
+    if not 0.1 <= args.time_scale <= 1e4:
+        raise MissionError('--time-scale', '', f'must be in [0.1, 1e4], got {args.time_scale}')
+    if args.seed < 0:
+        raise MissionError('--seed', '', f'must be >= 0, got {args.seed}')
+    try:
+        summary = run_sim(args.mission, args.policy, args.out, seed=args.seed,
+                          noise=args.noise, planner=args.planner, time_scale=args.time_scale,
+                          timeout_s=args.timeout, progress=not args.quiet,
+                          dropout=args.dropout)
+    except PolicyFileError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return EXIT_USAGE
+    worst = max((t['error_m'] for t in summary['targets']), default=0.0)
+    print(f"{summary['mission']}: {'completed' if summary['completed'] else 'INCOMPLETE'}"
+          f" ({summary['done_reason']}); {summary['steps']} observations, "
+          f"distance {summary['distance_m']:.1f} m, H = {summary['objective_H']:.4f}, "
+          f"max error {worst:.4f} m, {summary['wall_seconds']:.1f} s wall; "
+          f'wrote {args.out}/summary.json and {args.out}/mission.png')
+    return EXIT_OK if summary['completed'] else 1
 
 
 # ---------------------------------------------------------------------------------------------
@@ -168,7 +222,7 @@ def build_parser() -> argparse.ArgumentParser:
     subparsers.required = True
     _register_config(subparsers)
     _register_precompute(subparsers)
-    # _register_sim(subparsers)
+    _register_sim(subparsers)
     _register_bench(subparsers)
     return parser
 

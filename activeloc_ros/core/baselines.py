@@ -79,6 +79,10 @@ class _GridPlanner(Planner):
         after = cs.traces[cs.project(fused)]
         return np.sqrt(np.maximum(0.0, before - after))
 
+    def grid_positions(self, target: int, centre) -> np.ndarray:
+        """Return the world positions (V, 2) of target's views around `centre`."""
+        return np.asarray(centre) + self.grids[target].offsets
+
     def allowed(self, i: int) -> np.ndarray:
         """Return the views (V,) of target i not excluded by a miss."""
         grid, log = self.grids[i], self.targets[i]

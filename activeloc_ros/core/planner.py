@@ -103,6 +103,10 @@ class Planner:
         """Return the positions the planner expects to visit next (for display)."""
         return [] if self.last is None else [self.last.position]
 
+    def grid_positions(self, target: int, centre) -> np.ndarray:
+        """Return the world positions (V, 2) of target's views around `centre`."""
+        raise NotImplementedError
+
 
 def facing(position, target) -> float:
     """Return the heading (rad) from position towards target."""
@@ -213,6 +217,10 @@ class DPPlanner(Planner):
         goal = np.asarray(x) + loc.views[a]
         return Action(target=target, position=goal, heading=facing(goal, x), view=a,
                       radius=float(loc.radii[a]), note=note)
+
+    def grid_positions(self, target: int, centre) -> np.ndarray:
+        """Return the world positions (V, 2) of target's views around `centre`."""
+        return np.asarray(centre) + self.locals[self.target_local[target]].views
 
     def nearest_view(self, target: int, centre, position) -> int:
         """Return the view of target's grid (centred on `centre`) nearest to `position`."""

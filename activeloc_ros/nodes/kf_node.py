@@ -124,6 +124,11 @@ class KalmanFilterNode(Node):
             f'mission {mission.name!r}: {len(self._filters)} filters, gate '
             f'{"disabled" if gate is None else f"d^2 <= {gate:.4g}"}')
 
+    @property
+    def filters(self):
+        """Return the filters by target name (read them; the node owns their updates)."""
+        return dict(self._filters)
+
     # --- parameters -----------------------------------------------------------------------
     def _gate_threshold(self):
         """Return the chi-square threshold from the parameters, or None if disabled."""

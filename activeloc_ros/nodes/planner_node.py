@@ -1,0 +1,361 @@
+"""
+Mission planner: node ``planner``.
+
+Runs the cycle decide -> ``goal_pose`` -> wait until ``robot_pose`` reaches it ->
+``observe_target`` -> wait for the observation's outcome -> decide again, with the
+decision logic of :mod:`activeloc_ros.core.planner` (the node only converts messages).
+
+Outcome of an observation: a hit when a new ``targets/<name>/estimate`` arrives after the
+request (the filter fused the measurement); a miss when the stereo sensor reports
+``result`` = ``miss`` or ``error`` for that target on ``diagnostics`` (status name
+``stereo_sensor``), or when nothing arrives within ``observe_timeout_s`` (a measurement
+the filter rejected also ends there).
+
+Inputs are untrusted: a robot pose or estimate in the wrong frame, with non-finite
+numbers, a non-positive-definite covariance, or an estimate stamped before the last one of
+its target is rejected and counted on ``diagnostics`` (status ``planner/input``); no goal
+is published while the robot pose is older than ``stale_timeout_s``.
+
+Mission state is published on ``diagnostics`` as status ``planner`` with keys ``state``
+(waiting | driving | observing | complete), ``target``, ``step``, ``decisions``,
+``measurements``, ``misses``, ``failed``, ``reason``. When the policy stops, the node
+publishes ``state`` = ``complete`` and stops commanding.
+"""
+
+import math
+import time
+from typing import List, Optional
+
+from activeloc_ros.core.config import load_mission
+from activeloc_ros.core.kalman import check_cov, FilterInputError
+from activeloc_ros.core.planner import FAILED, make_planner, PLANNERS
+from activeloc_ros.core.policy_file import load_policy
+from activeloc_ros.core.precompute import Policy
+from activeloc_ros.nodes import qos
+from activeloc_ros.nodes.conversions import (
+    make_diagnostic_array, make_status, pose2d_to_pose_stamped, pose_cov_to_numpy,
+    pose_stamped_to_pose2d, stamp_to_seconds, status_values,
+)
+from activeloc_ros.nodes.markers import mission_markers
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from nav_msgs.msg import Path
+import numpy as np
+from rcl_interfaces.msg import (
+    FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult,
+)
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.task import Future
+from std_msgs.msg import String
+from visualization_msgs.msg import MarkerArray
+
+NODE_NAME = 'planner'
+STATUS_NAME = 'planner'
+INPUT_STATUS_NAME = 'planner/input'
+SENSOR_STATUS_NAME = 'stereo_sensor'
+FRAME_ID = 'map'
+
+WAITING, DRIVING, OBSERVING, COMPLETE = 'waiting', 'driving', 'observing', 'complete'
+
+
+def _frange(low: float, high: float) -> List[FloatingPointRange]:
+    return [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+
+
+class PlannerNode(Node):
+    """
+    Execute a precomputed policy (or a baseline planner) against live estimates.
+
+    :param policy: an already loaded Policy (in-process simulation); by default the
+        ``policy_file`` parameter is loaded and validated against ``mission``.
+    :param kwargs: forwarded to :class:`rclpy.node.Node`.
+    :raises PolicyFileError, MissionError: at start, before anything is published.
+    """
+
+    def __init__(self, policy: Optional[Policy] = None, **kwargs):
+        super().__init__(NODE_NAME, **kwargs)
+        p = self.declare_parameter
+        mission_arg = p('mission', 'hex10', ParameterDescriptor(
+            description='Mission preset name or YAML path; must match the policy file.',
+            read_only=True)).value
+        policy_file = p('policy_file', '', ParameterDescriptor(
+            description='Policy .npz from `activeloc precompute`; empty: solve at start.',
+            read_only=True)).value
+        kind = p('planner', 'dp', ParameterDescriptor(
+            description=f'Planner: one of {", ".join(PLANNERS)}.',
+            additional_constraints=f'one of {PLANNERS}', read_only=True)).value
+        seed = p('seed', 0, ParameterDescriptor(
+            description='Seed of randomised planners (the random baseline).',
+            integer_range=[IntegerRange(from_value=0, to_value=2 ** 31 - 1, step=1)],
+            read_only=True)).value
+        p('goal_tolerance_m', 0.05, ParameterDescriptor(
+            description='Distance at which the robot counts as arrived at the goal.',
+            floating_point_range=_frange(1e-4, 10.0)))
+        p('observe_timeout_s', 5.0, ParameterDescriptor(
+            description='Wall seconds to wait for an observation outcome before a miss.',
+            floating_point_range=_frange(0.01, 600.0)))
+        p('stale_timeout_s', 5.0, ParameterDescriptor(
+            description='A robot pose older than this (wall seconds) blocks new goals.',
+            floating_point_range=_frange(0.01, 3600.0)))
+        p('tick_hz', 50.0, ParameterDescriptor(
+            description='Rate of the state-machine timer.',
+            floating_point_range=_frange(1.0, 1000.0), read_only=True))
+        mission = load_mission(mission_arg)
+        if kind not in PLANNERS:
+            raise ValueError(f'parameter planner must be one of {PLANNERS}, got {kind!r}')
+        if policy is None and kind == 'dp' or policy_file:
+            policy = self._load_policy(policy_file, mission)
+        self.mission = mission
+        self.names = [t.name for t in mission.targets]
+        self.planner = make_planner(kind, mission, policy, seed=seed)
+        self.add_on_set_parameters_callback(self._check_parameters)
+
+        self.state = WAITING
+        self.pose = None  # (position (2,), yaw, wall time received)
+        self.estimates = [None] * len(self.names)  # (x, P) per target
+        self.estimate_stamps = [-math.inf] * len(self.names)
+        self.estimate_arrivals = [-math.inf] * len(self.names)
+        self.goal = None  # Action
+        self.goal_sent_at = 0.0
+        self.observe_sent_at = 0.0
+        self.decisions = 0
+        self.rejected = 0
+        self.path = []  # robot positions at each observation
+        self.outcomes = []  # True (hit) / False (miss) per observation
+        self.latencies = []  # seconds per decision
+        self.done = Future()
+        self._last_block = ''
+
+        self.goal_pub = self.create_publisher(PoseStamped, qos.GOAL_POSE_TOPIC,
+                                              qos.GOAL_POSE_QOS)
+        self.observe_pub = self.create_publisher(String, qos.OBSERVE_TARGET_TOPIC,
+                                                 qos.OBSERVE_TARGET_QOS)
+        self.path_pub = self.create_publisher(Path, qos.PLANNER_PATH_TOPIC,
+                                              qos.PLANNER_PATH_QOS)
+        self.markers_pub = self.create_publisher(MarkerArray, qos.PLANNER_MARKERS_TOPIC,
+                                                 qos.PLANNER_MARKERS_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
+                                              qos.DIAGNOSTICS_QOS)
+        self.create_subscription(PoseStamped, qos.ROBOT_POSE_TOPIC, self._on_pose,
+                                 qos.ROBOT_POSE_QOS)
+        for i, name in enumerate(self.names):
+            self.create_subscription(
+                PoseWithCovarianceStamped, qos.estimate_topic(name),
+                lambda msg, i=i: self._on_estimate(i, msg), qos.ESTIMATE_QOS)
+        self.create_subscription(DiagnosticArray, qos.DIAGNOSTICS_TOPIC, self._on_diagnostics,
+                                 qos.DIAGNOSTICS_QOS)
+        self.timer = self.create_timer(1.0 / self.get_parameter('tick_hz').value, self._tick)
+        self.get_logger().info(
+            f'planner {self.planner.name!r} ready for mission {mission.name!r} '
+            f'({len(self.names)} targets)')
+
+    # --- start-up -------------------------------------------------------------------------
+    def _load_policy(self, path: str, mission) -> Policy:
+        if path:
+            return load_policy(path, expected=mission)
+        from activeloc_ros.core.precompute import precompute
+        self.get_logger().info('no policy_file given: solving the mission now')
+        return precompute(mission)
+
+    def _check_parameters(self, parameters) -> SetParametersResult:
+        for prm in parameters:
+            if isinstance(prm.value, float) and not math.isfinite(prm.value):
+                return SetParametersResult(successful=False,
+                                           reason=f'{prm.name} must be finite')
+        return SetParametersResult(successful=True)
+
+    # --- inputs ---------------------------------------------------------------------------
+    def _reject(self, what: str, reason: str) -> None:
+        self.rejected += 1
+        self.get_logger().warning(f'{what} rejected: {reason}', throttle_duration_sec=5.0)
+        self._publish_status(INPUT_STATUS_NAME, DiagnosticStatus.WARN, f'{what} rejected',
+                             [('input', what), ('reason', reason),
+                              ('rejected_total', self.rejected)])
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        if msg.header.frame_id != FRAME_ID:
+            self._reject('robot_pose', f'frame_id must be {FRAME_ID!r}, got '
+                                       f'{msg.header.frame_id!r}')
+            return
+        try:
+            position, yaw = pose_stamped_to_pose2d(msg)
+        except ValueError as exc:
+            self._reject('robot_pose', str(exc))
+            return
+        self.pose = (position, yaw, time.monotonic())
+
+    def _on_estimate(self, i: int, msg: PoseWithCovarianceStamped) -> None:
+        name = self.names[i]
+        if msg.header.frame_id != FRAME_ID:
+            self._reject(f'estimate of {name}', f'frame_id must be {FRAME_ID!r}, got '
+                                                f'{msg.header.frame_id!r}')
+            return
+        try:
+            x, cov = pose_cov_to_numpy(msg)
+            cov = check_cov('estimate covariance', cov)
+        except (ValueError, FilterInputError) as exc:
+            self._reject(f'estimate of {name}', str(exc))
+            return
+        stamp = stamp_to_seconds(msg.header.stamp)
+        if stamp < self.estimate_stamps[i]:
+            self._reject(f'estimate of {name}', f'stamp {stamp:.9f} is older than the last '
+                                                f'one ({self.estimate_stamps[i]:.9f})')
+            return
+        self.estimates[i] = (x, cov)
+        self.estimate_stamps[i] = stamp
+        self.estimate_arrivals[i] = time.monotonic()
+        if self.state == OBSERVING and self.goal.target == i:
+            self._finish_observation(True)
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        if self.state != OBSERVING:
+            return
+        for status in msg.status:
+            if status.name != SENSOR_STATUS_NAME:
+                continue
+            values = status_values(status)
+            if values.get('target') != self.names[self.goal.target]:
+                continue
+            if values.get('result') in ('miss', 'error'):
+                self._finish_observation(False)
+                return
+
+    # --- state machine --------------------------------------------------------------------
+    def _tick(self) -> None:
+        if self.state == COMPLETE:
+            return
+        now = time.monotonic()
+        if self.state == WAITING:
+            self._try_decide(now)
+        elif self.state == DRIVING:
+            position = self.pose[0] if self.pose else None
+            tol = self.get_parameter('goal_tolerance_m').value
+            if position is not None and self.pose[2] >= self.goal_sent_at and \
+                    float(np.linalg.norm(position - self.goal.position)) <= tol:
+                self._observe(now)
+        elif self.state == OBSERVING:
+            if now - self.observe_sent_at > self.get_parameter('observe_timeout_s').value:
+                self.get_logger().warning(
+                    f'no outcome for observation of {self.names[self.goal.target]}; '
+                    'counting a miss')
+                self._finish_observation(False)
+
+    def _blocked(self, reason: str) -> None:
+        if reason != self._last_block:
+            self._last_block = reason
+            self._publish_state(reason)
+
+    def _try_decide(self, now: float) -> None:
+        if self.pose is None:
+            self._blocked('waiting for robot_pose')
+            return
+        if now - self.pose[2] > self.get_parameter('stale_timeout_s').value:
+            self._blocked(f'robot_pose is stale ({now - self.pose[2]:.1f} s old)')
+            return
+        missing = [n for n, e in zip(self.names, self.estimates) if e is None]
+        if missing:
+            self._blocked(f'waiting for estimates of {", ".join(missing)}')
+            return
+        self._last_block = ''
+        tic = time.perf_counter()
+        action = self.planner.next_action(self.pose[0], self.estimates)
+        self.latencies.append(time.perf_counter() - tic)
+        self.decisions += 1
+        if action is None:
+            self.state = COMPLETE
+            self._publish_state(self.planner.done_reason)
+            self._publish_markers()
+            self.get_logger().info(f'mission complete: {self.planner.done_reason}')
+            if not self.done.done():
+                self.done.set_result(self.planner.done_reason)
+            return
+        self.goal = action
+        self.goal_sent_at = time.monotonic()
+        stamp = self.get_clock().now().to_msg()
+        self.goal_pub.publish(pose2d_to_pose_stamped(action.position, action.heading, stamp,
+                                                     FRAME_ID))
+        self.state = DRIVING
+        self._publish_path(stamp)
+        self._publish_markers()
+        self._publish_state(action.note)
+
+    def _observe(self, now: float) -> None:
+        self.path.append(self.pose[0].copy())
+        self.observe_sent_at = now
+        self.state = OBSERVING
+        self.observe_pub.publish(String(data=self.names[self.goal.target]))
+
+    def _finish_observation(self, measured: bool) -> None:
+        self.planner.report(measured)
+        self.outcomes.append(measured)
+        self.state = WAITING
+        self._try_decide(time.monotonic())
+
+    # --- outputs --------------------------------------------------------------------------
+    def _publish_state(self, reason: str = '') -> None:
+        logs = self.planner.targets
+        target = self.names[self.goal.target] if self.goal is not None else ''
+        level = DiagnosticStatus.OK if self.state != WAITING or not reason.startswith(
+            ('robot_pose is stale',)) else DiagnosticStatus.WARN
+        self._publish_status(STATUS_NAME, level, self.state, [
+            ('state', self.state), ('target', target),
+            ('step', getattr(self.planner, 'step', '')), ('decisions', self.decisions),
+            ('measurements', sum(t.measurements for t in logs)),
+            ('misses', sum(t.misses for t in logs)),
+            ('failed', ','.join(n for n, t in zip(self.names, logs) if t.status == FAILED)),
+            ('reason', reason)])
+
+    def _publish_status(self, name, level, message, values) -> None:
+        status = make_status(name, level, message, values,
+                             hardware_id=self.get_fully_qualified_name())
+        self.diag_pub.publish(make_diagnostic_array([status],
+                                                    self.get_clock().now().to_msg()))
+
+    def _publish_path(self, stamp) -> None:
+        msg = Path()
+        msg.header.frame_id = FRAME_ID
+        msg.header.stamp = stamp
+        target = self.estimates[self.goal.target][0] if self.goal is not None else None
+        points = [self.goal.position] + self.planner.planned_path(self.estimates)[1:]
+        for point in points:
+            yaw = math.atan2(target[1] - point[1], target[0] - point[0])
+            msg.poses.append(pose2d_to_pose_stamped(point, yaw, stamp, FRAME_ID))
+        self.path_pub.publish(msg)
+
+    def _publish_markers(self) -> None:
+        stamp = self.get_clock().now().to_msg()
+        self.markers_pub.publish(mission_markers(
+            self.names, self.estimates, self.planner, self.goal, stamp, FRAME_ID))
+
+    # --- results --------------------------------------------------------------------------
+    @property
+    def distance_m(self) -> float:
+        """Return the length of the path through every observation position."""
+        start = np.asarray(self.mission.robot.start, dtype=float)
+        points = [start] + self.path
+        return float(sum(np.linalg.norm(b - a) for a, b in zip(points[:-1], points[1:])))
+
+
+def main(args=None):
+    """Run the planner node until the mission completes or shutdown."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PlannerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ValueError as exc:
+        # Bad mission, policy file or parameter: one clear line, no traceback.
+        rclpy.logging.get_logger(NODE_NAME).fatal(str(exc))
+        raise SystemExit(2) from None
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

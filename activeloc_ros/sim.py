@@ -1,0 +1,144 @@
+"""
+`activeloc sim`: the four nodes in one process on one executor, one mission to the end.
+
+Unless the environment already chooses a Fast DDS transport (FASTDDS_BUILTIN_TRANSPORTS,
+a Fast DDS XML profile, ROS_AUTOMATIC_DISCOVERY_RANGE), the process runs Fast DDS with
+shared memory only: a one-process simulation needs no network and sends nothing onto it,
+while RViz or other processes on the same host still see its topics.
+
+Writes OUT/summary.json (see :class:`activeloc_ros.core.mission_sim.MissionResult`) and
+OUT/mission.png. SIGINT / SIGTERM end the mission early: the summary is still written,
+with ``completed: false``.
+"""
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+import signal
+import sys
+import time
+from typing import Optional
+
+TRANSPORT_VARIABLES = ('FASTDDS_BUILTIN_TRANSPORTS', 'FASTRTPS_DEFAULT_PROFILES_FILE',
+                       'FASTDDS_DEFAULT_PROFILES_FILE', 'ROS_AUTOMATIC_DISCOVERY_RANGE',
+                       'RMW_FASTRTPS_USE_QOS_FROM_XML')
+
+
+def choose_transport(environ=os.environ) -> str:
+    """Select shared-memory-only Fast DDS unless the environment chose a transport."""
+    chosen = [v for v in TRANSPORT_VARIABLES if environ.get(v)]
+    if chosen:
+        return f'transport chosen by the environment ({", ".join(chosen)})'
+    environ['FASTDDS_BUILTIN_TRANSPORTS'] = 'SHM'
+    return 'Fast DDS shared memory only (FASTDDS_BUILTIN_TRANSPORTS=SHM)'
+
+
+class _Stop(Exception):
+    """Raised from a signal handler to end the mission early."""
+
+
+def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str,
+            seed: int = 0, noise: str = 'gaussian', planner: str = 'dp',
+            time_scale: float = 200.0, timeout_s: float = 600.0, progress: bool = True,
+            dropout: float = 0.0) -> dict:
+    """
+    Run one mission through the real nodes in this process and write its outputs.
+
+    :return: the summary dictionary (also written to out_dir/summary.json).
+    """
+    transport = choose_transport()
+    # Heavy and ROS imports only now, after the transport choice is in os.environ.
+    from activeloc_ros.core.config import load_mission
+    from activeloc_ros.core.mission_sim import mission_truths, summarize
+    from activeloc_ros.core.policy_file import load_policy
+    from activeloc_ros.offline import cached_policy
+    from activeloc_ros.plotting import plot_mission
+    from activeloc_ros.nodes.kf_node import KalmanFilterNode
+    from activeloc_ros.nodes.planner_node import PlannerNode
+    from activeloc_ros.nodes.robot_sim_node import RobotSimNode
+    from activeloc_ros.nodes.stereo_sensor_node import StereoSensorNode
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    mission = load_mission(mission_arg)
+    log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
+    log(f'mission {mission.name}: {mission.n_targets} targets; {transport}')
+    policy = None
+    if planner == 'dp':
+        policy = load_policy(policy_path, expected=mission) if policy_path else \
+            cached_policy(mission, log=log)
+    mission_param = Parameter('mission', value=mission_arg or 'hex10')
+    ctx = Context()
+    rclpy.init(context=ctx, args=[])
+    nodes, executor = [], None
+    interrupted = []
+
+    def on_signal(signum, frame):
+        interrupted.append(signal.Signals(signum).name)
+        raise _Stop()
+
+    old_handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    bar = None
+    try:
+        robot = RobotSimNode(context=ctx, parameter_overrides=[
+            mission_param, Parameter('time_scale', value=float(time_scale)),
+            Parameter('publish_rate_hz', value=100.0)])
+        sensor = StereoSensorNode(context=ctx, parameter_overrides=[
+            mission_param, Parameter('noise_mode', value=noise),
+            Parameter('seed', value=int(seed)), Parameter('dropout', value=float(dropout))])
+        kf = KalmanFilterNode(context=ctx, parameter_overrides=[mission_param])
+        plan = PlannerNode(policy=policy, context=ctx, parameter_overrides=[
+            mission_param, Parameter('planner', value=planner),
+            Parameter('seed', value=int(seed))])
+        nodes = [robot, sensor, kf, plan]
+        executor = SingleThreadedExecutor(context=ctx)
+        for node in nodes:
+            executor.add_node(node)
+        if progress:
+            from tqdm import tqdm
+            bar = tqdm(total=mission.n_targets, desc='targets done', unit='target',
+                       file=sys.stderr, leave=False)
+        deadline = time.monotonic() + timeout_s
+        try:
+            while not plan.done.done() and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.05)
+                if bar is not None:
+                    finished = sum(t.status != 'open' for t in plan.planner.targets)
+                    bar.set_postfix(steps=len(plan.outcomes), refresh=False)
+                    bar.update(finished - bar.n)
+        except (_Stop, ExternalShutdownException):
+            pass
+        if bar is not None:
+            bar.close()
+        completed = plan.done.done()
+        filters = [kf.filters[name] for name in plan.names]
+        result = summarize(mission, plan.planner, filters, mission_truths(mission),
+                           [mission.robot.start] + plan.path, plan.distance_m,
+                           len(plan.outcomes), noise, seed, time.perf_counter() - t0,
+                           plan.latencies, completed)
+    finally:
+        for s, h in old_handlers.items():
+            signal.signal(s, h)
+        if executor is not None:
+            executor.shutdown()
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    summary = dataclasses.asdict(result)
+    summary['mission'] = mission.name
+    summary['mission_sha256'] = mission.sha256
+    summary['interrupted_by'] = interrupted[0] if interrupted else None
+    if not completed and not interrupted:
+        summary['done_reason'] = f'timed out after {timeout_s:g} s'
+    (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
+    try:
+        plot_mission(mission, result, out / 'mission.png')
+    except Exception as exc:  # a figure must never lose the summary
+        log(f'could not draw mission.png: {exc}')
+    return summary
