@@ -405,3 +405,37 @@ def test_nodes_yaml_params_file_loads(context):
     finally:
         for node in nodes:
             node.destroy_node()
+
+
+def test_robot_sim_rejects_bad_goals_and_keeps_the_old_one(context, mission_path):
+    robot = RobotSimNode(context=context, parameter_overrides=[
+        Parameter('mission', value=mission_path), Parameter('time_scale', value=1000.0),
+        Parameter('publish_rate_hz', value=50.0)])
+    probe = Probe(context)
+    with spinning(context, robot, probe) as executor:
+        goal = np.array([4.0, -3.0])
+        probe.goal_pub.publish(pose2d_to_pose_stamped(goal, 0.5, None, 'map'))
+
+        def events():
+            return [v for _, v in probe.named('robot_sim')]
+
+        assert probe.wait_until(executor, lambda: len(events()) >= 2)
+        assert [e['event'] for e in events()] == ['goal_accepted', 'goal_reached']
+        # goal_pose keeps only the latest goal (depth 1): send one at a time.
+        probe.goal_pub.publish(pose2d_to_pose_stamped([0.0, 0.0], 0.0, None, 'odom'))
+        assert probe.wait_until(executor, lambda: len(events()) >= 3)
+        non_finite = pose2d_to_pose_stamped([0.0, 0.0], 0.0, None, 'map')
+        non_finite.pose.position.x = float('nan')
+        probe.goal_pub.publish(non_finite)
+        assert probe.wait_until(executor, lambda: len(events()) >= 4)
+        rejected = events()[2:]
+        assert [e['event'] for e in rejected] == ['goal_rejected', 'goal_rejected']
+        assert 'odom' in rejected[0]['reason'] and rejected[0]['frame_id'] == 'odom'
+        assert 'position.x must be finite' in rejected[1]['reason']
+        count = len(probe.poses)
+        assert probe.wait_until(executor, lambda: len(probe.poses) >= count + 3)
+        for msg in probe.poses[count:]:
+            position, yaw = pose_stamped_to_pose2d(msg)
+            np.testing.assert_array_equal(position, goal)
+            assert math.isclose(yaw, 0.5, rel_tol=1e-12)
+            assert msg.header.frame_id == 'map'
