@@ -159,7 +159,8 @@ def _cmd_sim(args) -> int:
           f"distance {summary['distance_m']:.1f} m, H = {summary['objective_H']:.4f}, "
           f"max error {worst:.4f} m, {summary['wall_seconds']:.1f} s wall; "
           f'wrote {args.out}/summary.json and {args.out}/mission.png')
-    return EXIT_OK if summary['completed'] else 1
+    # Stopped by SIGINT/SIGTERM is a normal end (partial summary written); a timeout is not.
+    return EXIT_OK if summary['completed'] or summary['interrupted_by'] else 1
 
 
 # ---------------------------------------------------------------------------------------------

@@ -134,7 +134,9 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
     summary['mission'] = mission.name
     summary['mission_sha256'] = mission.sha256
     summary['interrupted_by'] = interrupted[0] if interrupted else None
-    if not completed and not interrupted:
+    if interrupted:
+        summary['done_reason'] = f'interrupted by {interrupted[0]}'
+    elif not completed:
         summary['done_reason'] = f'timed out after {timeout_s:g} s'
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     try:
