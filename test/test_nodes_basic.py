@@ -362,7 +362,7 @@ def test_bad_parameter_updates_are_refused(context, mission_path):
         assert robot.set_parameters([Parameter('time_scale', value=50.0)])[0].successful
         assert sensor.set_parameters([Parameter('noise_mode', value='pixel')])[0].successful
         assert kf.set_parameters([Parameter('gate_enabled', value=False)])[0].successful
-        assert all(f.gate is None for f in kf._filters.values())
+        assert all(f.gate is None for f in kf.filters.values())
 
         # The same refusal through the parameter service, as `ros2 param set` would see it.
         client = AsyncParameterClient(probe, 'robot_sim')
@@ -401,7 +401,7 @@ def test_nodes_yaml_params_file_loads(context):
         assert robot.get_parameter('max_speed_mps').value == hex10.robot.max_speed_mps
         start = robot.get_parameter('start').value
         assert list(start) == [*hex10.robot.start.tolist(), hex10.robot.start_yaw]
-        assert math.isclose(nodes[2]._filters['t0'].gate, 13.815510557964274)
+        assert math.isclose(nodes[2].filters['t0'].gate, 13.815510557964274)
     finally:
         for node in nodes:
             node.destroy_node()
