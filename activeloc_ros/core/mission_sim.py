@@ -13,7 +13,7 @@ import math
 import time
 from typing import Callable, List, Optional
 
-from activeloc_ros.core.kalman import FilterInputError, StaticTargetKF
+from activeloc_ros.core.kalman import chi2_gate, FilterInputError, StaticTargetKF
 from activeloc_ros.core.mission import Mission
 from activeloc_ros.core.planner import CLOSED, FAILED, OPEN, Planner
 from activeloc_ros.core.scenarios import draw_true_positions
@@ -24,6 +24,11 @@ import numpy as np
 def noise_streams(seed: int, n: int) -> List[np.random.Generator]:
     """Return one independent Generator per target, derived from (seed, index)."""
     return [np.random.default_rng([int(seed), i]) for i in range(n)]
+
+
+def dropout_stream(seed: int) -> np.random.Generator:
+    """Return the Generator of sensor dropout draws (one draw per observation)."""
+    return np.random.default_rng([int(seed), 1 << 30])
 
 
 def draw_truths(mission: Mission, seed: int, max_sigma: float = 1.5) -> np.ndarray:
@@ -104,18 +109,24 @@ def summarize(mission: Mission, planner: Planner, filters, truths, path, distanc
 
 def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 'gaussian',
                 truths: Optional[np.ndarray] = None, max_steps: int = 10000,
-                gate: Optional[float] = None,
+                gate_probability: Optional[float] = 0.999, dropout: float = 0.0,
                 on_step: Optional[Callable[[int], None]] = None) -> MissionResult:
     """
     Run one mission to completion with the direct loop.
 
+    Mirrors the nodes' defaults: the kf node's 99.9 % chi-square gate, and the sensor's
+    draw order (one dropout number per observation, then the target's noise stream).
+
     :param truths: (M, 2) true target positions; default: the mission's.
-    :param gate: optional chi-square gate for the filters (None: fuse everything).
+    :param gate_probability: chi-square gate of the filters, or None to fuse everything.
+    :param dropout: probability that a visible target yields no measurement.
     """
     t0 = time.perf_counter()
     truths = mission_truths(mission) if truths is None else np.asarray(truths, dtype=float)
     stereo = StereoModel(mission.sensor)
     rngs = noise_streams(seed, mission.n_targets)
+    drop_rng = dropout_stream(seed)
+    gate = None if gate_probability is None else chi2_gate(gate_probability)
     filters = [StaticTargetKF(t.prior_mean, t.prior_cov, gate=gate) for t in mission.targets]
     position = np.array(mission.robot.start, dtype=float)
     path = [position.copy()]
@@ -134,7 +145,9 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
         path.append(position.copy())
         steps += 1
         i = action.target
-        meas = stereo.simulate(truths[i], position, action.heading, rngs[i], mode=noise)
+        dropped = drop_rng.random() < dropout
+        meas = None if dropped and stereo.visible(truths[i], position, action.heading) else \
+            stereo.simulate(truths[i], position, action.heading, rngs[i], mode=noise)
         fused = False
         if meas is not None:
             try:
@@ -149,4 +162,4 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
 
 
 __all__ = ['CLOSED', 'FAILED', 'OPEN', 'MissionResult', 'TargetResult', 'draw_truths',
-           'mission_truths', 'noise_streams', 'run_mission']
+           'dropout_stream', 'mission_truths', 'noise_streams', 'run_mission']

@@ -8,8 +8,8 @@ decision logic of :mod:`activeloc_ros.core.planner` (the node only converts mess
 Outcome of an observation: a hit when a new ``targets/<name>/estimate`` arrives after the
 request (the filter fused the measurement); a miss when the stereo sensor reports
 ``result`` = ``miss`` or ``error`` for that target on ``diagnostics`` (status name
-``stereo_sensor``), or when nothing arrives within ``observe_timeout_s`` (a measurement
-the filter rejected also ends there).
+``stereo_sensor``), when the filter reports ``result`` = ``rejected`` for it (status
+``kf``), or when nothing arrives within ``observe_timeout_s``.
 
 Inputs are untrusted: a robot pose or estimate in the wrong frame, with non-finite
 numbers, a non-positive-definite covariance, or an estimate stamped before the last one of
@@ -55,6 +55,7 @@ NODE_NAME = 'planner'
 STATUS_NAME = 'planner'
 INPUT_STATUS_NAME = 'planner/input'
 SENSOR_STATUS_NAME = 'stereo_sensor'
+KF_STATUS_NAME = 'kf'
 FRAME_ID = 'map'
 
 WAITING, DRIVING, OBSERVING, COMPLETE = 'waiting', 'driving', 'observing', 'complete'
@@ -213,12 +214,13 @@ class PlannerNode(Node):
         if self.state != OBSERVING:
             return
         for status in msg.status:
-            if status.name != SENSOR_STATUS_NAME:
+            if status.name not in (SENSOR_STATUS_NAME, KF_STATUS_NAME):
                 continue
             values = status_values(status)
             if values.get('target') != self.names[self.goal.target]:
                 continue
-            if values.get('result') in ('miss', 'error'):
+            # The sensor saw nothing, or the filter refused what it saw (e.g. the gate).
+            if values.get('result') in ('miss', 'error', 'rejected'):
                 self._finish_observation(False)
                 return
 

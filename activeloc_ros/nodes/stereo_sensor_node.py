@@ -43,12 +43,16 @@ carry a ``result`` key.
 
 Parameters: ``mission`` (read-only), ``noise_mode`` ('gaussian' | 'pixel', may change at run
 time), ``seed`` (read-only int >= 0), ``dropout`` (probability in [0, 1]).
-Random streams: ``numpy.random.SeedSequence(seed).spawn(2)`` gives one generator for the
-measurement noise and one for dropout; one dropout number is drawn per observation of a
-known target with a pose, so a run is reproducible from the seed and the request sequence.
+Random streams: one noise generator per target and one dropout generator, derived from the
+seed exactly as the direct loop does (:func:`activeloc_ros.core.mission_sim.noise_streams`,
+:func:`~activeloc_ros.core.mission_sim.dropout_stream`); one dropout number is drawn per
+observation of a known target with a pose, so a run is reproducible from the seed and the
+request sequence, and a target's n-th measurement draws the same noise whatever the planner
+does elsewhere.
 """
 
 from activeloc_ros.core.config import load_mission
+from activeloc_ros.core.mission_sim import dropout_stream, noise_streams
 from activeloc_ros.core.stereo import StereoModel
 from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import (
@@ -113,9 +117,11 @@ class StereoSensorNode(Node):
 
         mission = load_mission(mission_name)
         self._model = StereoModel(mission.sensor)
-        noise_seq, dropout_seq = np.random.SeedSequence(seed).spawn(2)
-        self._noise_rng = np.random.default_rng(noise_seq)
-        self._dropout_rng = np.random.default_rng(dropout_seq)
+        # The same streams as the direct loop (core.mission_sim), so a node mission and a
+        # direct-loop mission with the same seed draw the same noise.
+        self._noise_rngs = dict(zip((t.name for t in mission.targets),
+                                    noise_streams(seed, mission.n_targets)))
+        self._dropout_rng = dropout_stream(seed)
         self._truth = {}
         without_truth = []
         for target in mission.targets:
@@ -192,7 +198,8 @@ class StereoSensorNode(Node):
             self._publish_result(name, RESULT_MISS, REASON_DROPOUT, stamp_text, '')
             return
         mode = self.get_parameter('noise_mode').value
-        measured = self._model.simulate(truth, centre, heading, self._noise_rng, mode=mode)
+        measured = self._model.simulate(truth, centre, heading, self._noise_rngs[name],
+                                        mode=mode)
         if measured is None:
             self._publish_result(name, RESULT_MISS, REASON_NOT_VISIBLE, stamp_text,
                                  'measured disparity below min_disparity_px (pixel noise)')
