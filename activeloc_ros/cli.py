@@ -186,6 +186,31 @@ def _register_bench(subparsers):
                         help='JSON output (default: bench/solver.json)')
     solver.set_defaults(func=_cmd_bench_solver)
 
+    planners = commands.add_parser(
+        'planners', help='compare the DP planner with the baselines over seeds',
+        description='Run every planner on the same seeds (same true targets, same noise '
+                    'streams) through the direct mission loop and report mean and 95 %% CI '
+                    'of H, final errors, distance, measurements, planning time and failed '
+                    'targets, as JSON and a markdown table.')
+    _add_mission_argument(planners)
+    planners.add_argument('--seeds', type=int, default=30, help='seeds 0..N-1 (default: 30)')
+    planners.add_argument('--noise', choices=('gaussian', 'pixel', 'both'), default='both',
+                          help='noise mode(s) (default: both)')
+    planners.add_argument('--planners', default='dp,greedy,nearest,random',
+                          help='comma-separated planners (default: all)')
+    planners.add_argument('-o', '--out', default='bench', metavar='DIR',
+                          help='output folder for planners.json/.md (default: bench)')
+    planners.set_defaults(func=_cmd_bench_planners)
+
+    figures = commands.add_parser(
+        'figures', help="regenerate the paper's figures (PNG)",
+        description='Regenerate Fig. 1-4 of the paper with this package (DP planner, direct '
+                    'mission loop, seeded) as PNG files in OUTDIR.')
+    figures.add_argument('outdir', metavar='OUTDIR', help='folder for the PNG files')
+    figures.add_argument('--seeds', type=int, default=20,
+                         help='seeds per rho in the Fig. 2 sweep (default: 20)')
+    figures.set_defaults(func=_cmd_bench_figures)
+
 
 def _parse_range(text: str):
     values = []
@@ -199,6 +224,30 @@ def _parse_range(text: str):
     if not values or min(values) < 1 or max(values) > 20:
         raise MissionError('--targets', '', f'M must be within 1..20, got {text!r}')
     return values
+
+
+def _positive_seeds(n: int) -> int:
+    if n < 1:
+        raise MissionError('--seeds', '', f'must be >= 1, got {n}')
+    return n
+
+
+def _cmd_bench_planners(args) -> int:
+    from pathlib import Path
+    from .bench import planners
+    kinds = [k.strip() for k in args.planners.split(',') if k.strip()]
+    unknown = [k for k in kinds if k not in ('dp', 'greedy', 'nearest', 'random')]
+    if not kinds or unknown:
+        raise MissionError('--planners', '', f'unknown planner(s) {unknown or kinds}')
+    return planners.main(args.mission, _positive_seeds(args.seeds), args.noise, kinds,
+                         Path(args.out))
+
+
+def _cmd_bench_figures(args) -> int:
+    from pathlib import Path
+    from .bench import figures
+    figures.main(Path(args.outdir), seeds=_positive_seeds(args.seeds))
+    return EXIT_OK
 
 
 def _cmd_bench_solver(args) -> int:
