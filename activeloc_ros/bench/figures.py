@@ -57,7 +57,7 @@ def _zoom_inset(ax, result, half: float = 0.25) -> None:
 
 
 def fig1(out: Path, seed: int = 0) -> Path:
-    """Single target, three rho values."""
+    """Draw the single-target DP trajectories for three rho values."""
     plt = _pyplot()
     base = load_mission('paper_single')
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.6), dpi=110)
@@ -79,7 +79,7 @@ def fig1(out: Path, seed: int = 0) -> Path:
 
 
 def fig2(out: Path, seeds: int = 20, n_rho: int = 10) -> Path:
-    """Terminal error and distance against rho, mean and 95 % CI over seeds."""
+    """Plot terminal error and distance against rho (mean, 95 % CI over seeds)."""
     plt = _pyplot()
     base = load_mission('paper_single')
     rhos = np.logspace(-4, -1, n_rho)
@@ -117,7 +117,7 @@ def fig2(out: Path, seeds: int = 20, n_rho: int = 10) -> Path:
 
 
 def fig3(out: Path, seed: int = 0) -> Path:
-    """The hex10 mission."""
+    """Draw the hex10 mission."""
     plt = _pyplot()
     mission = load_mission('hex10')
     result = _dp_run(mission, seed)
@@ -131,7 +131,7 @@ def fig3(out: Path, seed: int = 0) -> Path:
 
 
 def fig4(out: Path, seed: int = 0) -> Path:
-    """hex10 for the three rho values."""
+    """Draw hex10 for the three rho values."""
     plt = _pyplot()
     base = load_mission('hex10')
     fig, axes = plt.subplots(3, 1, figsize=(8, 15), dpi=100)
