@@ -115,7 +115,8 @@ def _read_npz(path: Path) -> dict:
             raise PolicyFileError(f'{path}: contains object (pickled) arrays, which are '
                                   'refused') from None
         raise PolicyFileError(f'{path}: corrupt array data: {exc}') from None
-    except (OSError, zipfile.BadZipFile, EOFError, KeyError) as exc:
+    except (OSError, zipfile.BadZipFile, EOFError, KeyError, NotImplementedError,
+            RuntimeError) as exc:  # zipfile: unsupported method or version, encrypted
         raise PolicyFileError(f'{path}: corrupt policy file: {exc}') from None
 
 
