@@ -88,13 +88,27 @@ def chi2_gate(probability: float, dof: int = 2) -> float:
     return float(stats.chi2.ppf(probability, dof))
 
 
+# Lock-out recovery: after this many consecutive gate rejections the filter restarts from the
+# rejected measurement with its covariance inflated, so a wrong early estimate (e.g. one
+# heavy-tailed stereo point) cannot lock a target out for good.
+MAX_CONSECUTIVE_REJECTIONS = 5
+REINIT_INFLATION = 10.0
+
+
 @dataclass
 class UpdateResult:
-    """Outcome of one update: whether it was fused, and the squared Mahalanobis distance."""
+    """
+    Outcome of one update.
+
+    accepted: fused (or re-initialised from) the measurement; mahalanobis2: squared
+    Mahalanobis distance of the innovation; reinitialised: the state was reset from the
+    measurement after too many consecutive gate rejections.
+    """
 
     accepted: bool
     mahalanobis2: float
     reason: str = ''
+    reinitialised: bool = False
 
 
 class StaticTargetKF:
@@ -105,15 +119,28 @@ class StaticTargetKF:
     :param P: prior covariance (2, 2), symmetric positive definite.
     :param gate: chi-square threshold on the innovation's squared Mahalanobis distance,
         or None to fuse everything.
+    :param max_rejections: consecutive gate rejections after which the filter restarts
+        from the measurement, x = y, P = inflation Q (None: never).
+    :param inflation: covariance inflation of that restart.
     """
 
-    def __init__(self, x, P, gate: Optional[float] = None):
+    def __init__(self, x, P, gate: Optional[float] = None,
+                 max_rejections: Optional[int] = MAX_CONSECUTIVE_REJECTIONS,
+                 inflation: float = REINIT_INFLATION):
         self.x = check_vector('prior mean', x)
         self.P = check_cov('prior covariance', P)
         if gate is not None and not (np.isfinite(gate) and gate > 0.0):
             raise ValueError(f'gate must be a positive finite threshold, got {gate}')
+        if max_rejections is not None and max_rejections < 1:
+            raise ValueError(f'max_rejections must be >= 1 or None, got {max_rejections}')
+        if not (np.isfinite(inflation) and inflation >= 1.0):
+            raise ValueError(f'inflation must be finite and >= 1, got {inflation}')
         self.gate = gate
+        self.max_rejections = max_rejections
+        self.inflation = float(inflation)
         self.n_fused = 0
+        self.consecutive_rejections = 0
+        self.n_reinitialised = 0
 
     def innovation(self, y, Q):
         """Return (nu, S): innovation y - x (2,) and its covariance P + Q (2, 2)."""
@@ -131,6 +158,16 @@ class StaticTargetKF:
         nu, S = self.innovation(y, Q)
         m2 = float(nu @ np.linalg.solve(S, nu))  # d^2 = nu^T S^-1 nu
         if self.gate is not None and m2 > self.gate:
+            self.consecutive_rejections += 1
+            if self.max_rejections is not None and \
+                    self.consecutive_rejections >= self.max_rejections:
+                P_new = check_cov('re-initialised covariance', self.inflation * Q)
+                self.x, self.P = y.copy(), P_new  # x = y, P = inflation Q
+                self.consecutive_rejections = 0
+                self.n_reinitialised += 1
+                return UpdateResult(True, m2, f're-initialised from the measurement after '
+                                    f'{self.max_rejections} consecutive gate rejections',
+                                    reinitialised=True)
             return UpdateResult(False, m2, f'outside gate: d^2 = {m2:.3g} > {self.gate:.3g}')
         K = np.linalg.solve(S.T, self.P.T).T  # K = P S^-1
         x_new = self.x + K @ nu  # x+ = x + K (y - x)
@@ -143,6 +180,7 @@ class StaticTargetKF:
             return UpdateResult(False, m2, 'posterior not finite')
         self.x, self.P = x_new, P_new
         self.n_fused += 1
+        self.consecutive_rejections = 0
         return UpdateResult(True, m2)
 
 

@@ -23,7 +23,8 @@ key            value
 =============  ============================================================================
 target         the target whose measurement topic it came in on
 result         ``fused`` | ``rejected``
-category       '' when fused; else ``frame_id`` (header.frame_id is not 'map'),
+category       '' when fused, ``reinitialised`` when fused by restarting the filter
+               from the measurement (see below); else ``frame_id`` (frame is not 'map'),
                ``non_finite`` (NaN/Inf in x, y or the 2x2 covariance block),
                ``covariance`` (asymmetric, not positive definite or larger than 1e12:
                :class:`~activeloc_ros.core.kalman.FilterInputError`), ``gate`` (squared
@@ -38,17 +39,24 @@ trace          trace of the target's covariance after this event
 =============  ============================================================================
 
 A rejected measurement leaves that target's state unchanged and the node keeps running.
+Lock-out recovery: after ``max_consecutive_rejections`` consecutive gate rejections of a
+target, the next gate rejection restarts its filter from that measurement, x = y,
+P = 10 Q (:data:`~activeloc_ros.core.kalman.REINIT_INFLATION`), and publishes it
+(category ``reinitialised``), so a wrong estimate can never lock a target out for good.
 
 Parameters: ``mission`` (read-only), ``gate_enabled`` (bool, default true),
 ``gate_probability`` (in [0.001, 0.99999], default 0.999: the chi-square (2 dof) quantile
 used as gate). Both may change at run time and apply to every filter from the next
-measurement on.
+measurement on. ``max_consecutive_rejections`` (read-only int in [0, 1000], default 5;
+0 disables the recovery).
 """
 
 import functools
 
 from activeloc_ros.core.config import load_mission
-from activeloc_ros.core.kalman import chi2_gate, FilterInputError, StaticTargetKF
+from activeloc_ros.core.kalman import (
+    chi2_gate, FilterInputError, MAX_CONSECUTIVE_REJECTIONS, StaticTargetKF,
+)
 from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import (
     make_diagnostic_array, make_status, numpy_to_pose_cov, pose_cov_to_numpy, stamp_is_zero,
@@ -56,7 +64,7 @@ from activeloc_ros.nodes.conversions import (
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
 import numpy as np
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -73,6 +81,7 @@ CATEGORY_NON_FINITE = 'non_finite'
 CATEGORY_COVARIANCE = 'covariance'
 CATEGORY_GATE = 'gate'
 CATEGORY_POSTERIOR = 'posterior'
+CATEGORY_REINITIALISED = 'reinitialised'
 
 
 class KalmanFilterNode(Node):
@@ -97,9 +106,16 @@ class KalmanFilterNode(Node):
                 description='Chi-square (2 dof) probability of the gate.',
                 floating_point_range=[FloatingPointRange(from_value=low, to_value=high,
                                                          step=0.0)]))
+        max_rej = self.declare_parameter(
+            'max_consecutive_rejections', MAX_CONSECUTIVE_REJECTIONS, ParameterDescriptor(
+                description='Gate rejections in a row after which a target restarts from '
+                            'the measurement (0: never).',
+                integer_range=[IntegerRange(from_value=0, to_value=1000, step=1)],
+                read_only=True)).value
         mission = load_mission(mission_name)
         gate = self._gate_threshold()
-        self._filters = {t.name: StaticTargetKF(t.prior_mean, t.prior_cov, gate)
+        self._filters = {t.name: StaticTargetKF(t.prior_mean, t.prior_cov, gate,
+                                                max_rejections=max_rej or None)
                          for t in mission.targets}
         self._fused = dict.fromkeys(self._filters, 0)
         self._rejected = dict.fromkeys(self._filters, 0)
@@ -169,7 +185,11 @@ class KalmanFilterNode(Node):
         if stamp_is_zero(stamp):
             stamp = self.get_clock().now().to_msg()
         self._publish_estimate(name, stamp)
-        self._publish_status(name, RESULT_FUSED, '', '', result.mahalanobis2)
+        if result.reinitialised:
+            self.get_logger().warning(f'{name}: {result.reason}')
+        self._publish_status(name, RESULT_FUSED,
+                             CATEGORY_REINITIALISED if result.reinitialised else '',
+                             result.reason, result.mahalanobis2)
 
     # --- helpers --------------------------------------------------------------------------
     def _reject(self, name: str, category: str, reason: str, mahalanobis2=None) -> None:
