@@ -23,3 +23,15 @@ kf:
     mission: hex10                 # read-only: target priors
     gate_enabled: true
     gate_probability: 0.999        # [0.001, 0.99999] chi-square (2 dof) gate probability
+    # max_consecutive_rejections: 5  # read-only [0, 1000]; 0 disables the lock-out recovery
+
+planner:
+  ros__parameters:
+    mission: hex10                 # read-only: must be the mission the policy was solved for
+    policy_file: ''                # read-only: .npz from `activeloc precompute`; '' = solve at start
+    planner: dp                    # read-only: dp | greedy | nearest | random
+    seed: 0                        # read-only, seed of the random baseline
+    goal_tolerance_m: 0.05         # [1e-4, 10] arrival tolerance
+    observe_timeout_s: 5.0         # [0.01, 600] wall seconds before an observation counts as a miss
+    stale_timeout_s: 5.0           # [0.01, 3600] no goal while robot_pose is older than this
+    tick_hz: 50.0                  # read-only [1, 1000] state-machine rate
