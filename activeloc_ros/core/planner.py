@@ -206,6 +206,12 @@ class DPPlanner(Planner):
             allowed = loc.radii < log.miss_radius - 1e-9
             if not allowed.any():
                 allowed = loc.radii <= loc.radii.min() + 1e-9
+                # Never retry from the same place: with no measurement the estimate, and so
+                # this view's pose, is unchanged and would miss again.
+                last = self.last
+                if last is not None and last.target == target and log.consecutive_misses \
+                        and 0 <= last.view < allowed.size and allowed.sum() > 1:
+                    allowed[last.view] = False
             if not allowed[a]:
                 # Q(p, c, a) = R(c, a) - rho D(p, a) + gamma V(a, next(c, a))
                 q = (loc.cov_reward[c] - self.rho * loc.dist[view]
