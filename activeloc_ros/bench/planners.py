@@ -41,6 +41,7 @@ def run_metrics(result) -> Dict[str, float]:
         'distance_m': result.distance_m,
         'measurements': float(sum(t.measurements for t in result.targets)),
         'decision_ms': 1e3 * float(np.mean(result.decision_seconds)),
+        'decision_seconds': list(result.decision_seconds),
         'failed': float(sum(t.status == 'failed' for t in result.targets)),
     }
 
@@ -82,6 +83,8 @@ def run(mission_arg, seeds: int, noises: List[str], planners: List[str],
             for key, _, _ in METRICS:
                 mean, half = mean_ci([r[key] for r in runs])
                 summary[key] = {'mean': mean, 'ci95': half}
+            pooled = np.concatenate([r.pop('decision_seconds') for r in runs])
+            summary['decision_p99_ms'] = 1e3 * float(np.percentile(pooled, 99))
             report['results'].append({'planner': kind, 'noise': noise, 'summary': summary,
                                       'runs': runs})
     if bar is not None:
@@ -91,8 +94,9 @@ def run(mission_arg, seeds: int, noises: List[str], planners: List[str],
 
 def markdown(report: dict) -> str:
     """Return the report as a markdown table (mean +- 95 % CI half-width)."""
-    head = '| noise | planner | ' + ' | '.join(label for _, label, _ in METRICS) + ' |'
-    rule = '|---|---|' + '---:|' * len(METRICS)
+    head = ('| noise | planner | ' + ' | '.join(label for _, label, _ in METRICS)
+            + ' | p99 ms / decision |')
+    rule = '|---|---|' + '---:|' * (len(METRICS) + 1)
     rows = [head, rule]
     for res in report['results']:
         cells = []
@@ -100,6 +104,7 @@ def markdown(report: dict) -> str:
             s = res['summary'][key]
             ci = '' if math.isnan(s['ci95']) else ' ± ' + fmt.format(s['ci95'])
             cells.append(fmt.format(s['mean']) + ci)
+        cells.append(f"{res['summary']['decision_p99_ms']:.3f}")
         rows.append(f"| {res['noise']} | {res['planner']} | " + ' | '.join(cells) + ' |')
     return '\n'.join(rows)
 
