@@ -320,3 +320,34 @@ def test_gate_false_alarm_rate_matches_probability():
 def test_invalid_gate_rejected(gate):
     with pytest.raises(ValueError):
         StaticTargetKF([0.0, 0.0], np.eye(2), gate=gate)
+
+
+def test_reinitialisation_after_consecutive_rejections():
+    gate = kalman.chi2_gate(0.999)
+    x0, P0 = np.array([0.0, 0.0]), np.eye(2)
+    Q = np.array([[0.5, 0.1], [0.1, 0.4]])
+    far = np.array([50.0, -20.0])  # d^2 ~ 2e3, far outside the gate
+    kf = StaticTargetKF(x0, P0, gate=gate, max_rejections=3, inflation=4.0)
+    for _ in range(2):
+        assert not kf.update(far, Q).accepted
+        np.testing.assert_array_equal(kf.x, x0)
+        np.testing.assert_array_equal(kf.P, P0)
+    # an inlier in between resets the count
+    assert kf.update(np.array([0.1, 0.0]), Q).accepted
+    x1, P1 = kf.x.copy(), kf.P.copy()
+    for _ in range(2):
+        assert not kf.update(far, Q).accepted
+        np.testing.assert_array_equal(kf.x, x1)
+        np.testing.assert_array_equal(kf.P, P1)
+    result = kf.update(far, Q)
+    assert result.accepted and result.reinitialised
+    np.testing.assert_array_equal(kf.x, far)  # x = y
+    np.testing.assert_allclose(kf.P, 4.0 * Q, rtol=1e-15)  # P = inflation Q
+    assert kf.n_reinitialised == 1
+    # once restarted, measurements near the new state are fused normally
+    assert kf.update(far + 0.1, Q).accepted
+    # with max_rejections=None the filter never restarts
+    never = StaticTargetKF(x0, P0, gate=gate, max_rejections=None)
+    for _ in range(20):
+        assert not never.update(far, Q).accepted
+    np.testing.assert_array_equal(never.x, x0)
