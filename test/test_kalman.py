@@ -13,6 +13,7 @@ from activeloc_ros.core import kalman
 from activeloc_ros.core.kalman import FilterInputError, StaticTargetKF
 import numpy as np
 import pytest
+from scipy import stats
 
 EPS = np.finfo(float).eps
 
@@ -308,12 +309,22 @@ def test_gate_false_alarm_rate_matches_probability():
     rng = np.random.default_rng(77)
     x0, P0 = np.zeros(2), np.array([[4.0, 1.0], [1.0, 2.0]])
     Q = np.array([[1.0, 0.0], [0.0, 3.0]])
-    n, refused = 10_000, 0
-    for _ in range(n):
+    ys = rng.multivariate_normal(x0, P0 + Q, size=10_000)
+    refused, m2 = 0, []
+    for y in ys:
         kf = StaticTargetKF(x0, P0, gate=gate)
-        y = rng.multivariate_normal(x0, P0 + Q)
-        refused += not kf.update(y, Q).accepted
-    assert abs(refused / n - 1e-3) < 4.0 * math.sqrt(1e-3 / n)
+        result = kf.update(y, Q)
+        refused += not result.accepted
+        m2.append(result.mahalanobis2)
+    m2 = np.array(m2)
+    n = len(ys)
+    # exact binomial bounds, each tail 1e-5: refusals at 0.1 %, exceedances of 99 % at 1 %
+    assert refused <= stats.binom.isf(1e-5, n, 1e-3)
+    assert refused == int(np.sum(m2 > gate))
+    above = int(np.sum(m2 > kalman.chi2_gate(0.99)))
+    assert stats.binom.ppf(1e-5, n, 1e-2) <= above <= stats.binom.isf(1e-5, n, 1e-2)
+    # d^2 ~ chi-square(2): mean 2, standard error 2 / sqrt(n)
+    assert abs(m2.mean() - 2.0) < 5.0 * 2.0 / math.sqrt(n)
 
 
 @pytest.mark.parametrize('gate', [0.0, -1.0, math.nan, math.inf])

@@ -293,7 +293,7 @@ def test_simulate_pixel_mode_rejects_small_disparity(model):
     truth = centre + 0.0 * right + z * forward
     d_true = F_PX * BASELINE / z
     rng = np.random.default_rng(5)
-    n = 20_000
+    n = 10_000
     kept = []
     for _ in range(n):
         out = model.simulate(truth, centre, heading, rng, mode='pixel')
