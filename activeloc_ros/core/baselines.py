@@ -85,11 +85,7 @@ class _GridPlanner(Planner):
 
     def allowed(self, i: int) -> np.ndarray:
         """Return the views (V,) of target i not excluded by a miss."""
-        grid, log = self.grids[i], self.targets[i]
-        if log.miss_radius is None:
-            return np.ones(grid.n_views, dtype=bool)
-        ok = grid.radii < log.miss_radius - 1e-9
-        return ok if ok.any() else grid.radii <= grid.radii.min() + 1e-9
+        return self.allowed_views(i, self.grids[i].radii)
 
     def action(self, i: int, view: int, estimates, note: str = '') -> Action:
         """Return the action that observes target i from `view` of its live grid."""

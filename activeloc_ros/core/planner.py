@@ -103,6 +103,27 @@ class Planner:
         """Return the positions the planner expects to visit next (for display)."""
         return [] if self.last is None else [self.last.position]
 
+    def allowed_views(self, target: int, radii: np.ndarray) -> np.ndarray:
+        """
+        Return the views (V,) of `target` that the miss rule still allows.
+
+        Views at or beyond the radius of a miss are excluded until a measurement arrives;
+        when that leaves nothing, the innermost ring stays allowed, except the view that
+        just missed (with no measurement the estimate, and so that view's pose, is
+        unchanged and would miss again).
+        """
+        log = self.targets[target]
+        if log.miss_radius is None:
+            return np.ones(radii.shape, dtype=bool)
+        allowed = radii < log.miss_radius - 1e-9
+        if not allowed.any():
+            allowed = radii <= radii.min() + 1e-9
+            last = self.last
+            if last is not None and last.target == target and log.consecutive_misses \
+                    and 0 <= last.view < allowed.size and allowed.sum() > 1:
+                allowed[last.view] = False
+        return allowed
+
     def grid_positions(self, target: int, centre) -> np.ndarray:
         """Return the world positions (V, 2) of target's views around `centre`."""
         raise NotImplementedError
@@ -203,15 +224,7 @@ class DPPlanner(Planner):
         log = self.targets[target]
         note = 'policy'
         if log.miss_radius is not None:
-            allowed = loc.radii < log.miss_radius - 1e-9
-            if not allowed.any():
-                allowed = loc.radii <= loc.radii.min() + 1e-9
-                # Never retry from the same place: with no measurement the estimate, and so
-                # this view's pose, is unchanged and would miss again.
-                last = self.last
-                if last is not None and last.target == target and log.consecutive_misses \
-                        and 0 <= last.view < allowed.size and allowed.sum() > 1:
-                    allowed[last.view] = False
+            allowed = self.allowed_views(target, loc.radii)
             if not allowed[a]:
                 # Q(p, c, a) = R(c, a) - rho D(p, a) + gamma V(a, next(c, a))
                 q = (loc.cov_reward[c] - self.rho * loc.dist[view]
