@@ -13,8 +13,9 @@ import math
 import time
 from typing import Callable, List, Optional
 
-from activeloc_ros.core.kalman import chi2_gate, FilterInputError, StaticTargetKF
+from activeloc_ros.core.kalman import chi2_gate, FilterInputError
 from activeloc_ros.core.mission import Mission
+from activeloc_ros.core.pixel_filter import make_target_filter
 from activeloc_ros.core.planner import CLOSED, FAILED, OPEN, Planner
 from activeloc_ros.core.scenarios import draw_true_positions
 from activeloc_ros.core.stereo import StereoModel
@@ -110,7 +111,8 @@ def summarize(mission: Mission, planner: Planner, filters, truths, path, distanc
 def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 'gaussian',
                 truths: Optional[np.ndarray] = None, max_steps: int = 10000,
                 gate_probability: Optional[float] = 0.999, dropout: float = 0.0,
-                on_step: Optional[Callable[[int], None]] = None) -> MissionResult:
+                on_step: Optional[Callable[[int], None]] = None,
+                estimator: str = 'world') -> MissionResult:
     """
     Run one mission to completion with the direct loop.
 
@@ -120,6 +122,9 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
     :param truths: (M, 2) true target positions; default: the mission's.
     :param gate_probability: chi-square gate of the filters, or None to fuse everything.
     :param dropout: probability that a visible target yields no measurement.
+    :param estimator: 'world' (StaticTargetKF on (y, Q)) or a pixel-space estimator of
+        :data:`activeloc_ros.core.pixel_filter.ESTIMATORS` ('pixel', ...), fed the pixels
+        recovered from the triangulated point and the rig pose.
     """
     t0 = time.perf_counter()
     truths = mission_truths(mission) if truths is None else np.asarray(truths, dtype=float)
@@ -127,7 +132,8 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
     rngs = noise_streams(seed, mission.n_targets)
     drop_rng = dropout_stream(seed)
     gate = None if gate_probability is None else chi2_gate(gate_probability)
-    filters = [StaticTargetKF(t.prior_mean, t.prior_cov, gate=gate) for t in mission.targets]
+    filters = [make_target_filter(estimator, t.prior_mean, t.prior_cov, mission.sensor, gate)
+               for t in mission.targets]
     position = np.array(mission.robot.start, dtype=float)
     path = [position.copy()]
     distance, steps, latencies = 0.0, 0, []
@@ -151,7 +157,11 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
         fused = False
         if meas is not None:
             try:
-                fused = filters[i].update(*meas).accepted
+                if estimator == 'world':
+                    fused = filters[i].update(*meas).accepted
+                else:
+                    fused = filters[i].update_point(meas[0], position,
+                                                    action.heading).accepted
             except FilterInputError:
                 fused = False
         planner.report(fused)

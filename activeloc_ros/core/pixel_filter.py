@@ -1,0 +1,368 @@
+"""
+Pixel-space estimator for a static 2-D target seen by a stereo rig (DESIGN section 2).
+
+State: the target's world position x (2,) with covariance P (2, 2). Observation: the pixel
+columns z = (u_L, u_R) (2,) with independent N(0, sigma^2) noise on each. Model, from the
+rig centre c (2,) and heading h:
+
+    [X, Z] = R(h)^T (x - c),   h(x) = (f (X + b/2) / Z, f (X - b/2) / Z)
+
+with Jacobian H = J_cam R(h)^T, J_cam = (1 / Z) [[f, -u_L], [f, -u_R]].
+
+Both methods find the MAP estimate by (Gauss-)Newton iterations and gate in pixel space on
+the innovation at the prior, nu = z - h(x), S = H P H^T + sigma^2 I (2 dof):
+
+* ``iekf``: iterated EKF. Minimises the cost of one update,
+  J(x) = 1/2 |x - x_prior|^2_{P^-1} + 1/2 |z - h(x)|^2 / sigma^2, with the Jacobian at the
+  iterate; P from the Joseph form at the converged iterate.
+* ``batch`` (default): the same iterations on the cost of the ORIGINAL prior and every fused
+  measurement, all re-linearised at the current iterate (a static target makes this exact
+  and cheap); P is the inverse Hessian of that cost at the optimum (the Laplace
+  approximation; the Gauss-Newton information if the exact Hessian is not positive
+  definite). A far view linearised where the target was once believed to be stops
+  distorting P once closer views have moved the estimate. The history is bounded: beyond
+  ``max_batch`` measurements the oldest is folded into the prior, linearised at the
+  current estimate.
+
+A UKF (5 sigma points, kappa = 1) was measured too and is not provided: linearised once at
+the prior it misses the ray direction of an off-axis target, and on paper_single (200
+seeds, pixel noise) 62 % of its final estimates were beyond their 99.9 % ellipse.
+
+A triangulated stereo point y and the rig pose give back the pixels exactly:
+``pixels_from_point(stereo, y, c, h) = project(world_to_camera(y, c, h))``.
+"""
+
+import math
+from typing import List, Optional, Tuple
+
+from activeloc_ros.core.kalman import (
+    check_cov, check_vector, FilterInputError, StaticTargetKF, UpdateResult,
+)
+from activeloc_ros.core.mission import SensorConfig
+from activeloc_ros.core.stereo import rotation, StereoModel, world_to_camera
+import numpy as np
+
+METHODS = ('batch', 'iekf')
+
+MIN_DEPTH_M = 1e-6
+"""Points with a camera depth Z at or below this (m) count as behind the camera."""
+
+Measurement = Tuple[np.ndarray, np.ndarray, float]  # (z (2,), centre (2,), heading)
+
+
+def pixels_from_point(stereo: StereoModel, y, centre, heading) -> np.ndarray:
+    """
+    Recover the pixel columns (u_L, u_R) (2,) that triangulate to world point y (2,).
+
+    Triangulation inverts projection for a positive disparity, so this is
+    project(world_to_camera(y, centre, heading)), exact up to rounding.
+    """
+    return stereo.project(world_to_camera(y, centre, heading))
+
+
+def _check_heading(heading) -> float:
+    try:
+        value = float(heading)
+    except (TypeError, ValueError):
+        raise FilterInputError(f'heading must be a number, got {heading!r}') from None
+    if not math.isfinite(value):
+        raise FilterInputError(f'heading must be finite, got {value!r}')
+    return value
+
+
+def _inverse_spd(A) -> np.ndarray:
+    """Return A^-1 (2, 2) of an SPD A via Cholesky, symmetric by construction."""
+    L_inv = np.linalg.inv(np.linalg.cholesky(A))  # raises LinAlgError if A is not PD
+    return L_inv.T @ L_inv  # A^-1 = (L L^T)^-1 = L^-T L^-1
+
+
+class PixelStereoFilter:
+    """
+    Static 2-D target filter fed with stereo pixels: state x (2,), covariance P (2, 2).
+
+    :param x: prior mean (2,).
+    :param P: prior covariance (2, 2), symmetric positive definite.
+    :param sensor: the stereo rig (SensorConfig or StereoModel); sigma is its pixel noise.
+    :param gate: chi-square threshold (2 dof) on the pixel innovation's squared Mahalanobis
+        distance, or None to fuse everything.
+    :param method: 'batch' or 'iekf' (see the module docstring).
+    :param max_iterations: MAP iterations before an update is refused.
+    :param step_tol: convergence threshold on the MAP step, in the posterior metric
+        sqrt(dx^T A dx) with A the Gauss-Newton information (a fraction of a posterior
+        standard deviation).
+    :param max_batch: measurements kept by the batch method before the oldest is folded
+        into the prior.
+    """
+
+    def __init__(self, x, P, sensor, gate: Optional[float] = None, method: str = 'batch',
+                 max_iterations: int = 50, step_tol: float = 1e-9, max_batch: int = 256):
+        self.x = check_vector('prior mean', x)
+        self.P = check_cov('prior covariance', P)
+        if gate is not None and not (np.isfinite(gate) and gate > 0.0):
+            raise ValueError(f'gate must be a positive finite threshold, got {gate}')
+        if method not in METHODS:
+            raise ValueError(f'method must be one of {METHODS}, got {method!r}')
+        if max_iterations < 1:
+            raise ValueError(f'max_iterations must be >= 1, got {max_iterations}')
+        if not (math.isfinite(step_tol) and step_tol > 0.0):
+            raise ValueError(f'step_tol must be positive and finite, got {step_tol}')
+        if max_batch < 1:
+            raise ValueError(f'max_batch must be >= 1, got {max_batch}')
+        self.stereo = sensor if isinstance(sensor, StereoModel) else StereoModel(sensor)
+        if not (math.isfinite(self.stereo.sigma) and self.stereo.sigma > 0.0):
+            raise ValueError(f'pixel sigma must be positive and finite, got {self.stereo.sigma}')
+        self.gate = gate
+        self.method = method
+        self.max_iterations = int(max_iterations)
+        self.step_tol = float(step_tol)
+        self.max_batch = int(max_batch)
+        self.n_fused = 0
+        self.iterations = 0  # MAP iterations of the last update
+        self._x0, self._P0 = self.x.copy(), self.P.copy()  # batch: prior of the history
+        self._history: List[Measurement] = []
+
+    @property
+    def sigma(self) -> float:
+        """Return the pixel noise standard deviation (px)."""
+        return self.stereo.sigma
+
+    # --- model ----------------------------------------------------------------------------
+    def measure(self, x, centre, heading) -> Tuple[np.ndarray, np.ndarray, float]:
+        """
+        Return (h(x) (2,), H (2, 2), Z) of the pixel model at world point x (2,).
+
+        h and H are NaN when x is behind the camera (Z <= MIN_DEPTH_M).
+        """
+        cam = world_to_camera(x, centre, heading)
+        depth = float(cam[1])
+        if not depth > MIN_DEPTH_M:
+            return np.full(2, np.nan), np.full((2, 2), np.nan), depth
+        uv = self.stereo.project(cam)  # u = f (X +- b/2) / Z
+        j_cam = np.array([[self.stereo.f, -uv[0]],
+                          [self.stereo.f, -uv[1]]]) / depth  # d(u_L, u_R) / d(X, Z)
+        H = j_cam @ rotation(heading).T  # d(X, Z) / dx = R(h)^T
+        return uv, H, depth
+
+    def pixels_from_point(self, y, centre, heading) -> np.ndarray:
+        """Recover (u_L, u_R) (2,) from a triangulated world point y (2,) and the rig pose."""
+        return pixels_from_point(self.stereo, y, centre, heading)
+
+    def innovation(self, z, centre, heading) -> Tuple[np.ndarray, np.ndarray]:
+        """
+        Return (nu (2,), S (2, 2)) at the prior: nu = z - h(x), S = H P H^T + sigma^2 I.
+
+        Both are NaN when the prior mean is behind the camera.
+        """
+        uv, H, _ = self.measure(self.x, centre, heading)
+        S = H @ self.P @ H.T + self.sigma ** 2 * np.eye(2)  # S = H P H^T + R
+        return np.asarray(z, dtype=float) - uv, 0.5 * (S + S.T)
+
+    # --- updates --------------------------------------------------------------------------
+    def update_point(self, y, centre, heading) -> UpdateResult:
+        """
+        Fuse a triangulated world point y (2,) seen from (centre (2,), heading).
+
+        Raises FilterInputError, leaving the state unchanged, for non-finite inputs and for
+        a point behind the camera of that pose (no stereo pair triangulates there).
+        """
+        y = check_vector('measurement', y)
+        centre = check_vector('rig centre', centre)
+        heading = _check_heading(heading)
+        if not world_to_camera(y, centre, heading)[1] > MIN_DEPTH_M:
+            raise FilterInputError('measurement is behind the camera of its rig pose')
+        return self.update_pixels(self.pixels_from_point(y, centre, heading), centre, heading)
+
+    def update_pixels(self, z, centre, heading) -> UpdateResult:
+        """
+        Fuse the pixel columns z = (u_L, u_R) (2,) seen from (centre (2,), heading).
+
+        Raises FilterInputError for a malformed or non-finite z, centre or heading (the
+        state is left unchanged). Returns accepted=False, without changing the state, when
+        the gate rejects it, the prior mean is behind the camera, the iterations find no
+        descent step in front of the cameras or do not converge, or the posterior is not
+        finite and positive definite.
+        """
+        z = check_vector('pixels', z)
+        centre = check_vector('rig centre', centre)
+        heading = _check_heading(heading)
+        self.iterations = 0
+        nu, S = self.innovation(z, centre, heading)
+        if not np.all(np.isfinite(S)):
+            return UpdateResult(False, math.nan, 'prior mean behind the camera')
+        m2 = float(nu @ np.linalg.solve(S, nu))  # d^2 = nu^T S^-1 nu
+        if self.gate is not None and m2 > self.gate:
+            return UpdateResult(False, m2, f'outside gate: d^2 = {m2:.3g} > {self.gate:.3g}')
+        new = (z, centre, heading)
+        if self.method == 'iekf':
+            post = self._solve_map(self.x, self.P, [new], self.x)
+        else:
+            post = self._solve_map(self._x0, self._P0, self._history + [new], self.x)
+        if isinstance(post, str):
+            return UpdateResult(False, m2, post)
+        x_new, P_new = post
+        if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(P_new))):
+            return UpdateResult(False, m2, 'posterior not finite')
+        P_new = 0.5 * (P_new + P_new.T)
+        try:
+            np.linalg.cholesky(P_new)
+        except np.linalg.LinAlgError:
+            return UpdateResult(False, m2, 'posterior covariance not positive definite')
+        self.x, self.P = x_new, P_new
+        if self.method == 'batch':
+            self._history.append(new)
+            if len(self._history) > self.max_batch:
+                self._fold_oldest()
+        self.n_fused += 1
+        return UpdateResult(True, m2)
+
+    def _fold_oldest(self) -> None:
+        """Fold the oldest batch measurement into the prior, linearised at the estimate x."""
+        z, centre, heading = self._history[0]
+        uv, H, _ = self.measure(self.x, centre, heading)
+        info0 = _inverse_spd(self._P0)
+        r2 = self.sigma ** 2
+        info = info0 + H.T @ H / r2  # P0'^-1 = P0^-1 + H^T H / sigma^2
+        try:
+            P0 = _inverse_spd(0.5 * (info + info.T))
+        except np.linalg.LinAlgError:
+            return  # keep the measurement in the history instead
+        # x0' = P0' (P0^-1 x0 + H^T (z - h(x) + H x) / sigma^2): the EKF update at x
+        self._x0 = P0 @ (info0 @ self._x0 + H.T @ (z - uv + H @ self.x) / r2)
+        self._P0 = P0
+        self._history.pop(0)
+
+    # --- MAP by Newton / Gauss-Newton -----------------------------------------------------
+    def _cost(self, x, x0, L0, measurements) -> float:
+        """Return 1/2 |x - x0|^2_{P0^-1} + 1/2 sum |z - h(x)|^2 / sigma^2 (inf if behind)."""
+        w = np.linalg.solve(L0, x - x0)  # |x - x0|^2_{P0^-1} = |L0^-1 (x - x0)|^2
+        total = 0.5 * float(w @ w)
+        for z, centre, heading in measurements:
+            cam = world_to_camera(x, centre, heading)
+            if not cam[1] > MIN_DEPTH_M:
+                return math.inf
+            r = z - self.stereo.project(cam)
+            total += 0.5 * float(r @ r) / self.sigma ** 2
+        return total
+
+    def _curvature(self, x, z, centre, heading) -> np.ndarray:
+        """
+        Return the residual term -sum_j r_j grad^2 h_j (2, 2) of the exact Hessian at x.
+
+        With a = X +- b/2 and u = f a / Z: d2u/dX2 = 0, d2u/dXdZ = -f / Z^2,
+        d2u/dZ2 = 2 f a / Z^3; in the world frame grad^2 h = R(h) grad^2_cam h R(h)^T.
+        """
+        cam = world_to_camera(x, centre, heading)
+        X, Z = float(cam[0]), float(cam[1])
+        r = z - self.stereo.project(cam)  # r = z - h(x)
+        f, half_b = self.stereo.f, 0.5 * self.stereo.b
+        out = np.zeros((2, 2))
+        for r_j, a in zip(r, (X + half_b, X - half_b)):
+            out -= r_j * np.array([[0.0, -f / Z ** 2], [-f / Z ** 2, 2.0 * f * a / Z ** 3]])
+        rot = rotation(heading)
+        return rot @ out @ rot.T
+
+    def _linearise(self, x, x0, info0, measurements):
+        """Return (grad (2,), A_GN (2, 2), A (2, 2)) of the MAP cost at x."""
+        r2 = self.sigma ** 2
+        grad = info0 @ (x - x0)  # prior term: P0^-1 (x - x0)
+        info = info0.copy()
+        curvature = np.zeros((2, 2))
+        for z, centre, heading in measurements:
+            uv, H, _ = self.measure(x, centre, heading)
+            grad -= H.T @ (z - uv) / r2  # - sum H^T (z - h(x)) / sigma^2
+            info += H.T @ H / r2  # A_GN = P0^-1 + sum H^T H / sigma^2
+            curvature += self._curvature(x, z, centre, heading) / r2
+        info = 0.5 * (info + info.T)
+        return grad, info, info + 0.5 * (curvature + curvature.T)  # A = A_GN + curvature
+
+    def _solve_map(self, x0, P0, measurements, start):
+        """
+        Minimise the MAP cost of prior N(x0, P0) and `measurements` (z, centre, heading).
+
+        Each iteration solves A dx = -grad with the exact (Newton) Hessian A when it is
+        positive definite, else with the Gauss-Newton information A_GN: a far measurement
+        that disagrees with the prior is a large-residual problem, where plain Gauss-Newton
+        converges only linearly (about 0.85 per iteration, measured on hex10). Both steps
+        descend; a backtracking line search halves the step until the cost decreases, so
+        no iterate leaves the half-plane in front of any camera. Converged when the step
+        is below `step_tol` in the metric of A_GN.
+
+        :return: (x (2,), P (2, 2)) at the optimum, or a refusal reason (str).
+        """
+        try:
+            L0 = np.linalg.cholesky(P0)
+            info0 = _inverse_spd(P0)
+        except np.linalg.LinAlgError:
+            return 'prior covariance not positive definite'
+        x = np.array(start, dtype=float)
+        cost = self._cost(x, x0, L0, measurements)
+        if not math.isfinite(cost):
+            return 'starting point behind the camera'
+        for it in range(1, self.max_iterations + 1):
+            self.iterations = it
+            grad, info, hessian = self._linearise(x, x0, info0, measurements)
+            try:
+                step = -np.linalg.solve(hessian, grad) if _is_pd(hessian) else \
+                    -np.linalg.solve(info, grad)  # A dx = -grad
+            except np.linalg.LinAlgError:
+                return 'singular information matrix'
+            size = math.sqrt(max(float(step @ info @ step), 0.0))  # |dx| in the A_GN metric
+            if size <= self.step_tol:
+                x = x + step
+                break
+            alpha, new_cost = 1.0, math.inf
+            while alpha >= 1e-10:
+                new_cost = self._cost(x + alpha * step, x0, L0, measurements)
+                if new_cost <= cost:
+                    break
+                alpha *= 0.5
+            if not new_cost <= cost:
+                if size <= 1e3 * self.step_tol:
+                    break  # at the rounding floor of the cost: converged
+                return 'no descent step in front of the camera'
+            x, cost = x + alpha * step, new_cost
+            if alpha * size <= self.step_tol:
+                break
+        else:
+            return f'MAP iterations did not converge in {self.max_iterations}'
+        return x, self._posterior_cov(x, x0, P0, info0, measurements)
+
+    def _posterior_cov(self, x, x0, P0, info0, measurements) -> np.ndarray:
+        """Return P (2, 2) at the optimum x (see the module docstring for each method)."""
+        if self.method == 'iekf':
+            r2 = self.sigma ** 2
+            _, H, _ = self.measure(x, *measurements[0][1:])
+            S = H @ P0 @ H.T + r2 * np.eye(2)  # S = H P H^T + R
+            K = np.linalg.solve(S.T, (P0 @ H.T).T).T  # K = P H^T S^-1
+            A = np.eye(2) - K @ H
+            return A @ P0 @ A.T + r2 * K @ K.T  # Joseph: (I - K H) P (I - K H)^T + K R K^T
+        _, info, hessian = self._linearise(x, x0, info0, measurements)
+        return _inverse_spd(hessian if _is_pd(hessian) else info)  # P = A^-1
+
+
+def _is_pd(A) -> bool:
+    try:
+        np.linalg.cholesky(A)
+    except np.linalg.LinAlgError:
+        return False
+    return bool(np.all(np.isfinite(A)))
+
+
+ESTIMATORS = {'world': None, 'pixel': 'batch', 'pixel_iekf': 'iekf'}
+"""Estimator names of the direct loop and the bench -> pixel method (None: world-frame KF)."""
+
+
+def make_target_filter(estimator: str, x, P, sensor: SensorConfig,
+                       gate: Optional[float] = None):
+    """
+    Build one target's filter by estimator name (see :data:`ESTIMATORS`).
+
+    'world' gives the world-frame :class:`~activeloc_ros.core.kalman.StaticTargetKF`
+    (fed (y, Q) with ``update``); the others a :class:`PixelStereoFilter` (fed the
+    triangulated point and the rig pose with ``update_point``).
+    """
+    if estimator not in ESTIMATORS:
+        raise ValueError(f'estimator must be one of {tuple(ESTIMATORS)}, got {estimator!r}')
+    if ESTIMATORS[estimator] is None:
+        return StaticTargetKF(x, P, gate=gate)
+    return PixelStereoFilter(x, P, sensor, gate=gate, method=ESTIMATORS[estimator])
