@@ -253,3 +253,23 @@ def test_seeded_single_target_missions_are_consistent():
             nees[estimator].extend(t.nees for t in result.targets)
     assert 0.8 < np.mean(nees['pixel']) < 4.0
     assert np.mean(nees['world']) > np.mean(nees['pixel'])
+
+
+def test_consecutive_gate_rejections_restart_from_the_prior():
+    centre, heading = np.array([0.0, -6.0]), math.pi / 2
+    truth = np.array([0.5, 0.0])  # 50 prior standard deviations to the side
+    filt = PixelStereoFilter([0.0, 0.0], np.diag([1e-4, 1e-4]), SENSOR, gate=chi2_gate(0.999),
+                             max_rejections=3)
+    z = STEREO.project(world_to_camera(truth, centre, heading))
+    for k in range(2):
+        result = filt.update_pixels(z, centre, heading)
+        assert not result.accepted and filt.consecutive_rejections == k + 1
+    np.testing.assert_array_equal(filt.x, [0.0, 0.0])
+    result = filt.update_pixels(z, centre, heading)
+    assert result.accepted and result.reinitialised
+    assert filt.n_reinitialised == 1 and filt.consecutive_rejections == 0
+    # The restart is the update of the initial prior by that one measurement, ungated.
+    reference = PixelStereoFilter([0.0, 0.0], np.diag([1e-4, 1e-4]), SENSOR)
+    reference.update_pixels(z, centre, heading)
+    np.testing.assert_allclose(filt.x, reference.x, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(filt.P, reference.P, rtol=1e-12)

@@ -24,6 +24,9 @@ the innovation at the prior, nu = z - h(x), S = H P H^T + sigma^2 I (2 dof):
   ``max_batch`` measurements the oldest is folded into the prior, linearised at the
   current estimate.
 
+Lock-out recovery as in StaticTargetKF: after ``max_rejections`` gate rejections in a row
+the filter restarts from its initial prior and the rejected measurement alone.
+
 A UKF (5 sigma points, kappa = 1) was measured too and is not provided: linearised once at
 the prior it misses the ray direction of an off-axis target, and on paper_single (200
 seeds, pixel noise) 62 % of its final estimates were beyond their 99.9 % ellipse.
@@ -36,7 +39,8 @@ import math
 from typing import List, Optional, Tuple
 
 from activeloc_ros.core.kalman import (
-    check_cov, check_vector, FilterInputError, StaticTargetKF, UpdateResult,
+    check_cov, check_vector, FilterInputError, MAX_CONSECUTIVE_REJECTIONS, StaticTargetKF,
+    UpdateResult,
 )
 from activeloc_ros.core.mission import SensorConfig
 from activeloc_ros.core.stereo import rotation, StereoModel, world_to_camera
@@ -92,10 +96,14 @@ class PixelStereoFilter:
         standard deviation).
     :param max_batch: measurements kept by the batch method before the oldest is folded
         into the prior.
+    :param max_rejections: consecutive gate rejections after which the filter restarts
+        from its initial prior and the rejected measurement alone (the lock-out recovery
+        of :class:`~activeloc_ros.core.kalman.StaticTargetKF`; None: never).
     """
 
     def __init__(self, x, P, sensor, gate: Optional[float] = None, method: str = 'batch',
-                 max_iterations: int = 50, step_tol: float = 1e-9, max_batch: int = 256):
+                 max_iterations: int = 50, step_tol: float = 1e-9, max_batch: int = 256,
+                 max_rejections: Optional[int] = MAX_CONSECUTIVE_REJECTIONS):
         self.x = check_vector('prior mean', x)
         self.P = check_cov('prior covariance', P)
         if gate is not None and not (np.isfinite(gate) and gate > 0.0):
@@ -108,6 +116,8 @@ class PixelStereoFilter:
             raise ValueError(f'step_tol must be positive and finite, got {step_tol}')
         if max_batch < 1:
             raise ValueError(f'max_batch must be >= 1, got {max_batch}')
+        if max_rejections is not None and max_rejections < 1:
+            raise ValueError(f'max_rejections must be >= 1 or None, got {max_rejections}')
         self.stereo = sensor if isinstance(sensor, StereoModel) else StereoModel(sensor)
         if not (math.isfinite(self.stereo.sigma) and self.stereo.sigma > 0.0):
             raise ValueError(f'pixel sigma must be positive and finite, got {self.stereo.sigma}')
@@ -116,8 +126,12 @@ class PixelStereoFilter:
         self.max_iterations = int(max_iterations)
         self.step_tol = float(step_tol)
         self.max_batch = int(max_batch)
+        self.max_rejections = max_rejections
         self.n_fused = 0
+        self.consecutive_rejections = 0
+        self.n_reinitialised = 0
         self.iterations = 0  # MAP iterations of the last update
+        self._initial = (self.x.copy(), self.P.copy())
         self._x0, self._P0 = self.x.copy(), self.P.copy()  # batch: prior of the history
         self._history: List[Measurement] = []
 
@@ -180,7 +194,8 @@ class PixelStereoFilter:
         state is left unchanged). Returns accepted=False, without changing the state, when
         the gate rejects it, the prior mean is behind the camera, the iterations find no
         descent step in front of the cameras or do not converge, or the posterior is not
-        finite and positive definite.
+        finite and positive definite. The `max_rejections`-th gate rejection in a row
+        restarts the filter instead (accepted=True, reinitialised=True).
         """
         z = check_vector('pixels', z)
         centre = check_vector('rig centre', centre)
@@ -190,30 +205,57 @@ class PixelStereoFilter:
         if not np.all(np.isfinite(S)):
             return UpdateResult(False, math.nan, 'prior mean behind the camera')
         m2 = float(nu @ np.linalg.solve(S, nu))  # d^2 = nu^T S^-1 nu
-        if self.gate is not None and m2 > self.gate:
-            return UpdateResult(False, m2, f'outside gate: d^2 = {m2:.3g} > {self.gate:.3g}')
         new = (z, centre, heading)
+        if self.gate is not None and m2 > self.gate:
+            self.consecutive_rejections += 1
+            if self.max_rejections is not None and \
+                    self.consecutive_rejections >= self.max_rejections:
+                return self._restart(new, m2)
+            return UpdateResult(False, m2, f'outside gate: d^2 = {m2:.3g} > {self.gate:.3g}')
         if self.method == 'iekf':
             post = self._solve_map(self.x, self.P, [new], self.x)
         else:
             post = self._solve_map(self._x0, self._P0, self._history + [new], self.x)
-        if isinstance(post, str):
-            return UpdateResult(False, m2, post)
-        x_new, P_new = post
-        if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(P_new))):
-            return UpdateResult(False, m2, 'posterior not finite')
-        P_new = 0.5 * (P_new + P_new.T)
-        try:
-            np.linalg.cholesky(P_new)
-        except np.linalg.LinAlgError:
-            return UpdateResult(False, m2, 'posterior covariance not positive definite')
-        self.x, self.P = x_new, P_new
+        reason = self._check_posterior(post)
+        if reason:
+            return UpdateResult(False, m2, reason)
+        self.x, self.P = post[0], 0.5 * (post[1] + post[1].T)
         if self.method == 'batch':
             self._history.append(new)
             if len(self._history) > self.max_batch:
                 self._fold_oldest()
         self.n_fused += 1
+        self.consecutive_rejections = 0
         return UpdateResult(True, m2)
+
+    @staticmethod
+    def _check_posterior(post) -> str:
+        """Return why a (x, P) result or refusal string is unusable ('' if it is usable)."""
+        if isinstance(post, str):
+            return post
+        x_new, P_new = post
+        if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(P_new))):
+            return 'posterior not finite'
+        if not _is_pd(0.5 * (P_new + P_new.T)):
+            return 'posterior covariance not positive definite'
+        return ''
+
+    def _restart(self, new: Measurement, m2: float) -> UpdateResult:
+        """Lock-out recovery: restart from the initial prior and measurement `new` alone."""
+        x0, P0 = self._initial
+        post = self._solve_map(x0, P0, [new], x0)
+        reason = self._check_posterior(post)
+        if reason:
+            return UpdateResult(False, m2, f'restart after {self.max_rejections} consecutive '
+                                f'gate rejections failed: {reason}')
+        self.x, self.P = post[0], 0.5 * (post[1] + post[1].T)
+        self._x0, self._P0 = x0.copy(), P0.copy()
+        self._history = [new] if self.method == 'batch' else []
+        self.consecutive_rejections = 0
+        self.n_reinitialised += 1
+        return UpdateResult(True, m2, f're-initialised from the prior and the measurement after '
+                            f'{self.max_rejections} consecutive gate rejections',
+                            reinitialised=True)
 
     def _fold_oldest(self) -> None:
         """Fold the oldest batch measurement into the prior, linearised at the estimate x."""
