@@ -12,8 +12,10 @@ by popcount; inside a level, states at open targets depend on the lower levels a
 without changing v, are swept from the lower bound 0 until nothing changes.
 """
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from itertools import combinations
+import os
 from typing import Callable, Optional
 
 import numpy as np
@@ -85,11 +87,12 @@ def _levels(m: int):
 
 
 def solve_global(inp: GlobalInputs, progress: Optional[Callable[[int], None]] = None,
-                 max_sweeps: int = 10000) -> GlobalSolution:
+                 max_sweeps: int = 10000, workers: Optional[int] = None) -> GlobalSolution:
     """
     Solve the global DP exactly and return values and policy.
 
     :param progress: optional callback receiving the number of states finished.
+    :param workers: threads sharing the targets of a level (default: up to 4, by cores).
     """
     m, n_e, n_k = inp.shape
     gamma = inp.gamma
@@ -133,33 +136,46 @@ def solve_global(inp: GlobalInputs, progress: Optional[Callable[[int], None]] = 
         policy[v, i] = act
 
     done = 0
-    for n, vs in _levels(m):
-        # Open targets: their switches clear bit i and land one level down (solved).
-        for i in range(m):
-            v = vs[(vs >> i) & 1 == 1]
-            if v.size == 0:
-                continue
+    pool = ThreadPoolExecutor(max_workers=workers or min(4, os.cpu_count() or 1))
+
+    def open_target(i, vs):
+        v = vs[(vs >> i) & 1 == 1]
+        if v.size:
             s_val, s_act = switch_best(v ^ (1 << i), i)
             backward(v, i, s_val, s_act, r_open)
-        sweeps += 1
-        # Closed targets: switching keeps v; sweep from the lower bound 0 to the fixed point.
-        closed = [(i, vs[(vs >> i) & 1 == 0]) for i in range(m)]
-        closed = [(i, v) for i, v in closed if v.size]
-        for _ in range(max_sweeps):
+
+    def closed_target(item):
+        i, v = item
+        before = value[v, i].copy()
+        s_val, s_act = switch_best(v, i)
+        backward(v, i, s_val, s_act, r_closed)
+        return float(np.max(value[v, i] - before))
+
+    try:
+        for n, vs in _levels(m):
+            # Open targets: their switches clear bit i and land one level down (solved).
+            # They write disjoint slices and read only lower levels, so they run in threads
+            # (numpy releases the GIL in the gathers and reductions that dominate).
+            list(pool.map(open_target, range(m), [vs] * m))
             sweeps += 1
-            change = 0.0
-            for i, v in closed:
-                before = value[v, i].copy()
-                s_val, s_act = switch_best(v, i)
-                backward(v, i, s_val, s_act, r_closed)
-                change = max(change, float(np.max(value[v, i] - before)))
-            if change <= 0.0:
-                break
-        else:
-            raise RuntimeError(f'global DP level {n} did not converge in {max_sweeps} sweeps')
-        done += vs.size * m * n_e * n_k
-        if progress is not None:
-            progress(done)
+            # Closed targets: switching keeps v; sweep from the lower bound 0 to the fixed
+            # point. Concurrent reads of other closed targets' k = 0 values see lower bounds
+            # of their final values (values only rise), so a sweep that changes nothing was
+            # computed from final values throughout and certifies the fixed point.
+            closed = [(i, vs[(vs >> i) & 1 == 0]) for i in range(m)]
+            closed = [(i, v) for i, v in closed if v.size]
+            for _ in range(max_sweeps):
+                sweeps += 1
+                if max(pool.map(closed_target, closed), default=0.0) <= 0.0:
+                    break
+            else:
+                raise RuntimeError(f'global DP level {n} did not converge in {max_sweeps} '
+                                   'sweeps')
+            done += vs.size * m * n_e * n_k
+            if progress is not None:
+                progress(done)
+    finally:
+        pool.shutdown()
     return GlobalSolution(value=value, policy=policy, iterations=sweeps,
                           switch_entry=j_star, switch_dist=d_sw,
                           reward_open=r_open, reward_closed=r_closed)
