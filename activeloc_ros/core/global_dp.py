@@ -110,7 +110,9 @@ def solve_global(inp: GlobalInputs, progress: Optional[Callable[[int], None]] = 
     def switch_best(v_src, i):
         """Best switch value (nb, E, K+1) and its action index for target i."""
         base = value[v_src, :, :, 0].reshape(len(v_src), m * n_e)
-        q = gamma * base[:, flat[i]] + sw_reward[i]  # (nb, E, K+1, M)
+        q = base[:, flat[i]]  # V(v', i', j*, 0), (nb, E, K+1, M)
+        q *= gamma
+        q += sw_reward[i]  # -rho d(p, entry*) + gamma V(v', i', j*, 0), eq. 16 and 18
         best = q.argmax(axis=-1)
         return np.take_along_axis(q, best[..., None], -1)[..., 0], best + 1
 
