@@ -9,7 +9,10 @@ Outcome of an observation: a hit when a new ``targets/<name>/estimate`` arrives 
 request (the filter fused the measurement); a miss when the stereo sensor reports
 ``result`` = ``miss`` or ``error`` for that target on ``diagnostics`` (status name
 ``stereo_sensor``), when the filter reports ``result`` = ``rejected`` for it (status
-``kf``), or when nothing arrives within ``observe_timeout_s``.
+``kf``), or when nothing arrives within ``observe_timeout_s``. The sensor's error
+``no robot pose`` (it started, or restarted, after the robot and has no pose yet) says
+nothing about visibility: the request is repeated every 0.1 s instead, within the same
+``observe_timeout_s``.
 
 Inputs are untrusted: a robot pose or estimate in the wrong frame, with non-finite
 numbers, a non-positive-definite covariance, or an estimate stamped before the last one of
@@ -56,6 +59,8 @@ STATUS_NAME = 'planner'
 INPUT_STATUS_NAME = 'planner/input'
 SENSOR_STATUS_NAME = 'stereo_sensor'
 KF_STATUS_NAME = 'kf'
+SENSOR_NOT_READY = 'no robot pose'
+RETRY_PERIOD_S = 0.1
 FRAME_ID = 'map'
 
 WAITING, DRIVING, OBSERVING, COMPLETE = 'waiting', 'driving', 'observing', 'complete'
@@ -121,6 +126,7 @@ class PlannerNode(Node):
         self.goal = None  # Action
         self.goal_sent_at = 0.0
         self.observe_sent_at = 0.0
+        self.retry_at = None  # when to repeat a request the sensor could not serve yet
         self.decisions = 0
         self.rejected = 0
         self.path = []  # robot positions at each observation
@@ -219,6 +225,10 @@ class PlannerNode(Node):
             values = status_values(status)
             if values.get('target') != self.names[self.goal.target]:
                 continue
+            if status.name == SENSOR_STATUS_NAME and values.get('result') == 'error' and \
+                    values.get('reason') == SENSOR_NOT_READY:
+                self.retry_at = time.monotonic() + RETRY_PERIOD_S  # not a miss: ask again
+                continue
             # The sensor saw nothing, or the filter refused what it saw (e.g. the gate).
             if values.get('result') in ('miss', 'error', 'rejected'):
                 self._finish_observation(False)
@@ -243,6 +253,9 @@ class PlannerNode(Node):
                     f'no outcome for observation of {self.names[self.goal.target]}; '
                     'counting a miss')
                 self._finish_observation(False)
+            elif self.retry_at is not None and now >= self.retry_at:
+                self.retry_at = None
+                self.observe_pub.publish(String(data=self.names[self.goal.target]))
 
     def _blocked(self, reason: str) -> None:
         if reason != self._last_block:
@@ -286,6 +299,7 @@ class PlannerNode(Node):
     def _observe(self, now: float) -> None:
         self.path.append(self.pose[0].copy())
         self.observe_sent_at = now
+        self.retry_at = None
         self.state = OBSERVING
         self.observe_pub.publish(String(data=self.names[self.goal.target]))
 

@@ -1,0 +1,396 @@
+"""
+Shared helpers of the mission integration and robustness tests (not a test module).
+
+* a small two-target mission (rings 3, bearings 6, radius 12 m; the default stereo sensor
+  sees 36 m, so every view is in range) whose true positions can be drawn per seed from
+  the priors, and its policy (the solve takes a few milliseconds);
+* in-process runs of the four real nodes on one executor in a fresh Context;
+* a probe node recording what the nodes publish, with ``wait_until`` (a future completed
+  by a timer; ``spin_until_future_complete`` with a deadline, no sleeps);
+* child processes of the nodes' console scripts (``python -m`` when the scripts are not
+  installed), each test with its own ROS_DOMAIN_ID, stopped by signalling their group.
+
+Every function that touches rclpy must run inside ``../shared/bin/netns-run``.
+"""
+
+import contextlib
+import copy
+import itertools
+import os
+import pathlib
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+from activeloc_ros.core.config import load_mission
+from activeloc_ros.core.mission_sim import mission_truths, summarize
+from activeloc_ros.core.policy_file import save_policy
+from activeloc_ros.core.precompute import precompute
+from activeloc_ros.nodes import qos
+from activeloc_ros.nodes.conversions import pose_cov_to_numpy, status_values
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+import numpy as np
+import yaml
+
+REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
+TIMEOUT = 10.0
+
+# Two targets 30 m apart; a 3 x 6 polar grid of radius 12 m; priors sigma = 2 m.
+SMALL_MISSION = {
+    'name': 'small2',
+    'grid': {'radius_m': 12.0, 'rings': 3, 'bearings': 6},
+    'covariance_space': {'n_lambda': 6, 'n_alpha': 3, 'n_theta': 4},
+    'planner': {'rho': 0.005, 'gamma_local': 0.9, 'gamma_global': 0.999},
+    'robot': {'start': [-20.0, 0.0], 'max_speed_mps': 2.0},
+    'targets': [
+        {'name': 'a', 'prior_mean': [0.0, 0.0], 'prior_cov': [[4.0, 0.0], [0.0, 4.0]],
+         'true_position': [1.0, -1.0]},
+        {'name': 'b', 'prior_mean': [30.0, 0.0], 'prior_cov': [[4.0, 1.0], [1.0, 3.0]],
+         'true_position': [29.0, 1.5]},
+    ],
+}
+NAMES = [t['name'] for t in SMALL_MISSION['targets']]
+
+NODE_MODULES = {
+    'planner_node': 'activeloc_ros.nodes.planner_node',
+    'stereo_sensor_node': 'activeloc_ros.nodes.stereo_sensor_node',
+    'kf_node': 'activeloc_ros.nodes.kf_node',
+    'robot_sim_node': 'activeloc_ros.nodes.robot_sim_node',
+    'activeloc': 'activeloc_ros.cli',
+}
+NODE_NAMES = {'planner_node': 'planner', 'stereo_sensor_node': 'stereo_sensor',
+              'kf_node': 'kf', 'robot_sim_node': 'robot_sim'}
+
+
+# --- missions ---------------------------------------------------------------------------
+def mission_dict(seed=None, **changes):
+    """
+    Return the small mission as a dict; `seed` draws its true positions from the priors.
+
+    :param changes: top-level sections replaced (e.g. planner={...}).
+    """
+    data = copy.deepcopy(SMALL_MISSION)
+    data.update(copy.deepcopy(changes))
+    if seed is not None:
+        rng = np.random.default_rng([int(seed), 7919])
+        for target in data['targets']:
+            target['true_position'] = rng.multivariate_normal(
+                target['prior_mean'], target['prior_cov']).tolist()
+    return data
+
+
+def write_mission(folder, seed=None, name='mission.yaml', **changes):
+    """Write the small mission (see :func:`mission_dict`) to folder/name; return the path."""
+    path = pathlib.Path(folder) / name
+    path.write_text(yaml.safe_dump(mission_dict(seed, **changes)), encoding='utf-8')
+    return str(path)
+
+
+def mission_and_policy(path):
+    """Return (Mission, Policy) of a mission file."""
+    mission = load_mission(path)
+    return mission, precompute(mission)
+
+
+def write_policy(mission_path, policy_path=None):
+    """Solve the mission at `mission_path` and save its policy beside it; return the path."""
+    _, policy = mission_and_policy(mission_path)
+    policy_path = policy_path or str(pathlib.Path(mission_path).with_suffix('.npz'))
+    save_policy(policy, policy_path)
+    return policy_path
+
+
+def nees(x, P, truth):
+    """Return the normalised estimation error squared (x - t)^T P^-1 (x - t)."""
+    err = np.asarray(x, dtype=float) - np.asarray(truth, dtype=float)
+    return float(err @ np.linalg.solve(np.asarray(P, dtype=float), err))
+
+
+# --- in-process ROS ---------------------------------------------------------------------
+@contextlib.contextmanager
+def fresh_context(domain_id=None):
+    """Yield a new initialised rclpy Context; shut it down afterwards."""
+    import rclpy
+    from rclpy.context import Context
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+@contextlib.contextmanager
+def spinning(ctx, *nodes):
+    """Yield a SingleThreadedExecutor holding `nodes`; shut it and destroy them after."""
+    from rclpy.executors import SingleThreadedExecutor
+    executor = SingleThreadedExecutor(context=ctx)
+    try:
+        for node in nodes:
+            executor.add_node(node)
+        yield executor
+    finally:
+        try:
+            executor.shutdown()
+        finally:
+            for node in nodes:
+                node.destroy_node()
+
+
+def wait_until(executor, node, predicate, timeout=TIMEOUT, period=0.01):
+    """
+    Spin `executor` until predicate() holds or `timeout` passes; return whether it held.
+
+    The predicate is checked by a timer of `node` completing a future, so the wait is
+    ``spin_until_future_complete`` with a deadline: no sleeps.
+    """
+    from rclpy.task import Future
+    future = Future()
+
+    def check():
+        if not future.done() and predicate():
+            future.set_result(True)
+
+    check()
+    timer = node.create_timer(period, check)
+    try:
+        executor.spin_until_future_complete(future, timeout_sec=timeout)
+    finally:
+        node.destroy_timer(timer)
+    return future.done()
+
+
+def spin_for(executor, node, seconds):
+    """Spin for `seconds` (a negative check: nothing must happen meanwhile)."""
+    end = time.monotonic() + seconds
+    wait_until(executor, node, lambda: time.monotonic() >= end, timeout=seconds + 5.0)
+
+
+def make_probe(ctx, targets=NAMES, name='probe', latched_goal=True):
+    """
+    Return a node that records goal_pose, robot_pose, estimates and diagnostics.
+
+    Attributes: goals, poses, estimates[name], statuses (DiagnosticStatus list); method
+    named(status_name) -> [(status, values dict)].
+    """
+    from rclpy.node import Node
+
+    class Probe(Node):
+
+        def __init__(self):
+            super().__init__(name, context=ctx)
+            self.goals, self.poses, self.statuses = [], [], []
+            self.estimates = {t: [] for t in targets}
+            if latched_goal:
+                self.create_subscription(PoseStamped, qos.GOAL_POSE_TOPIC, self.goals.append,
+                                         qos.GOAL_POSE_QOS)
+            self.create_subscription(PoseStamped, qos.ROBOT_POSE_TOPIC, self.poses.append,
+                                     qos.ROBOT_POSE_QOS)
+            self.create_subscription(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
+                                     lambda msg: self.statuses.extend(msg.status),
+                                     qos.DIAGNOSTICS_QOS)
+            for target in targets:
+                self.create_subscription(PoseWithCovarianceStamped, qos.estimate_topic(target),
+                                         self.estimates[target].append, qos.ESTIMATE_QOS)
+
+        def named(self, status_name):
+            return [(s, status_values(s)) for s in self.statuses if s.name == status_name]
+
+        def planner_states(self):
+            return [v for _, v in self.named('planner')]
+
+        def complete(self):
+            return any(v.get('state') == 'complete' for v in self.planner_states())
+
+    return Probe()
+
+
+def build_nodes(ctx, mission_path, policy, seed=0, dropout=0.0, time_scale=1000.0,
+                noise='gaussian', planner_params=(), kf_params=()):
+    """Return [robot, sensor, kf, planner] built on `ctx` (not yet spinning)."""
+    from activeloc_ros.nodes.kf_node import KalmanFilterNode
+    from activeloc_ros.nodes.planner_node import PlannerNode
+    from activeloc_ros.nodes.robot_sim_node import RobotSimNode
+    from activeloc_ros.nodes.stereo_sensor_node import StereoSensorNode
+    from rclpy.parameter import Parameter
+    mission = Parameter('mission', value=mission_path)
+    nodes = []
+    try:
+        nodes.append(RobotSimNode(context=ctx, parameter_overrides=[
+            mission, Parameter('time_scale', value=float(time_scale)),
+            Parameter('publish_rate_hz', value=100.0)]))
+        nodes.append(StereoSensorNode(context=ctx, parameter_overrides=[
+            mission, Parameter('seed', value=int(seed)), Parameter('noise_mode', value=noise),
+            Parameter('dropout', value=float(dropout))]))
+        nodes.append(KalmanFilterNode(context=ctx, parameter_overrides=[mission,
+                                                                        *kf_params]))
+        nodes.append(PlannerNode(policy=policy, context=ctx, parameter_overrides=[
+            mission, *planner_params]))
+    except BaseException:
+        for node in nodes:
+            node.destroy_node()
+        raise
+    return nodes
+
+
+def mission_result(mission, nodes, seed=0, noise='gaussian'):
+    """Return the MissionResult of finished in-process nodes (as `activeloc sim` does)."""
+    _, _, kf, plan = nodes
+    filters = [kf.filters[name] for name in plan.names]
+    return summarize(mission, plan.planner, filters, mission_truths(mission),
+                     [mission.robot.start] + plan.path, plan.distance_m, len(plan.outcomes),
+                     noise, seed, 0.0, plan.latencies, plan.done.done())
+
+
+def run_in_process(mission_path, policy, seed=0, timeout=30.0, **kwargs):
+    """
+    Run one mission through the four real nodes on one executor in a fresh Context.
+
+    :return: (MissionResult, number of planner decisions, {name: measurements the kf fused}).
+    """
+    mission = load_mission(mission_path)
+    with fresh_context() as ctx:
+        nodes = build_nodes(ctx, mission_path, policy, seed=seed, **kwargs)
+        with spinning(ctx, *nodes) as executor:
+            plan = nodes[3]
+            executor.spin_until_future_complete(plan.done, timeout_sec=timeout)
+            assert plan.done.done(), f'seed {seed}: mission not complete in {timeout} s'
+            kf = nodes[2]
+            counters = {n: kf.filters[n].n_fused for n in plan.names}
+            return mission_result(mission, nodes, seed), plan.decisions, counters
+
+
+def estimate_of(msg):
+    """Return (x (2,), P (2, 2)) of an estimate message."""
+    return pose_cov_to_numpy(msg)
+
+
+# --- child processes --------------------------------------------------------------------
+_DOMAIN_STEP = itertools.count()
+
+
+def domain_id():
+    """
+    Return a ROS_DOMAIN_ID for the processes of one test.
+
+    101..230: above the 1..100 that netns-run picks for in-process tests. Successive calls
+    in one pytest process step by 37 (coprime to 130), offset by the process id, so the
+    tests of one run (and of parallel xdist workers) never share a domain.
+    """
+    return 101 + (os.getpid() + 37 * next(_DOMAIN_STEP)) % 130
+
+
+def command(script):
+    """
+    Return the argv prefix that starts a console script.
+
+    The installed console script when ``shutil.which`` finds it (CI installs the package
+    into a venv on PATH), else ``python -m <module>`` from this source tree.
+    """
+    exe = shutil.which(script)
+    if exe:
+        return [exe]
+    return [sys.executable, '-m', NODE_MODULES[script]]
+
+
+def _restore_sigint():
+    # A shell that starts a job in the background sets SIGINT to SIG_IGN, and children
+    # inherit it; reset it so a child sees SIGINT as it would from a terminal.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+class Child:
+    """A child process in its own session, its output in files under `folder`."""
+
+    def __init__(self, script, args, domain, folder, tag=None):
+        self.tag = tag or script
+        folder = pathlib.Path(folder)
+        self.stdout_path = folder / f'{self.tag}.stdout'
+        self.stderr_path = folder / f'{self.tag}.stderr'
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_LOG_DIR=str(folder / 'ros_log'),
+                   PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0')
+        argv = command(script) + list(args)
+        if argv[0] == sys.executable:
+            env['PYTHONPATH'] = os.pathsep.join(
+                p for p in (str(REPO_ROOT), env.get('PYTHONPATH')) if p)
+        self.argv = argv
+        with open(self.stdout_path, 'wb') as out, open(self.stderr_path, 'wb') as err:
+            self.process = subprocess.Popen(
+                argv, stdin=subprocess.DEVNULL, stdout=out, stderr=err, env=env,
+                cwd=str(folder), start_new_session=True, preexec_fn=_restore_sigint)
+
+    @property
+    def pid(self):
+        """Return the process id (also its process group id)."""
+        return self.process.pid
+
+    def send(self, signum):
+        """Send `signum` to the child's process group (if it still runs)."""
+        if self.process.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.process.pid, signum)
+
+    def stop(self, signum=signal.SIGINT, timeout=15.0):
+        """Signal the group, wait up to `timeout` s (then SIGKILL); return the exit code."""
+        self.send(signum)
+        try:
+            return self.process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.send(signal.SIGKILL)
+            self.process.wait(timeout=5.0)
+            raise AssertionError(f'{self.tag} did not exit within {timeout} s of '
+                                 f'{signal.Signals(signum).name}') from None
+
+    def kill(self):
+        """SIGKILL the group and reap the process (cleanup; never raises)."""
+        self.send(signal.SIGKILL)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.process.wait(timeout=5.0)
+
+    def stderr(self):
+        """Return what the child wrote on stderr so far."""
+        return self.stderr_path.read_text(encoding='utf-8', errors='replace')
+
+    def stdout(self):
+        """Return what the child wrote on stdout so far."""
+        return self.stdout_path.read_text(encoding='utf-8', errors='replace')
+
+
+@contextlib.contextmanager
+def children():
+    """Yield a list to append Child objects to; SIGKILL every one still running after."""
+    started = []
+    try:
+        yield started
+    finally:
+        for child in started:
+            child.kill()
+
+
+def ros_args(**params):
+    """Return ``--ros-args -p name:=value ...`` for `params` (floats written with repr)."""
+    args = ['--ros-args']
+    for name, value in params.items():
+        text = repr(value) if isinstance(value, float) else str(value)
+        if isinstance(value, bool):
+            text = 'true' if value else 'false'
+        args += ['-p', f'{name}:={text}']
+    return args
+
+
+def chi2_band(n_values, dof=2, level=0.95):
+    """Return the band of the mean of `n_values` chi2(dof) variables at `level`."""
+    from scipy import stats
+    total = n_values * dof
+    low, high = stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], total)
+    return low / n_values, high / n_values
+
+
+__all__ = ['Child', 'NAMES', 'NODE_NAMES', 'REPO_ROOT', 'SMALL_MISSION', 'TIMEOUT',
+           'build_nodes', 'chi2_band', 'children', 'command', 'domain_id', 'estimate_of',
+           'fresh_context', 'make_probe', 'mission_and_policy', 'mission_dict',
+           'mission_result', 'nees', 'ros_args', 'run_in_process', 'spin_for', 'spinning',
+           'wait_until', 'write_mission', 'write_policy']
