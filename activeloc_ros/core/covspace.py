@@ -32,8 +32,27 @@ def eig2(cov):
 
 
 def _nearest(values, grid):
-    """Index of the nearest grid entry (smallest |difference|, first index on ties)."""
-    return np.argmin(np.abs(np.asarray(values)[..., None] - grid), axis=-1)
+    """
+    Index of the nearest grid entry (smallest |difference|, first index on ties).
+
+    `grid` is sorted ascending except possibly for its last entry (L u {0} appends 0);
+    a binary search on the sorted part then compares the two neighbours, which is what
+    an argmin over all entries gives, in O(log n) per value.
+    """
+    values = np.asarray(values, dtype=float)
+    grid = np.asarray(grid, dtype=float)
+    order = np.argsort(grid, kind='stable')
+    sorted_grid = grid[order]
+    hi = np.clip(np.searchsorted(sorted_grid, values), 1, grid.size - 1)
+    lo = hi - 1
+    d_lo = np.abs(values - sorted_grid[lo])
+    d_hi = np.abs(values - sorted_grid[hi])
+    i_lo, i_hi = order[lo], order[hi]
+    # Nearer neighbour wins; on an exact tie the one with the lower original index.
+    pick_hi = (d_hi < d_lo) | ((d_hi == d_lo) & (i_hi < i_lo))
+    if grid.size == 1:
+        return np.zeros(values.shape, dtype=np.int64)
+    return np.where(pick_hi, i_hi, i_lo)
 
 
 class CovarianceSet:

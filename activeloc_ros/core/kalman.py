@@ -70,15 +70,23 @@ def fuse_cov(P, Q):
     """
     P = np.asarray(P, dtype=float)
     Q = np.asarray(Q, dtype=float)
-    S = P + Q
-    det = S[..., 0, 0] * S[..., 1, 1] - S[..., 0, 1] * S[..., 1, 0]
-    S_inv = np.empty(np.broadcast_shapes(P.shape, Q.shape))
-    S_inv[..., 0, 0] = S[..., 1, 1] / det
-    S_inv[..., 1, 1] = S[..., 0, 0] / det
-    S_inv[..., 0, 1] = -S[..., 0, 1] / det
-    S_inv[..., 1, 0] = -S[..., 1, 0] / det
-    out = P @ S_inv @ Q  # P+ = P (P + Q)^-1 Q = (P^-1 + Q^-1)^-1
-    return 0.5 * (out + np.swapaxes(out, -1, -2))
+    p00, p01, p10, p11 = P[..., 0, 0], P[..., 0, 1], P[..., 1, 0], P[..., 1, 1]
+    q00, q01, q10, q11 = Q[..., 0, 0], Q[..., 0, 1], Q[..., 1, 0], Q[..., 1, 1]
+    s00, s01, s10, s11 = p00 + q00, p01 + q01, p10 + q10, p11 + q11  # S = P + Q
+    det = s00 * s11 - s01 * s10
+    # A = P S^-1, with S^-1 = [[s11, -s01], [-s10, s00]] / det
+    a00 = (p00 * s11 - p01 * s10) / det
+    a01 = (p01 * s00 - p00 * s01) / det
+    a10 = (p10 * s11 - p11 * s10) / det
+    a11 = (p11 * s00 - p10 * s01) / det
+    out = np.empty(np.broadcast_shapes(P.shape, Q.shape))
+    # P+ = A Q = P (P + Q)^-1 Q = (P^-1 + Q^-1)^-1, symmetrised
+    out[..., 0, 0] = a00 * q00 + a01 * q10
+    out[..., 1, 1] = a10 * q01 + a11 * q11
+    off = 0.5 * ((a00 * q01 + a01 * q11) + (a10 * q00 + a11 * q10))
+    out[..., 0, 1] = off
+    out[..., 1, 0] = off
+    return out
 
 
 def chi2_gate(probability: float, dof: int = 2) -> float:
