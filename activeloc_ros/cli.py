@@ -202,6 +202,22 @@ def _register_bench(subparsers):
                           help='output folder for planners.json/.md (default: bench)')
     planners.set_defaults(func=_cmd_bench_planners)
 
+    estimators = commands.add_parser(
+        'estimators', help='world-frame KF vs pixel-space estimators: NEES, lost targets',
+        description='Run the DP policy in closed loop with each estimator on the same seeds '
+                    '(same true targets and noise streams) and report the NEES distribution, '
+                    'the fractions beyond the 95 %% and 99.9 %% ellipses, lost targets '
+                    '(error > 1 m), final errors, measurements and misses, as JSON, a '
+                    'markdown table and a NEES plot.')
+    _add_mission_argument(estimators)
+    estimators.add_argument('--noise', choices=('gaussian', 'pixel'), default='pixel',
+                            help='noise mode (default: pixel)')
+    estimators.add_argument('--seeds', type=int, default=200,
+                            help='seeds 0..N-1 (default: 200)')
+    estimators.add_argument('--out', default='bench/estimators', metavar='DIR',
+                            help='output folder (default: bench/estimators)')
+    estimators.set_defaults(func=_cmd_bench_estimators)
+
     figures = commands.add_parser(
         'figures', help="regenerate the paper's figures (PNG)",
         description='Regenerate Fig. 1-4 of the paper with this package (DP planner, direct '
@@ -241,6 +257,13 @@ def _cmd_bench_planners(args) -> int:
         raise MissionError('--planners', '', f'unknown planner(s) {unknown or kinds}')
     return planners.main(args.mission, _positive_seeds(args.seeds), args.noise, kinds,
                          Path(args.out))
+
+
+def _cmd_bench_estimators(args) -> int:
+    from pathlib import Path
+    from .bench import estimators
+    return estimators.main(args.mission, _positive_seeds(args.seeds), args.noise,
+                           Path(args.out))
 
 
 def _cmd_bench_figures(args) -> int:

@@ -102,7 +102,7 @@ class PixelStereoFilter:
     """
 
     def __init__(self, x, P, sensor, gate: Optional[float] = None, method: str = 'batch',
-                 max_iterations: int = 50, step_tol: float = 1e-9, max_batch: int = 256,
+                 max_iterations: int = 50, step_tol: float = 1e-9, max_batch: int = 64,
                  max_rejections: Optional[int] = MAX_CONSECUTIVE_REJECTIONS):
         self.x = check_vector('prior mean', x)
         self.P = check_cov('prior covariance', P)
@@ -274,48 +274,45 @@ class PixelStereoFilter:
         self._history.pop(0)
 
     # --- MAP by Newton / Gauss-Newton -----------------------------------------------------
-    def _cost(self, x, x0, L0, measurements) -> float:
+    # Measurements are stacked here: z (n, 2), centres (n, 2), headings (n,).
+    def _cost(self, x, x0, L0, stack) -> float:
         """Return 1/2 |x - x0|^2_{P0^-1} + 1/2 sum |z - h(x)|^2 / sigma^2 (inf if behind)."""
+        z, centres, headings = stack
         w = np.linalg.solve(L0, x - x0)  # |x - x0|^2_{P0^-1} = |L0^-1 (x - x0)|^2
-        total = 0.5 * float(w @ w)
-        for z, centre, heading in measurements:
-            cam = world_to_camera(x, centre, heading)
-            if not cam[1] > MIN_DEPTH_M:
-                return math.inf
-            r = z - self.stereo.project(cam)
-            total += 0.5 * float(r @ r) / self.sigma ** 2
-        return total
+        cam = world_to_camera(x, centres, headings)  # (n, 2)
+        if not np.all(cam[:, 1] > MIN_DEPTH_M):
+            return math.inf
+        r = z - self.stereo.project(cam)  # r = z - h(x), (n, 2)
+        return 0.5 * float(w @ w) + 0.5 * float(np.sum(r * r)) / self.sigma ** 2
 
-    def _curvature(self, x, z, centre, heading) -> np.ndarray:
+    def _linearise(self, x, x0, info0, stack):
         """
-        Return the residual term -sum_j r_j grad^2 h_j (2, 2) of the exact Hessian at x.
+        Return (grad (2,), A_GN (2, 2), A (2, 2)) of the MAP cost at x (in front of all).
 
-        With a = X +- b/2 and u = f a / Z: d2u/dX2 = 0, d2u/dXdZ = -f / Z^2,
-        d2u/dZ2 = 2 f a / Z^3; in the world frame grad^2 h = R(h) grad^2_cam h R(h)^T.
+        A = A_GN - sum_k sum_j r_kj grad^2 h_kj / sigma^2 is the exact Hessian. With
+        a = X +- b/2 and u = f a / Z: d2u/dX2 = 0, d2u/dXdZ = -f / Z^2, d2u/dZ2 =
+        2 f a / Z^3; in the world frame grad^2 h = R(h) grad^2_cam h R(h)^T.
         """
-        cam = world_to_camera(x, centre, heading)
-        X, Z = float(cam[0]), float(cam[1])
-        r = z - self.stereo.project(cam)  # r = z - h(x)
-        f, half_b = self.stereo.f, 0.5 * self.stereo.b
-        out = np.zeros((2, 2))
-        for r_j, a in zip(r, (X + half_b, X - half_b)):
-            out -= r_j * np.array([[0.0, -f / Z ** 2], [-f / Z ** 2, 2.0 * f * a / Z ** 3]])
-        rot = rotation(heading)
-        return rot @ out @ rot.T
-
-    def _linearise(self, x, x0, info0, measurements):
-        """Return (grad (2,), A_GN (2, 2), A (2, 2)) of the MAP cost at x."""
-        r2 = self.sigma ** 2
-        grad = info0 @ (x - x0)  # prior term: P0^-1 (x - x0)
-        info = info0.copy()
-        curvature = np.zeros((2, 2))
-        for z, centre, heading in measurements:
-            uv, H, _ = self.measure(x, centre, heading)
-            grad -= H.T @ (z - uv) / r2  # - sum H^T (z - h(x)) / sigma^2
-            info += H.T @ H / r2  # A_GN = P0^-1 + sum H^T H / sigma^2
-            curvature += self._curvature(x, z, centre, heading) / r2
+        z, centres, headings = stack
+        r2, f, half_b = self.sigma ** 2, self.stereo.f, 0.5 * self.stereo.b
+        cam = world_to_camera(x, centres, headings)  # (n, 2)
+        X, Z = cam[:, 0], cam[:, 1]
+        uv = self.stereo.project(cam)
+        r = z - uv  # (n, 2)
+        rot = rotation(headings)  # (n, 2, 2)
+        j_cam = np.stack([np.stack([np.full_like(Z, f), -uv[:, 0]], -1),
+                          np.stack([np.full_like(Z, f), -uv[:, 1]], -1)], -2) / Z[:, None, None]
+        H = j_cam @ np.swapaxes(rot, -1, -2)  # H = J_cam R(h)^T, (n, 2, 2)
+        Ht = np.swapaxes(H, -1, -2)
+        grad = info0 @ (x - x0) - np.einsum('nij,nj->i', Ht, r) / r2  # P0^-1 dx - H^T r / s^2
+        info = info0 + np.sum(Ht @ H, axis=0) / r2  # A_GN = P0^-1 + sum H^T H / sigma^2
+        off = f / Z ** 2 * (r[:, 0] + r[:, 1])  # -sum_j r_j d2u_j/dXdZ
+        zz = -2.0 * f / Z ** 3 * (r[:, 0] * (X + half_b) + r[:, 1] * (X - half_b))
+        hess_cam = np.stack([np.stack([np.zeros_like(Z), off], -1),
+                             np.stack([off, zz], -1)], -2)
+        curvature = np.sum(rot @ hess_cam @ np.swapaxes(rot, -1, -2), axis=0) / r2
         info = 0.5 * (info + info.T)
-        return grad, info, info + 0.5 * (curvature + curvature.T)  # A = A_GN + curvature
+        return grad, info, info + 0.5 * (curvature + curvature.T)
 
     def _solve_map(self, x0, P0, measurements, start):
         """
@@ -336,13 +333,15 @@ class PixelStereoFilter:
             info0 = _inverse_spd(P0)
         except np.linalg.LinAlgError:
             return 'prior covariance not positive definite'
+        stack = (np.array([m[0] for m in measurements]), np.array([m[1] for m in measurements]),
+                 np.array([m[2] for m in measurements]))
         x = np.array(start, dtype=float)
-        cost = self._cost(x, x0, L0, measurements)
+        cost = self._cost(x, x0, L0, stack)
         if not math.isfinite(cost):
             return 'starting point behind the camera'
         for it in range(1, self.max_iterations + 1):
             self.iterations = it
-            grad, info, hessian = self._linearise(x, x0, info0, measurements)
+            grad, info, hessian = self._linearise(x, x0, info0, stack)
             try:
                 step = -np.linalg.solve(hessian, grad) if _is_pd(hessian) else \
                     -np.linalg.solve(info, grad)  # A dx = -grad
@@ -354,7 +353,7 @@ class PixelStereoFilter:
                 break
             alpha, new_cost = 1.0, math.inf
             while alpha >= 1e-10:
-                new_cost = self._cost(x + alpha * step, x0, L0, measurements)
+                new_cost = self._cost(x + alpha * step, x0, L0, stack)
                 if new_cost <= cost:
                     break
                 alpha *= 0.5
@@ -367,18 +366,18 @@ class PixelStereoFilter:
                 break
         else:
             return f'MAP iterations did not converge in {self.max_iterations}'
-        return x, self._posterior_cov(x, x0, P0, info0, measurements)
+        return x, self._posterior_cov(x, x0, P0, info0, stack)
 
-    def _posterior_cov(self, x, x0, P0, info0, measurements) -> np.ndarray:
+    def _posterior_cov(self, x, x0, P0, info0, stack) -> np.ndarray:
         """Return P (2, 2) at the optimum x (see the module docstring for each method)."""
         if self.method == 'iekf':
             r2 = self.sigma ** 2
-            _, H, _ = self.measure(x, *measurements[0][1:])
+            _, H, _ = self.measure(x, stack[1][0], stack[2][0])
             S = H @ P0 @ H.T + r2 * np.eye(2)  # S = H P H^T + R
             K = np.linalg.solve(S.T, (P0 @ H.T).T).T  # K = P H^T S^-1
             A = np.eye(2) - K @ H
             return A @ P0 @ A.T + r2 * K @ K.T  # Joseph: (I - K H) P (I - K H)^T + K R K^T
-        _, info, hessian = self._linearise(x, x0, info0, measurements)
+        _, info, hessian = self._linearise(x, x0, info0, stack)
         return _inverse_spd(hessian if _is_pd(hessian) else info)  # P = A^-1
 
 
