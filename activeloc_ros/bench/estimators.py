@@ -54,9 +54,10 @@ def summarize(rows: Sequence[dict]) -> dict:
     """
     Reduce per-target rows (keys nees, error_m, measurements, misses, status) to the summary.
 
-    'measured' statistics leave out targets without a fused measurement, whose NEES is
-    that of the prior (below 2.25: truths are drawn within 1.5 sigma). The band of the mean NEES: n * mean ~ chi2(2n) for n independent chi2(2) values, so its
-    central 95 % interval is [chi2.ppf(0.025, 2n), chi2.ppf(0.975, 2n)] / n.
+    'measured' statistics leave out targets without a fused measurement, whose NEES is that
+    of the prior (below 2.25: truths are drawn within 1.5 sigma). The band of the mean
+    NEES: n * mean ~ chi2(2n) for n independent chi2(2) values, so its central 95 %
+    interval is [chi2.ppf(0.025, 2n), chi2.ppf(0.975, 2n)] / n.
     """
     nees = np.array([r['nees'] for r in rows], dtype=float)
     err = np.array([r['error_m'] for r in rows], dtype=float)
@@ -194,7 +195,7 @@ def main(mission_arg, seeds: int, noise: str, out: Path,
     verdicts = verdict(report)
     gate = 'off' if gate_probability is None else f'{gate_probability:g}'
     header = (f"{report['mission']}, {seeds} seeds, {noise} noise, DP policy, gate {gate}; "
-              f"NEES chi2(2) median {CHI2_MEDIAN_2DOF:.3f}, mean 2")
+              f'NEES chi2(2) median {CHI2_MEDIAN_2DOF:.3f}, mean 2')
     stem = f"estimators_{report['mission']}_{noise}"
     out.mkdir(parents=True, exist_ok=True)
     (out / f'{stem}.json').write_text(json.dumps(report, indent=1) + '\n')
