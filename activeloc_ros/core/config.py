@@ -163,6 +163,15 @@ def _parse_yaml(text: str, source: str) -> Any:
     except yaml.YAMLError as exc:
         detail = ' '.join(str(exc).split())
         raise MissionError(source, '', f'not valid YAML: {detail}') from None
+    except RecursionError:
+        # PyYAML composes and constructs recursively: a few hundred nested [ or { do it.
+        raise MissionError(source, '', 'not valid YAML: nested too deeply') from None
+    except (AttributeError, IndexError, KeyError, TypeError, ValueError) as exc:
+        # PyYAML's safe constructors raise these for malformed explicitly tagged scalars,
+        # e.g. '!!int' (IndexError), '!!int x' (ValueError), '!!bool 1' (KeyError),
+        # '!!timestamp x' (AttributeError).
+        raise MissionError(source, '', f'not valid YAML: bad tagged scalar '
+                                       f'({type(exc).__name__}: {exc})') from None
 
 
 # ---------------------------------------------------------------------------------------------
