@@ -24,6 +24,7 @@ kf:
     gate_enabled: true
     gate_probability: 0.999        # [0.001, 0.99999] chi-square (2 dof) gate probability
     # max_consecutive_rejections: 5  # read-only [0, 1000]; 0 disables the lock-out recovery
+    # max_future_s: 10.0           # [0, 1e6] s a measurement stamp may lie ahead of now
 
 planner:
   ros__parameters:

@@ -29,7 +29,9 @@ category       '' when fused, ``reinitialised`` when fused by restarting the fil
                ``covariance`` (asymmetric, not positive definite or larger than 1e12:
                :class:`~activeloc_ros.core.kalman.FilterInputError`), ``gate`` (squared
                Mahalanobis distance above the chi-square gate), ``posterior`` (the update
-               produced an unusable posterior)
+               produced an unusable posterior), ``stamp`` (header.stamp older than the
+               last fused measurement of this target, or more than ``max_future_s`` after
+               the node's clock; a zero stamp counts as now)
 reason         '' when fused; else the human-readable reason
 fused          measurements fused so far for this target
 rejected       measurements rejected so far for this target
@@ -39,8 +41,8 @@ trace          trace of the target's covariance after this event
 =============  ============================================================================
 
 A rejected measurement leaves that target's state unchanged and the node keeps running.
-Lock-out recovery: after ``max_consecutive_rejections`` consecutive gate rejections of a
-target, the next gate rejection restarts its filter from that measurement, x = y,
+Lock-out recovery: the ``max_consecutive_rejections``-th gate rejection in a row of a
+target (the ones before it are rejected) restarts its filter from that measurement, x = y,
 P = 10 Q (:data:`~activeloc_ros.core.kalman.REINIT_INFLATION`), and publishes it
 (category ``reinitialised``), so a wrong estimate can never lock a target out for good.
 
@@ -48,7 +50,8 @@ Parameters: ``mission`` (read-only), ``gate_enabled`` (bool, default true),
 ``gate_probability`` (in [0.001, 0.99999], default 0.999: the chi-square (2 dof) quantile
 used as gate). Both may change at run time and apply to every filter from the next
 measurement on. ``max_consecutive_rejections`` (read-only int in [0, 1000], default 5;
-0 disables the recovery).
+0 disables the recovery). ``max_future_s`` (in [0, 1e6], default 10 s: how far a stamp
+may lie ahead of the node's clock).
 """
 
 import functools
@@ -82,6 +85,7 @@ CATEGORY_COVARIANCE = 'covariance'
 CATEGORY_GATE = 'gate'
 CATEGORY_POSTERIOR = 'posterior'
 CATEGORY_REINITIALISED = 'reinitialised'
+CATEGORY_STAMP = 'stamp'
 
 
 class KalmanFilterNode(Node):
@@ -112,6 +116,12 @@ class KalmanFilterNode(Node):
                             'the measurement (0: never).',
                 integer_range=[IntegerRange(from_value=0, to_value=1000, step=1)],
                 read_only=True)).value
+        self.declare_parameter(
+            'max_future_s', 10.0, ParameterDescriptor(
+                description='Reject measurements stamped more than this many seconds after '
+                            'the node clock.',
+                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e6,
+                                                         step=0.0)]))
         mission = load_mission(mission_name)
         gate = self._gate_threshold()
         self._filters = {t.name: StaticTargetKF(t.prior_mean, t.prior_cov, gate,
@@ -120,6 +130,7 @@ class KalmanFilterNode(Node):
         self._fused = dict.fromkeys(self._filters, 0)
         self._rejected = dict.fromkeys(self._filters, 0)
         self._last_reason = dict.fromkeys(self._filters, '')
+        self._last_stamp = dict.fromkeys(self._filters, -1)  # of the last fused, ns
 
         self._diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
                                                qos.DIAGNOSTICS_QOS)
@@ -165,6 +176,22 @@ class KalmanFilterNode(Node):
             self._reject(name, CATEGORY_FRAME,
                          f'frame_id must be {FRAME_ID!r}, got {msg.header.frame_id!r}')
             return
+        now = self.get_clock().now()
+        stamp = now.to_msg() if stamp_is_zero(msg.header.stamp) else msg.header.stamp
+        nanoseconds = stamp.sec * 1_000_000_000 + stamp.nanosec  # exact, unlike float s
+        ahead = (nanoseconds - now.nanoseconds) * 1e-9
+        max_future = self.get_parameter('max_future_s').value
+        if ahead > max_future:
+            self._reject(name, CATEGORY_STAMP, f'stamp {stamp.sec}.{stamp.nanosec:09d} is '
+                                               f'{ahead:.3g} s in the future (max_future_s '
+                                               f'= {max_future:g})')
+            return
+        if nanoseconds < self._last_stamp[name]:
+            last = self._last_stamp[name]
+            self._reject(name, CATEGORY_STAMP, f'stamp {stamp.sec}.{stamp.nanosec:09d} is older '
+                                               f'than the last fused one ({last // 10 ** 9}.'
+                                               f'{last % 10 ** 9:09d})')
+            return
         try:
             y, cov = pose_cov_to_numpy(msg)
         except ValueError as exc:
@@ -181,9 +208,7 @@ class KalmanFilterNode(Node):
                          result.mahalanobis2)
             return
         self._fused[name] += 1
-        stamp = msg.header.stamp
-        if stamp_is_zero(stamp):
-            stamp = self.get_clock().now().to_msg()
+        self._last_stamp[name] = nanoseconds
         self._publish_estimate(name, stamp)
         if result.reinitialised:
             self.get_logger().warning(f'{name}: {result.reason}')

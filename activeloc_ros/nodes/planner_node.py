@@ -108,14 +108,20 @@ class PlannerNode(Node):
         p('tick_hz', 50.0, ParameterDescriptor(
             description='Rate of the state-machine timer.',
             floating_point_range=_frange(1.0, 1000.0), read_only=True))
-        mission = load_mission(mission_arg)
-        if kind not in PLANNERS:
-            raise ValueError(f'parameter planner must be one of {PLANNERS}, got {kind!r}')
-        if policy is None and kind == 'dp' or policy_file:
-            policy = self._load_policy(policy_file, mission)
+        try:
+            mission = load_mission(mission_arg)
+            if kind not in PLANNERS:
+                raise ValueError(f'parameter planner must be one of {PLANNERS}, got {kind!r}')
+            if policy is None and kind == 'dp' or policy_file:
+                policy = self._load_policy(policy_file, mission)
+            self.planner = make_planner(kind, mission, policy, seed=seed)
+        except BaseException:
+            # Refused at start: leave nothing in the graph (this half-built node's
+            # parameter services and /rosout, /parameter_events publishers).
+            self.destroy_node()
+            raise
         self.mission = mission
         self.names = [t.name for t in mission.targets]
-        self.planner = make_planner(kind, mission, policy, seed=seed)
         self.add_on_set_parameters_callback(self._check_parameters)
 
         self.state = WAITING
