@@ -1,13 +1,24 @@
 """
 Static-target Kalman filters: node ``kf``.
 
-One :class:`activeloc_ros.core.kalman.StaticTargetKF` per mission target, started from the
-mission prior N(prior_mean, prior_cov).
+One filter per mission target, started from the mission prior N(prior_mean, prior_cov):
+a :class:`activeloc_ros.core.kalman.StaticTargetKF` on the triangulated point and its Q
+(``measurement_model`` = ``world``, the default), or a
+:class:`activeloc_ros.core.pixel_filter.PixelStereoFilter` (``pixel``), which recovers the
+pixel columns (u_L, u_R) exactly from the triangulated point and the robot pose at the
+measurement's stamp and fuses them through the stereo projection model, with the gate in
+pixel space. The measurement's covariance block is still validated but not used.
 
 Topics (relative names, QoS from :mod:`activeloc_ros.nodes.qos`):
 
 * subscribes ``targets/<name>/measurement`` (geometry_msgs/PoseWithCovarianceStamped,
   reliable, depth 10) for every target;
+* pixel model only: subscribes ``robot_pose`` (geometry_msgs/PoseStamped, reliable, depth
+  10) and keeps the last 200 valid poses (frame ``map``, finite, non-zero stamp). A
+  measurement uses the pose whose stamp is nearest its own, within ``pose_tolerance_s``
+  (the stereo sensor stamps a measurement with the stamp of the pose it used). If no pose
+  that recent has arrived yet, the measurement waits (at most 20 of them) for the next
+  pose, so a pose delivered after the measurement still counts;
 * publishes ``targets/<name>/estimate`` (geometry_msgs/PoseWithCovarianceStamped, frame
   ``map``, reliable, transient local, depth 1): the prior once at start (stamped now), then
   the posterior after each fused measurement (stamped with the measurement's stamp, or now
@@ -29,9 +40,12 @@ category       '' when fused, ``reinitialised`` when fused by restarting the fil
                ``covariance`` (asymmetric, not positive definite or larger than 1e12:
                :class:`~activeloc_ros.core.kalman.FilterInputError`), ``gate`` (squared
                Mahalanobis distance above the chi-square gate), ``posterior`` (the update
-               produced an unusable posterior), ``stamp`` (header.stamp older than the
-               last fused measurement of this target, or more than ``max_future_s`` after
-               the node's clock; a zero stamp counts as now)
+               produced an unusable posterior, or in the pixel model: prior mean behind
+               the camera, no converged MAP iterate), ``stamp`` (header.stamp older than
+               the last fused measurement of this target, or more than ``max_future_s``
+               after the node's clock; a zero stamp counts as now), ``pose`` (pixel model:
+               zero stamp, no robot_pose within ``pose_tolerance_s`` of the stamp, or the
+               point is behind the camera of that pose)
 reason         '' when fused; else the human-readable reason
 fused          measurements fused so far for this target
 rejected       measurements rejected so far for this target
@@ -50,24 +64,33 @@ Parameters: ``mission`` (read-only), ``gate_enabled`` (bool, default true),
 ``gate_probability`` (in [0.001, 0.99999], default 0.999: the chi-square (2 dof) quantile
 used as gate). Both may change at run time and apply to every filter from the next
 measurement on. ``max_consecutive_rejections`` (read-only int in [0, 1000], default 5;
-0 disables the recovery). ``max_future_s`` (in [0, 1e6], default 10 s: how far a stamp
-may lie ahead of the node's clock).
+0 disables the recovery; the pixel model restarts from the prior and the measurement).
+``max_future_s`` (in [0, 1e6], default 10 s: how far a stamp may lie ahead of the node's
+clock). ``measurement_model`` (read-only, ``world`` | ``pixel``, default ``world``).
+``pose_tolerance_s`` (in [0, 1], default 0.001: how far a pose's stamp may be from a
+measurement's, pixel model).
 """
 
+from collections import deque
 import functools
 
 from activeloc_ros.core.config import load_mission
 from activeloc_ros.core.kalman import (
-    chi2_gate, FilterInputError, MAX_CONSECUTIVE_REJECTIONS, StaticTargetKF,
+    check_cov, chi2_gate, FilterInputError, MAX_CONSECUTIVE_REJECTIONS, StaticTargetKF,
 )
+from activeloc_ros.core.pixel_filter import MIN_DEPTH_M, PixelStereoFilter
+from activeloc_ros.core.stereo import world_to_camera
 from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import (
-    make_diagnostic_array, make_status, numpy_to_pose_cov, pose_cov_to_numpy, stamp_is_zero,
+    make_diagnostic_array, make_status, numpy_to_pose_cov, pose_cov_to_numpy,
+    pose_stamped_to_pose2d, stamp_is_zero,
 )
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import numpy as np
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import (
+    FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult,
+)
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -76,6 +99,10 @@ NODE_NAME = 'kf'
 STATUS_NAME = 'kf'
 FRAME_ID = 'map'
 GATE_PROBABILITY_RANGE = (0.001, 0.99999)
+MEASUREMENT_MODELS = ('world', 'pixel')
+POSE_TOLERANCE_RANGE = (0.0, 1.0)
+POSE_HISTORY = 200
+MAX_PENDING = 20
 
 RESULT_FUSED = 'fused'
 RESULT_REJECTED = 'rejected'
@@ -86,6 +113,11 @@ CATEGORY_GATE = 'gate'
 CATEGORY_POSTERIOR = 'posterior'
 CATEGORY_REINITIALISED = 'reinitialised'
 CATEGORY_STAMP = 'stamp'
+CATEGORY_POSE = 'pose'
+
+
+def _stamp_ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 class KalmanFilterNode(Node):
@@ -97,6 +129,7 @@ class KalmanFilterNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__(NODE_NAME, **kwargs)
+        self.add_on_set_parameters_callback(self._validate_parameters)
         mission_name = self.declare_parameter(
             'mission', 'hex10', ParameterDescriptor(
                 description='Mission preset name or YAML path (target priors).',
@@ -122,11 +155,29 @@ class KalmanFilterNode(Node):
                             'the node clock.',
                 floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e6,
                                                          step=0.0)]))
+        model = self.declare_parameter(
+            'measurement_model', 'world', ParameterDescriptor(
+                description="'world': KF on the triangulated point and its Q; 'pixel': "
+                            'pixel-space estimator on (u_L, u_R) recovered with robot_pose.',
+                additional_constraints="one of 'world', 'pixel'", read_only=True)).value
+        low, high = POSE_TOLERANCE_RANGE
+        self.declare_parameter(
+            'pose_tolerance_s', 0.001, ParameterDescriptor(
+                description='Largest stamp difference (s) between a measurement and the '
+                            'robot_pose it is matched with (pixel model).',
+                floating_point_range=[FloatingPointRange(from_value=low, to_value=high,
+                                                         step=0.0)]))
         mission = load_mission(mission_name)
         gate = self._gate_threshold()
-        self._filters = {t.name: StaticTargetKF(t.prior_mean, t.prior_cov, gate,
-                                                max_rejections=max_rej or None)
-                         for t in mission.targets}
+        if model == 'pixel':
+            self._filters = {t.name: PixelStereoFilter(t.prior_mean, t.prior_cov,
+                                                       mission.sensor, gate,
+                                                       max_rejections=max_rej or None)
+                             for t in mission.targets}
+        else:
+            self._filters = {t.name: StaticTargetKF(t.prior_mean, t.prior_cov, gate,
+                                                    max_rejections=max_rej or None)
+                             for t in mission.targets}
         self._fused = dict.fromkeys(self._filters, 0)
         self._rejected = dict.fromkeys(self._filters, 0)
         self._last_reason = dict.fromkeys(self._filters, '')
@@ -143,12 +194,18 @@ class KalmanFilterNode(Node):
                 PoseWithCovarianceStamped, qos.measurement_topic(name),
                 functools.partial(self._on_measurement, name), qos.MEASUREMENT_QOS)
         self.add_post_set_parameters_callback(self._on_parameters_set)
+        self._poses = None  # pixel model: deque of (stamp ns, centre (2,), heading)
+        self._pending = deque()  # pixel model: (name, msg) waiting for a later pose
+        if model == 'pixel':
+            self._poses = deque(maxlen=POSE_HISTORY)
+            self._pose_sub = self.create_subscription(
+                PoseStamped, qos.ROBOT_POSE_TOPIC, self._on_pose, qos.ROBOT_POSE_QOS)
 
         now = self.get_clock().now().to_msg()
         for name in self._filters:
             self._publish_estimate(name, now)
         self.get_logger().info(
-            f'mission {mission.name!r}: {len(self._filters)} filters, gate '
+            f'mission {mission.name!r}: {len(self._filters)} {model} filters, gate '
             f'{"disabled" if gate is None else f"d^2 <= {gate:.4g}"}')
 
     @property
@@ -156,12 +213,31 @@ class KalmanFilterNode(Node):
         """Return the filters by target name (read them; the node owns their updates)."""
         return dict(self._filters)
 
+    @property
+    def pose_count(self) -> int:
+        """Return the number of robot poses held for stamp matching (pixel model)."""
+        return 0 if self._poses is None else len(self._poses)
+
+    @property
+    def pending_count(self) -> int:
+        """Return the number of measurements waiting for a later robot pose."""
+        return len(self._pending)
+
     # --- parameters -----------------------------------------------------------------------
     def _gate_threshold(self):
         """Return the chi-square threshold from the parameters, or None if disabled."""
         if not self.get_parameter('gate_enabled').value:
             return None
         return chi2_gate(self.get_parameter('gate_probability').value)
+
+    def _validate_parameters(self, parameters) -> SetParametersResult:
+        for parameter in parameters:
+            if parameter.name == 'measurement_model' and \
+                    parameter.value not in MEASUREMENT_MODELS:
+                return SetParametersResult(
+                    successful=False, reason=f'measurement_model must be one of '
+                                             f'{MEASUREMENT_MODELS}, got {parameter.value!r}')
+        return SetParametersResult(successful=True)
 
     def _on_parameters_set(self, parameters) -> None:
         if any(p.name in ('gate_enabled', 'gate_probability') for p in parameters):
@@ -197,8 +273,21 @@ class KalmanFilterNode(Node):
         except ValueError as exc:
             self._reject(name, CATEGORY_NON_FINITE, str(exc))
             return
+        pose = None
+        if self._poses is not None:
+            pose = self._pose_for(name, msg)
+            if pose is None:
+                return  # rejected, or waiting for a later pose
         try:
-            result = kf.update(y, cov)
+            if pose is None:
+                result = kf.update(y, cov)
+            else:
+                check_cov('measurement covariance', cov)  # the same input rules as 'world'
+                if not world_to_camera(y, *pose)[1] > MIN_DEPTH_M:
+                    self._reject(name, CATEGORY_POSE, 'measurement is behind the camera of '
+                                                      'the robot_pose at its stamp')
+                    return
+                result = kf.update_point(y, *pose)
         except FilterInputError as exc:
             self._reject(name, CATEGORY_COVARIANCE, str(exc))
             return
@@ -215,6 +304,45 @@ class KalmanFilterNode(Node):
         self._publish_status(name, RESULT_FUSED,
                              CATEGORY_REINITIALISED if result.reinitialised else '',
                              result.reason, result.mahalanobis2)
+
+    def _on_pose(self, msg: PoseStamped) -> None:
+        if msg.header.frame_id != FRAME_ID or stamp_is_zero(msg.header.stamp):
+            self.get_logger().warning(
+                f'robot_pose ignored: frame_id must be {FRAME_ID!r} and the stamp non-zero, '
+                f'got {msg.header.frame_id!r}', throttle_duration_sec=5.0)
+            return
+        try:
+            centre, heading = pose_stamped_to_pose2d(msg)
+        except ValueError as exc:
+            self.get_logger().warning(f'robot_pose ignored: {exc}', throttle_duration_sec=5.0)
+            return
+        self._poses.append((_stamp_ns(msg.header.stamp), centre, heading))
+        waiting, self._pending = self._pending, deque()
+        for name, measurement in waiting:
+            self._on_measurement(name, measurement)  # waits again if still too recent
+
+    def _pose_for(self, name: str, msg: PoseWithCovarianceStamped):
+        """Return (centre (2,), heading) of the pose at msg's stamp; None if rejected/waiting."""
+        if stamp_is_zero(msg.header.stamp):
+            self._reject(name, CATEGORY_POSE, 'stamp is zero: no robot_pose can be matched')
+            return None
+        stamp = _stamp_ns(msg.header.stamp)
+        tolerance_s = self.get_parameter('pose_tolerance_s').value
+        tolerance = int(round(tolerance_s * 1e9))
+        if not self._poses or max(p[0] for p in self._poses) < stamp - tolerance:
+            if len(self._pending) >= MAX_PENDING:
+                old_name, _ = self._pending.popleft()
+                self._reject(old_name, CATEGORY_POSE, f'no robot_pose arrived for its stamp '
+                                                      f'({MAX_PENDING} measurements waiting)')
+            self._pending.append((name, msg))
+            return None
+        nearest = min(self._poses, key=lambda p: abs(p[0] - stamp))
+        if abs(nearest[0] - stamp) > tolerance:
+            self._reject(name, CATEGORY_POSE, f'no robot_pose within {tolerance_s:g} s of '
+                                              f'stamp {stamp * 1e-9:.9f} (nearest '
+                                              f'{(nearest[0] - stamp) * 1e-9:+.3g} s away)')
+            return None
+        return nearest[1], nearest[2]
 
     # --- helpers --------------------------------------------------------------------------
     def _reject(self, name: str, category: str, reason: str, mahalanobis2=None) -> None:
