@@ -5,7 +5,8 @@ Baseline planners behind the same interface as the DP planner.
   (1 - rho) w sqrt(tr P - tr P+) - rho |p - view|, with P+ the exact KF update from that
   view, traces measured on the DP's discrete set C (so the gain of yet another picture
   from the same place reaches 0), and w the visible fraction of the estimate's 2-sigma
-  ellipse from that view; the mission stops when no step has a positive value.
+  ellipse from that view (only views that see all of it, when any do); the mission stops
+  when no step has a positive value.
 * ``nearest``: nearest target first, a fixed number of views per target, spread evenly in
   bearing on the ring that minimises that target's predicted (1 - rho) sqrt(tr P_n) +
   rho (distance to the ring + distance around it), among the rings from which the
@@ -109,10 +110,16 @@ class GreedyPlanner(_GridPlanner):
         for i in self.open_targets():
             x, P = estimates[i]
             fused = fuse_cov(np.asarray(P)[None], self.view_cov[i])  # (P^-1 + Q^-1)^-1
-            gain = self.visibility(i, x, P) * self.projected_gain(i, P, fused)
+            seen = self.visibility(i, x, P)
+            allowed = self.allowed(i)
+            # Views that see the whole 2-sigma ellipse, when there are any: a myopic step
+            # towards a partly visible target mostly buys a miss.
+            if np.any(allowed & (seen >= 1.0)):
+                allowed &= seen >= 1.0
+            gain = seen * self.projected_gain(i, P, fused)
             dist = np.linalg.norm(np.asarray(x) + self.grids[i].offsets - position, axis=1)
             value = (1.0 - self.rho) * gain - self.rho * dist
-            value = np.where(self.allowed(i), value, -np.inf)
+            value = np.where(allowed, value, -np.inf)
             a = int(np.argmax(value))
             if value[a] > best[0]:
                 best = (float(value[a]), i, a)
