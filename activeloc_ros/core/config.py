@@ -26,7 +26,7 @@ dataclass defaults of :mod:`activeloc_ros.core.mission`, which are the paper's v
       gamma_local: 0.9              # number, 0 < gamma < 1
       gamma_global: 0.9999          # number, 0 < gamma < 1
       rho_sweep: [5.0e-2, 5.0e-3]   # list of numbers in [0, 1]; default []
-      max_misses: 5                 # int >= 1: tries before a target is marked failed
+      max_misses: 15                # int >= 1: consecutive misses before a target is marked failed
     robot:
       start: [-50.0, 0.0]           # [x, y]; default: first target's prior mean + [R, 0]
       start_yaw: 0.0                # rad

@@ -73,7 +73,7 @@ class PlannerConfig:
     gamma_local: float = 0.9
     gamma_global: float = 0.9999
     rho_sweep: Tuple[float, ...] = ()
-    max_misses: int = 5
+    max_misses: int = 15
 
 
 @dataclass(frozen=True)

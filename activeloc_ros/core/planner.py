@@ -23,6 +23,7 @@ import numpy as np
 Estimate = Tuple[np.ndarray, np.ndarray]  # (x (2,), P (2, 2))
 
 OPEN, CLOSED, FAILED = 'open', 'closed', 'failed'
+STUCK_LIMIT = 10  # measurements at one global step before the DP planner moves k on
 
 
 @dataclass
@@ -83,6 +84,7 @@ class Planner:
 
     def report(self, measured: bool) -> None:
         """Record whether the last action's observation produced a measurement."""
+        self.last_measured = bool(measured)
         if self.last is None:
             raise RuntimeError('report() called before any action')
         log = self.targets[self.last.target]
@@ -188,6 +190,9 @@ class DPPlanner(Planner):
         self.v = (1 << m) - 1
         self.current: Optional[Tuple[int, int]] = None  # (target i, entry j)
         self.step = 0
+        self.horizon = self.traj_view.shape[-1] - 1
+        self.last_measured = False
+        self.stuck = 0
 
     # --- helpers -----------------------------------------------------------------
     def _entry_choice(self, target: int, centre, position) -> Tuple[int, float]:
@@ -255,6 +260,7 @@ class DPPlanner(Planner):
         j, _ = self._entry_choice(target, estimates[target][0], position)
         self.current = (target, j)
         self.step = 0
+        self.stuck = 0
         # From the entry state, go straight to the local policy's first view: the entry
         # is only a waypoint, and skipping it never lengthens the path.
         return self._local_action(target, int(self.entry_views[j]), estimates)
@@ -276,7 +282,19 @@ class DPPlanner(Planner):
                 self.done_reason = f'target {i} failed and nothing else is worth a visit'
                 return None
             return self._switch_to(i2, position, estimates, clear=i)
-        self.step = self.matched_step(i, j, estimates[i][1])
+        # The step whose predicted covariance matches the live one, never backwards. The
+        # live covariance can sit between two predicted cells with the policy saying
+        # continue there (seen once in 30 hex10 pixel-noise runs: ~1000 pictures of one
+        # target), so after STUCK_LIMIT measurements at one step k moves on by one.
+        k = max(self.matched_step(i, j, estimates[i][1]), self.step)
+        measured = self.last is not None and self.last.target == i and self.last_measured
+        if measured and k == self.step:
+            self.stuck += 1
+            if self.stuck >= STUCK_LIMIT:
+                k, self.stuck = min(k + 1, self.horizon), 0
+        elif k != self.step:
+            self.stuck = 0
+        self.step = k
         u = int(self.global_policy[self.v, i, j, self.step])
         if u == 0:
             self.done_reason = 'global policy: null action (mission complete)'
