@@ -132,6 +132,9 @@ def _register_sim(subparsers):
                         help='wall-clock limit in seconds (default: 600)')
     parser.add_argument('--dropout', type=float, default=0.0,
                         help='probability that a visible target yields nothing (default: 0)')
+    parser.add_argument('--estimator', choices=('world', 'pixel'), default=None,
+                        help="kf node's measurement model (default: pixel for pixel noise, "
+                             'world for gaussian)')
     parser.add_argument('--quiet', action='store_true', help='no progress output')
     parser.set_defaults(func=_cmd_sim)
 
@@ -149,7 +152,7 @@ def _cmd_sim(args) -> int:
         summary = run_sim(args.mission, args.policy, args.out, seed=args.seed,
                           noise=args.noise, planner=args.planner, time_scale=args.time_scale,
                           timeout_s=args.timeout, progress=not args.quiet,
-                          dropout=args.dropout)
+                          dropout=args.dropout, estimator=args.estimator)
     except PolicyFileError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return EXIT_USAGE

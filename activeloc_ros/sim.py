@@ -41,9 +41,12 @@ class _Stop(Exception):
 def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str,
             seed: int = 0, noise: str = 'gaussian', planner: str = 'dp',
             time_scale: float = 200.0, timeout_s: float = 600.0, progress: bool = True,
-            dropout: float = 0.0) -> dict:
+            dropout: float = 0.0, estimator: Optional[str] = None) -> dict:
     """
     Run one mission through the real nodes in this process and write its outputs.
+
+    :param estimator: the kf node's measurement_model, 'world' or 'pixel'; default: the
+        one made for the noise mode ('pixel' for pixel noise, 'world' for gaussian).
 
     :return: the summary dictionary (also written to out_dir/summary.json).
     """
@@ -64,6 +67,7 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
     from rclpy.parameter import Parameter
 
     t0 = time.perf_counter()
+    estimator = estimator or ('pixel' if noise == 'pixel' else 'world')
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     mission = load_mission(mission_arg)
@@ -78,10 +82,14 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
     rclpy.init(context=ctx, args=[])
     nodes, executor = [], None
     interrupted = []
+    armed = []  # non-empty while the spin loop runs and may be cut short
 
     def on_signal(signum, frame):
         interrupted.append(signal.Signals(signum).name)
-        raise _Stop()
+        if armed:
+            raise _Stop()
+        # While the nodes are being built only note it (raising inside rclpy calls would
+        # lose the summary); the spin loop then does not start.
 
     old_handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     bar = None
@@ -92,7 +100,8 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
         sensor = StereoSensorNode(context=ctx, parameter_overrides=[
             mission_param, Parameter('noise_mode', value=noise),
             Parameter('seed', value=int(seed)), Parameter('dropout', value=float(dropout))])
-        kf = KalmanFilterNode(context=ctx, parameter_overrides=[mission_param])
+        kf = KalmanFilterNode(context=ctx, parameter_overrides=[
+            mission_param, Parameter('measurement_model', value=estimator)])
         plan = PlannerNode(policy=policy, context=ctx, parameter_overrides=[
             mission_param, Parameter('planner', value=planner),
             Parameter('seed', value=int(seed))])
@@ -105,8 +114,9 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
             bar = tqdm(total=mission.n_targets, desc='targets done', unit='target',
                        file=sys.stderr, leave=False)
         deadline = time.monotonic() + timeout_s
+        armed.append(True)
         try:
-            while not plan.done.done() and time.monotonic() < deadline:
+            while not interrupted and not plan.done.done() and time.monotonic() < deadline:
                 executor.spin_once(timeout_sec=0.05)
                 if bar is not None:
                     finished = sum(t.status != 'open' for t in plan.planner.targets)
@@ -114,6 +124,7 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
                     bar.update(finished - bar.n)
         except (_Stop, ExternalShutdownException):
             pass
+        armed.clear()
         if bar is not None:
             bar.close()
         completed = plan.done.done()
@@ -131,6 +142,7 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
             node.destroy_node()
         rclpy.try_shutdown(context=ctx)
     summary = dataclasses.asdict(result)
+    summary['estimator'] = estimator
     summary['mission'] = mission.name
     summary['mission_sha256'] = mission.sha256
     summary['interrupted_by'] = interrupted[0] if interrupted else None
