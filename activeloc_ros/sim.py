@@ -39,7 +39,7 @@ class _Stop(Exception):
 
 
 def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str,
-            seed: int = 0, noise: str = 'gaussian', planner: str = 'dp',
+            seed: int = 0, noise: str = 'pixel', planner: str = 'dp',
             time_scale: float = 200.0, timeout_s: float = 600.0, progress: bool = True,
             dropout: float = 0.0, estimator: Optional[str] = None) -> dict:
     """
