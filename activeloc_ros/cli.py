@@ -124,8 +124,8 @@ def _register_sim(subparsers):
     parser.add_argument('--seed', type=int, default=0, help='noise seed (default: 0)')
     parser.add_argument('--noise', choices=('gaussian', 'pixel'), default='pixel',
                         help='stereo noise mode: pixel (real stereo noise in the images, '
-                             'the default) or gaussian (the paper\'s model, to reproduce '
-                             'it)')
+                             'the default) or gaussian (the model of the paper, to '
+                             'reproduce it)')
     parser.add_argument('--planner', choices=('dp', 'greedy', 'nearest', 'random'),
                         default='dp', help='planner (default: dp)')
     parser.add_argument('--time-scale', type=float, default=200.0,
