@@ -1,7 +1,8 @@
 """
 `activeloc bench planners`: every planner on the same seeds through the direct loop.
 
-Same seeds means the same true targets (drawn from the priors within 1.5 sigma, as the
+Each noise mode runs with the estimator made for it (gaussian: the world-frame KF; pixel:
+the pixel-space filter), as `activeloc sim` does. Same seeds means the same true targets (drawn from the priors within 1.5 sigma, as the
 presets' were) and the same noise streams (one generator per target, so a target's n-th
 measurement draws the same noise whichever planner asked for it). The direct loop runs the
 same cycle as the nodes (a test checks it gives the same result for a seed).
@@ -74,8 +75,10 @@ def run(mission_arg, seeds: int, noises: List[str], planners: List[str],
             runs = []
             for seed in range(seeds):
                 planner = make_planner(kind, mission, policy, seed=seed)
+                # Each noise mode with the estimator made for it, as activeloc sim does.
                 result = run_mission(mission, planner, seed=seed, noise=noise,
-                                     truths=truths[seed])
+                                     truths=truths[seed],
+                                     estimator='pixel' if noise == 'pixel' else 'world')
                 runs.append(run_metrics(result))
                 if bar is not None:
                     bar.update(1)
@@ -85,8 +88,9 @@ def run(mission_arg, seeds: int, noises: List[str], planners: List[str],
                 summary[key] = {'mean': mean, 'ci95': half}
             pooled = np.concatenate([r.pop('decision_seconds') for r in runs])
             summary['decision_p99_ms'] = 1e3 * float(np.percentile(pooled, 99))
-            report['results'].append({'planner': kind, 'noise': noise, 'summary': summary,
-                                      'runs': runs})
+            report['results'].append({
+                'planner': kind, 'noise': noise, 'summary': summary, 'runs': runs,
+                'estimator': 'pixel' if noise == 'pixel' else 'world'})
     if bar is not None:
         bar.close()
     return report
