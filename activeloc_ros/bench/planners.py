@@ -2,10 +2,11 @@
 `activeloc bench planners`: every planner on the same seeds through the direct loop.
 
 Each noise mode runs with the estimator made for it (gaussian: the world-frame KF; pixel:
-the pixel-space filter), as `activeloc sim` does. Same seeds means the same true targets (drawn from the priors within 1.5 sigma, as the
-presets' were) and the same noise streams (one generator per target, so a target's n-th
-measurement draws the same noise whichever planner asked for it). The direct loop runs the
-same cycle as the nodes (a test checks it gives the same result for a seed).
+the pixel-space filter), as `activeloc sim` does. Same seeds means the same true targets
+(drawn from the priors within 1.5 sigma, as the presets' were) and the same noise streams
+(one generator per target, so a target's n-th measurement draws the same noise whichever
+planner asked for it). The direct loop runs the same cycle as the nodes (a test checks it
+gives the same result for a seed).
 """
 
 import json
