@@ -8,13 +8,17 @@ Shared helpers of the mission integration and robustness tests (not a test modul
 * a probe node recording what the nodes publish, with ``wait_until`` (a future completed
   by a timer; ``spin_until_future_complete`` with a deadline, no sleeps);
 * child processes of the nodes' console scripts (``python -m`` when the scripts are not
-  installed), each test with its own ROS_DOMAIN_ID, stopped by signalling their group.
+  installed), stopped by signalling their group;
+* ROS_DOMAIN_IDs claimed host-wide for the duration of a test (a lock file each), so
+  concurrent test sessions on one machine (Fast DDS shared memory crosses network
+  namespaces) never share a domain.
 
 Every function that touches rclpy must run inside ``../shared/bin/netns-run``.
 """
 
 import contextlib
 import copy
+import fcntl
 import itertools
 import os
 import pathlib
@@ -22,6 +26,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 
 from activeloc_ros.core.config import load_mission
@@ -112,15 +117,23 @@ def nees(x, P, truth):
 # --- in-process ROS ---------------------------------------------------------------------
 @contextlib.contextmanager
 def fresh_context(domain_id=None):
-    """Yield a new initialised rclpy Context; shut it down afterwards."""
+    """
+    Yield a new initialised rclpy Context; shut it down afterwards.
+
+    :param domain_id: the ROS domain; by default one claimed for this context alone
+        (:func:`claimed_domain`).
+    """
     import rclpy
     from rclpy.context import Context
-    ctx = Context()
-    rclpy.init(context=ctx, domain_id=domain_id)
-    try:
-        yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
+    with contextlib.ExitStack() as stack:
+        if domain_id is None:
+            domain_id = stack.enter_context(claimed_domain())
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=domain_id)
+        try:
+            yield ctx
+        finally:
+            rclpy.try_shutdown(context=ctx)
 
 
 @contextlib.contextmanager
@@ -270,17 +283,37 @@ def estimate_of(msg):
 
 # --- child processes --------------------------------------------------------------------
 _DOMAIN_STEP = itertools.count()
+DOMAINS = range(101, 233)  # above netns-run's 1..100; 232 is Fast DDS's largest
+_DOMAIN_LOCKS = pathlib.Path(tempfile.gettempdir()) / 'activeloc_ros-test-domains'
 
 
-def domain_id():
+@contextlib.contextmanager
+def claimed_domain():
     """
-    Return a ROS_DOMAIN_ID for the processes of one test.
+    Yield a ROS_DOMAIN_ID that no other test on this host uses until the block ends.
 
-    101..230: above the 1..100 that netns-run picks for in-process tests. Successive calls
-    in one pytest process step by 37 (coprime to 130), offset by the process id, so the
-    tests of one run (and of parallel xdist workers) never share a domain.
+    Fast DDS shared memory reaches across network namespaces, so two test sessions (or
+    xdist workers) in one domain would hear each other. Each id in :data:`DOMAINS` has a
+    lock file; the first one this process can lock (starting from a pid-based offset) is
+    held until the block ends, or the process exits.
     """
-    return 101 + (os.getpid() + 37 * next(_DOMAIN_STEP)) % 130
+    _DOMAIN_LOCKS.mkdir(exist_ok=True)
+    start = os.getpid() + 37 * next(_DOMAIN_STEP)
+    for k in range(len(DOMAINS)):
+        domain = DOMAINS[(start + k) % len(DOMAINS)]
+        handle = open(_DOMAIN_LOCKS / f'{domain}.lock', 'w')
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        try:
+            yield domain
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+            handle.close()
+        return
+    raise RuntimeError(f'every ROS domain id in {DOMAINS} is in use on this host')
 
 
 def command(script):
@@ -390,7 +423,7 @@ def chi2_band(n_values, dof=2, level=0.95):
 
 
 __all__ = ['Child', 'NAMES', 'NODE_NAMES', 'REPO_ROOT', 'SMALL_MISSION', 'TIMEOUT',
-           'build_nodes', 'chi2_band', 'children', 'command', 'domain_id', 'estimate_of',
+           'build_nodes', 'chi2_band', 'children', 'claimed_domain', 'command', 'estimate_of',
            'fresh_context', 'make_probe', 'mission_and_policy', 'mission_dict',
            'mission_result', 'nees', 'ros_args', 'run_in_process', 'spin_for', 'spinning',
            'wait_until', 'write_mission', 'write_policy']

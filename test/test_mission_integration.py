@@ -193,9 +193,9 @@ def test_mission_with_four_node_processes_over_dds(tmp_path):
     policy_path = h.write_policy(mission_path)
     mission, policy = h.mission_and_policy(mission_path)
     expected, expected_decisions, _ = h.run_in_process(mission_path, policy, seed=5)
-    domain = h.domain_id()
     common = {'mission': mission_path}
-    with h.children() as procs, h.fresh_context(domain_id=domain) as ctx:
+    with h.claimed_domain() as domain, h.children() as procs, \
+            h.fresh_context(domain_id=domain) as ctx:
         probe = h.make_probe(ctx)
         pose_pub = probe.create_publisher(PoseStamped, qos.ROBOT_POSE_TOPIC, qos.ROBOT_POSE_QOS)
         with h.spinning(ctx, probe) as executor:

@@ -537,9 +537,9 @@ def test_activeloc_sim_refuses_bad_policy_file(tmp_path, case):
     mission_path, policy_path, words = _make_bad_policy(tmp_path, case)
     message = _planner_error(mission_path, policy_path)
     out = tmp_path / 'out'
-    with h.children() as procs:
+    with h.claimed_domain() as domain, h.children() as procs:
         child = h.Child('activeloc', ['sim', mission_path, '--policy', policy_path, '--out',
-                                      str(out), '--quiet'], h.domain_id(), tmp_path)
+                                      str(out), '--quiet'], domain, tmp_path)
         procs.append(child)
         code = child.process.wait(timeout=60.0)
     stderr = child.stderr()
@@ -556,11 +556,10 @@ def test_planner_console_script_refuses_every_bad_policy_file(tmp_path):
         folder = tmp_path / case
         folder.mkdir()
         cases[case] = _make_bad_policy(folder, case)
-    with h.children() as procs:
+    with h.claimed_domain() as domain, h.children() as procs:
         for case, (mission_path, policy_path, _) in cases.items():
             procs.append(h.Child('planner_node', h.ros_args(
-                mission=mission_path, policy_file=policy_path), h.domain_id(), tmp_path,
-                tag=case))
+                mission=mission_path, policy_file=policy_path), domain, tmp_path, tag=case))
         codes = {child.tag: child.process.wait(timeout=90.0) for child in procs}
     for child in procs:
         _, policy_path, words = cases[child.tag]
@@ -822,11 +821,31 @@ def test_a_sensor_without_a_robot_pose_costs_no_misses(small):
 
 # --- system: signals -------------------------------------------------------------------------
 SIGNALLED = ['planner_node', 'stereo_sensor_node', 'kf_node', 'robot_sim_node', 'activeloc']
+# An endpoint each node creates last in its constructor: once it is in the graph, the node
+# runs. (The node's name appears as soon as its constructor starts.)
+LAST_ENDPOINT = {
+    'planner_node': ('sub', '/diagnostics', 'planner'),
+    'stereo_sensor_node': ('sub', '/observe_target', 'stereo_sensor'),
+    'kf_node': ('sub', '/targets/b/measurement', 'kf'),
+    'robot_sim_node': ('sub', '/goal_pose', 'robot_sim'),
+}
 
 
+def _has_endpoint(probe, kind, topic, node):
+    query = (probe.get_publishers_info_by_topic if kind == 'pub'
+             else probe.get_subscriptions_info_by_topic)
+    return any(info.node_name == node for info in query(topic))
+
+
+@pytest.mark.parametrize('phase', ['starting', 'running'])
 @pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 @pytest.mark.parametrize('script', SIGNALLED)
-def test_signal_ends_every_process_with_exit_0(tmp_path, script, signum):
+def test_signal_ends_every_process_with_exit_0(tmp_path, script, signum, phase):
+    """
+    Signal each process group while it starts (its first node is in the graph) or runs.
+
+    'running' for activeloc sim means mid-mission: the planner has sent its first goal.
+    """
     mission_path = h.write_mission(tmp_path)
     policy_path = h.write_policy(mission_path)
     out = tmp_path / 'out'
@@ -834,28 +853,30 @@ def test_signal_ends_every_process_with_exit_0(tmp_path, script, signum):
         # A slow robot: the mission is still running when the signal comes.
         args = ['sim', mission_path, '--policy', policy_path, '--out', str(out), '--quiet',
                 '--time-scale', '0.1']
-        wait_for = {'planner', 'kf', 'stereo_sensor', 'robot_sim'}
+        first = 'robot_sim'
     else:
         params = {'mission': mission_path}
         if script == 'planner_node':
             params['policy_file'] = policy_path
         args = h.ros_args(**params)
-        wait_for = {h.NODE_NAMES[script]}
-    domain = h.domain_id()
-    with h.children() as procs, h.fresh_context(domain_id=domain) as ctx:
+        first = h.NODE_NAMES[script]
+    with h.claimed_domain() as domain, h.children() as procs, \
+            h.fresh_context(domain_id=domain) as ctx:
         probe = Node('signal_probe', context=ctx)
+        goals = []
+        probe.create_subscription(PoseStamped, qos.GOAL_POSE_TOPIC, goals.append,
+                                  qos.GOAL_POSE_QOS)
         with h.spinning(ctx, probe) as executor:
             child = h.Child(script, args, domain, tmp_path)
             procs.append(child)
-            assert h.wait_until(executor, probe, lambda: wait_for <= set(
-                probe.get_node_names()), timeout=30.0), (child.process.poll(),
-                                                         child.stderr())
-            if script == 'activeloc':
-                # Mid-mission: the planner has sent its first goal.
-                got = []
-                probe.create_subscription(PoseStamped, qos.GOAL_POSE_TOPIC, got.append,
-                                          qos.GOAL_POSE_QOS)
-                assert h.wait_until(executor, probe, lambda: got, timeout=20.0)
+            if phase == 'starting':
+                started = (lambda: first in probe.get_node_names())
+            elif script == 'activeloc':
+                started = (lambda: goals)
+            else:
+                started = (lambda: _has_endpoint(probe, *LAST_ENDPOINT[script]))
+            assert h.wait_until(executor, probe, started, timeout=30.0, period=0.002), (
+                child.process.poll(), child.stderr())
         code = child.stop(signum, timeout=20.0)
     stderr = child.stderr()
     assert code == 0, (code, stderr)
@@ -866,6 +887,34 @@ def test_signal_ends_every_process_with_exit_0(tmp_path, script, signum):
         assert summary['interrupted_by'] == signal.Signals(signum).name
         assert summary['done_reason'] == f'interrupted by {signal.Signals(signum).name}'
         assert [t['name'] for t in summary['targets']] == h.NAMES
+        assert (out / 'mission.png').is_file()
+
+
+BAD_STARTS = [
+    ('planner_node', {'policy_file': 'no_such_policy.npz'}, 'policy file not found'),
+    ('planner_node', {'planner': 'psychic'}, 'parameter planner must be one of'),
+    ('kf_node', {'gate_probability': 1.5}, 'gate_probability'),
+    ('robot_sim_node', {'start': '[0.0, .nan, 0.0]'}, 'parameter start must be 3 finite'),
+    ('robot_sim_node', {'time_scale': 0.0}, 'time_scale'),
+    ('stereo_sensor_node', {'noise_mode': 'sobel'}, 'noise_mode'),
+] + [(script, {'mission': 'no/such/mission.yaml'}, 'no/such/mission.yaml: file does not exist')
+     for script in ('planner_node', 'kf_node', 'robot_sim_node', 'stereo_sensor_node')]
+
+
+def test_nodes_refuse_bad_start_parameters_with_one_clear_line(tmp_path):
+    """A bad mission or parameter at start: exit 2, the reason on stderr, no traceback."""
+    mission_path = h.write_mission(tmp_path)
+    with h.claimed_domain() as domain, h.children() as procs:
+        for k, (script, params, _) in enumerate(BAD_STARTS):
+            procs.append(h.Child(script, h.ros_args(**dict({'mission': mission_path},
+                                                           **params)),
+                                 domain, tmp_path, tag=f'{k}_{script}'))
+        codes = [child.process.wait(timeout=90.0) for child in procs]
+    for child, code, (script, params, words) in zip(procs, codes, BAD_STARTS):
+        stderr = child.stderr()
+        assert code == 2, (script, params, code, stderr)
+        assert words in stderr, (script, params, stderr)
+        assert 'Traceback' not in stderr, (script, params, stderr)
 
 
 # --- system: sensor faults ---------------------------------------------------------------------
@@ -895,24 +944,33 @@ def test_sensor_dropout_mission_completes_and_reports_honestly(small, dropout, s
 def test_sensor_process_killed_and_restarted_mid_mission(tmp_path):
     mission_path = h.write_mission(tmp_path)
     policy_path = h.write_policy(mission_path)
-    domain = h.domain_id()
     common = {'mission': mission_path}
     sensor_args = h.ros_args(**common, seed=4)
-    with h.children() as procs, h.fresh_context(domain_id=domain) as ctx:
+    with h.claimed_domain() as domain, h.children() as procs, \
+            h.fresh_context(domain_id=domain) as ctx:
         probe = h.make_probe(ctx)
+        pose_pub = probe.create_publisher(PoseStamped, qos.ROBOT_POSE_TOPIC, qos.ROBOT_POSE_QOS)
         with h.spinning(ctx, probe) as executor:
-            # A slower robot (40 m/s simulated), so the mission lasts a few seconds.
+            # A slower robot (40 m/s simulated), so the mission lasts a few seconds; the
+            # filter starts last, once planner and sensor answer (as in
+            # test_mission_integration).
             for script, params in [
                     ('robot_sim_node', dict(common, time_scale=20.0, publish_rate_hz=100.0)),
                     ('planner_node', dict(common, policy_file=policy_path,
-                                          observe_timeout_s=1.0)),
-                    ('kf_node', common)]:
+                                          observe_timeout_s=2.0))]:
                 procs.append(h.Child(script, h.ros_args(**params), domain, tmp_path))
             procs.append(h.Child('stereo_sensor_node', sensor_args, domain, tmp_path,
                                  tag='sensor1'))
-            assert h.wait_until(executor, probe, lambda: {
-                'planner', 'kf', 'stereo_sensor', 'robot_sim'} <= set(
-                probe.get_node_names()), timeout=30.0)
+            bad_pose = pose2d_to_pose_stamped([0.0, 0.0], 0.0, None, 'odom')
+
+            def both_answer():
+                pose_pub.publish(bad_pose)
+                return probe.named('planner/input') and probe.named('stereo_sensor/input')
+
+            assert h.wait_until(executor, probe, both_answer, timeout=30.0, period=0.1), \
+                [(c.tag, c.process.poll(), c.stderr()[-500:]) for c in procs]
+            procs.append(h.Child('kf_node', h.ros_args(**common), domain, tmp_path))
+            sensor1 = procs[2]
 
             def fused():
                 return [v for _, v in probe.named('kf') if v['result'] == 'fused']
@@ -920,8 +978,8 @@ def test_sensor_process_killed_and_restarted_mid_mission(tmp_path):
             assert h.wait_until(executor, probe, fused, timeout=30.0), \
                 [(c.tag, c.stderr()[-500:]) for c in procs]
             assert not probe.complete(), 'the mission ended before the fault'
-            procs[-1].send(signal.SIGKILL)
-            assert procs[-1].process.wait(timeout=10.0) == -signal.SIGKILL
+            sensor1.send(signal.SIGKILL)
+            assert sensor1.process.wait(timeout=10.0) == -signal.SIGKILL
             before = len(probe.named('stereo_sensor'))
             restarted = h.Child('stereo_sensor_node', sensor_args, domain, tmp_path,
                                 tag='sensor2')

@@ -42,6 +42,7 @@ from geometry_msgs.msg import PoseStamped
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
@@ -169,12 +170,26 @@ class RobotSimNode(Node):
 def main(args=None):
     """Run the robot_sim node until shutdown."""
     rclpy.init(args=args)
+    # Build the executor rclpy.spin uses now, not after the node: one built after a
+    # signal shut the context down fails, and its __del__ prints a traceback.
+    rclpy.get_global_executor()
     node = None
     try:
         node = RobotSimNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception as exc:
+        if not rclpy.ok():
+            # SIGINT/SIGTERM while the node was starting: rclpy shut the context down
+            # under the constructor (RCLError 'context is invalid'). A normal end.
+            pass
+        elif isinstance(exc, (ValueError, ParameterException)):
+            # Bad mission, policy file or parameter: one clear line, no traceback.
+            rclpy.logging.get_logger(NODE_NAME).fatal(str(exc))
+            raise SystemExit(2) from None
+        else:
+            raise
     finally:
         if node is not None:
             node.destroy_node()
