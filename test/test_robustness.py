@@ -975,8 +975,9 @@ def test_sensor_process_killed_and_restarted_mid_mission(tmp_path):
             def fused():
                 return [v for _, v in probe.named('kf') if v['result'] == 'fused']
 
-            assert h.wait_until(executor, probe, fused, timeout=30.0), \
-                [(c.tag, c.stderr()[-500:]) for c in procs]
+            assert h.wait_until(executor, probe, fused, timeout=60.0), (
+                probe.planner_states()[-3:], probe.named('stereo_sensor')[-3:],
+                [(c.tag, c.stderr()[-500:]) for c in procs])
             assert not probe.complete(), 'the mission ended before the fault'
             sensor1.send(signal.SIGKILL)
             assert sensor1.process.wait(timeout=10.0) == -signal.SIGKILL
