@@ -40,6 +40,7 @@ from activeloc_ros.nodes.conversions import (
     pose_stamped_to_pose2d, stamp_to_seconds, status_values,
 )
 from activeloc_ros.nodes.markers import mission_markers
+from activeloc_ros.nodes.runner import run_node
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Path
@@ -47,9 +48,6 @@ import numpy as np
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult,
 )
-import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 from std_msgs.msg import String
@@ -363,31 +361,7 @@ class PlannerNode(Node):
 
 def main(args=None):
     """Run the planner node until the mission completes or shutdown."""
-    rclpy.init(args=args)
-    # Build the executor rclpy.spin uses now, not after the node: one built after a
-    # signal shut the context down fails, and its __del__ prints a traceback.
-    rclpy.get_global_executor()
-    node = None
-    try:
-        node = PlannerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception as exc:
-        if not rclpy.ok():
-            # SIGINT/SIGTERM while the node was starting: rclpy shut the context down
-            # under the constructor (RCLError 'context is invalid'). A normal end.
-            pass
-        elif isinstance(exc, (ValueError, ParameterException)):
-            # Bad mission, policy file or parameter: one clear line, no traceback.
-            rclpy.logging.get_logger(NODE_NAME).fatal(str(exc))
-            raise SystemExit(2) from None
-        else:
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(PlannerNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':

@@ -59,15 +59,13 @@ from activeloc_ros.nodes.conversions import (
     make_diagnostic_array, make_status, numpy_to_pose_cov, pose_stamped_to_pose2d,
     stamp_is_zero, stamp_to_seconds,
 )
+from activeloc_ros.nodes.runner import run_node
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import numpy as np
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult,
 )
-import rclpy
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import String
 
@@ -235,31 +233,7 @@ class StereoSensorNode(Node):
 
 def main(args=None):
     """Run the stereo_sensor node until shutdown."""
-    rclpy.init(args=args)
-    # Build the executor rclpy.spin uses now, not after the node: one built after a
-    # signal shut the context down fails, and its __del__ prints a traceback.
-    rclpy.get_global_executor()
-    node = None
-    try:
-        node = StereoSensorNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception as exc:
-        if not rclpy.ok():
-            # SIGINT/SIGTERM while the node was starting: rclpy shut the context down
-            # under the constructor (RCLError 'context is invalid'). A normal end.
-            pass
-        elif isinstance(exc, (ValueError, ParameterException)):
-            # Bad mission, policy file or parameter: one clear line, no traceback.
-            rclpy.logging.get_logger(NODE_NAME).fatal(str(exc))
-            raise SystemExit(2) from None
-        else:
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(StereoSensorNode, NODE_NAME, args)
 
 
 if __name__ == '__main__':
