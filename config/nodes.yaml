@@ -24,6 +24,8 @@ kf:
     gate_enabled: true
     gate_probability: 0.999        # [0.001, 0.99999] chi-square (2 dof) gate probability
     # max_consecutive_rejections: 5  # read-only [0, 1000]; 0 disables the lock-out recovery
+    # measurement_model: world     # read-only: world (KF on triangulated points) | pixel (pixel-space filter)
+    # pose_tolerance_s: 0.001      # pixel model: how far a robot_pose stamp may be from a measurement's
     # max_future_s: 10.0           # [0, 1e6] s a measurement stamp may lie ahead of now
 
 planner:
