@@ -5,11 +5,8 @@ Style of the paper's figures: the robot starts at a square and ends at a triangl
 confidence ellipses of priors (dashed) and final estimates (solid); true targets as x.
 """
 
-import math
-
+from activeloc_ros.core.covspace import ellipse_points
 import numpy as np
-
-CHI2_95_2DOF = 5.991464547107979
 
 
 def _pyplot():
@@ -19,21 +16,13 @@ def _pyplot():
     return plt
 
 
-def ellipse_xy(x, P, scale2: float = CHI2_95_2DOF, n: int = 96) -> np.ndarray:
-    """Return (n + 1, 2) points of the ellipse (p - x)^T P^-1 (p - x) = scale2."""
-    vals, vecs = np.linalg.eigh(np.asarray(P, dtype=float))
-    t = np.linspace(0.0, 2.0 * math.pi, n + 1)
-    circle = np.stack([np.cos(t), np.sin(t)], 1) * np.sqrt(np.maximum(vals, 0.0) * scale2)
-    return np.asarray(x, dtype=float) + circle @ vecs.T
-
-
-def draw_mission(ax, mission, result, title: str = '', inset_scale: bool = True) -> None:
+def draw_mission(ax, mission, result, title: str = '') -> None:
     """Draw one mission result on a matplotlib Axes."""
     path = np.asarray(result.path, dtype=float)
     for t, r in zip(mission.targets, result.targets):
-        prior = ellipse_xy(t.prior_mean, t.prior_cov)
+        prior = ellipse_points(t.prior_mean, t.prior_cov)
         ax.plot(prior[:, 0], prior[:, 1], '--', color='0.6', lw=0.8)
-        final = ellipse_xy(r.final_estimate, r.covariance)
+        final = ellipse_points(r.final_estimate, r.covariance)
         colour = {'localized': 'tab:blue', 'failed': 'tab:red'}.get(r.status, 'tab:gray')
         ax.plot(final[:, 0], final[:, 1], '-', color=colour, lw=1.2)
         ax.plot(*r.true_position, 'x', color='k', ms=5)

@@ -14,6 +14,7 @@ from activeloc_ros.core.local_dp import LocalProblem
 from activeloc_ros.core.mission import CovSpaceConfig
 import numpy as np
 import pytest
+from scipy import stats
 
 
 @pytest.fixture(scope='module')
@@ -244,3 +245,15 @@ def test_projection_matches_brute_force(problem, seed):
     assert [int(g) for g in got] == expected
     # the draws cover the set: zero and many distinct members
     assert 0 in expected and len(set(expected)) > 100
+
+
+def test_ellipse_points_lie_on_the_95_percent_contour():
+    rng = np.random.default_rng(11)
+    a = rng.normal(size=(2, 2))
+    P = a @ a.T + 0.1 * np.eye(2)
+    x = np.array([3.0, -2.0])
+    pts = covspace.ellipse_points(x, P, n=64)
+    d = pts - x
+    m2 = np.einsum('ni,ij,nj->n', d, np.linalg.inv(P), d)
+    np.testing.assert_allclose(m2, stats.chi2.ppf(0.95, 2), rtol=1e-10)
+    np.testing.assert_allclose(pts[0], pts[-1])

@@ -23,6 +23,7 @@ from activeloc_ros.nodes.conversions import (
 from activeloc_ros.nodes.kf_node import KalmanFilterNode
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+import mission_harness
 import numpy as np
 import pytest
 import rclpy
@@ -31,7 +32,6 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.task import Future
 import yaml
 
 pytestmark = pytest.mark.ros
@@ -84,18 +84,7 @@ class Probe(Node):
 
     def wait_until(self, executor, predicate, timeout=TIMEOUT):
         """Spin until predicate() holds (checked by a 100 Hz timer); return whether it did."""
-        future = Future()
-
-        def check():
-            if not future.done() and predicate():
-                future.set_result(True)
-
-        timer = self.create_timer(0.01, check)
-        try:
-            executor.spin_until_future_complete(future, timeout_sec=timeout)
-        finally:
-            self.destroy_timer(timer)
-        return future.done()
+        return mission_harness.wait_until(executor, self, predicate, timeout)
 
 
 def _run(params, body):

@@ -7,7 +7,6 @@ condition) with ``spin_until_future_complete``: no sleeps. Run inside
 ``../shared/bin/netns-run``.
 """
 
-import contextlib
 import math
 import pathlib
 
@@ -24,17 +23,16 @@ from activeloc_ros.nodes.robot_sim_node import RobotSimNode
 from activeloc_ros.nodes.stereo_sensor_node import StereoSensorNode
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+import mission_harness
 import numpy as np
 import pytest
 import rclpy
 from rclpy.context import Context
 from rclpy.exceptions import InvalidParameterValueException
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
-from rclpy.task import Future
 from std_msgs.msg import String
 import yaml
 
@@ -74,22 +72,6 @@ def context():
         rclpy.try_shutdown(context=ctx)
 
 
-@contextlib.contextmanager
-def spinning(ctx, *nodes):
-    """Yield a SingleThreadedExecutor holding `nodes`; shut it and destroy them after."""
-    executor = SingleThreadedExecutor(context=ctx)
-    try:
-        for node in nodes:
-            executor.add_node(node)
-        yield executor
-    finally:
-        try:
-            executor.shutdown()
-        finally:
-            for node in nodes:
-                node.destroy_node()
-
-
 class Probe(Node):
     """Test node: records what the nodes under test publish and publishes their inputs."""
 
@@ -124,18 +106,7 @@ class Probe(Node):
 
     def wait_until(self, executor, predicate, timeout=TIMEOUT):
         """Spin until predicate() holds (checked by a 100 Hz timer); return whether it did."""
-        future = Future()
-
-        def check():
-            if not future.done() and predicate():
-                future.set_result(True)
-
-        timer = self.create_timer(0.01, check)
-        try:
-            executor.spin_until_future_complete(future, timeout_sec=timeout)
-        finally:
-            self.destroy_timer(timer)
-        return future.done()
+        return mission_harness.wait_until(executor, self, predicate, timeout)
 
 
 def _endpoints(probe, executor, topic, expected, kind):
@@ -192,7 +163,7 @@ def test_topic_types_and_qos_in_a_namespace(context, mission_path):
         ('diagnostics', 'pub', kf, 'diagnostic_msgs/msg/DiagnosticArray', reliable,
          volatile, 10),
     ]
-    with spinning(context, robot, sensor, kf, probe) as executor:
+    with mission_harness.spinning(context, robot, sensor, kf, probe) as executor:
         for topic, kind, node, type_name, reliability, durability, depth in table:
             info = _endpoints(probe, executor, topic, [node.get_name()], kind)
             endpoint = info[node.get_name()]
@@ -217,7 +188,7 @@ def test_goal_observe_measure_estimate_round_trip(context, mission_path):
         Parameter('seed', value=7)])
     kf = KalmanFilterNode(context=context, parameter_overrides=params)
     probe = Probe(context)
-    with spinning(context, robot, sensor, kf, probe) as executor:
+    with mission_harness.spinning(context, robot, sensor, kf, probe) as executor:
         assert probe.wait_until(executor, lambda: probe.estimates['t0']), 'no prior estimate'
         prior_x, prior_P = pose_cov_to_numpy(probe.estimates['t0'][-1])
         np.testing.assert_array_equal(prior_x, [0.0, 0.0])
@@ -285,7 +256,7 @@ def test_kf_rejects_bad_measurements_and_keeps_working(context, mission_path):
                           parameter_overrides=[Parameter('mission', value=mission_path)])
     probe = Probe(context)
     pub = probe.measurement_pubs['t0']
-    with spinning(context, kf, probe) as executor:
+    with mission_harness.spinning(context, kf, probe) as executor:
         assert probe.wait_until(executor, lambda: probe.estimates['t0'])
         assert probe.wait_until(executor, lambda: pub.get_subscription_count() >= 1)
         prior = probe.estimates['t0'][-1]
@@ -345,7 +316,7 @@ def test_bad_parameter_updates_are_refused(context, mission_path):
     sensor = StereoSensorNode(context=context, parameter_overrides=params)
     kf = KalmanFilterNode(context=context, parameter_overrides=params)
     probe = Probe(context)
-    with spinning(context, robot, sensor, kf, probe) as executor:
+    with mission_harness.spinning(context, robot, sensor, kf, probe) as executor:
         for name, value in [('time_scale', 0.0), ('time_scale', 2e4), ('max_speed_mps', 0.0),
                             ('max_speed_mps', -1.0), ('publish_rate_hz', 5.0),
                             ('frame_id', 'odom'), ('mission', 'hex10'),
@@ -412,7 +383,7 @@ def test_robot_sim_rejects_bad_goals_and_keeps_the_old_one(context, mission_path
         Parameter('mission', value=mission_path), Parameter('time_scale', value=1000.0),
         Parameter('publish_rate_hz', value=50.0)])
     probe = Probe(context)
-    with spinning(context, robot, probe) as executor:
+    with mission_harness.spinning(context, robot, probe) as executor:
         goal = np.array([4.0, -3.0])
         probe.goal_pub.publish(pose2d_to_pose_stamped(goal, 0.5, None, 'map'))
 

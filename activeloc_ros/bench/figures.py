@@ -19,11 +19,12 @@ from typing import List
 
 from activeloc_ros.bench.planners import mean_ci
 from activeloc_ros.core.config import load_mission, seal_mission
+from activeloc_ros.core.covspace import ellipse_points
 from activeloc_ros.core.grid import ViewGrid
 from activeloc_ros.core.mission_sim import draw_truths, run_mission
 from activeloc_ros.core.planner import make_planner
 from activeloc_ros.core.precompute import precompute
-from activeloc_ros.plotting import _pyplot, draw_mission, ellipse_xy
+from activeloc_ros.plotting import _pyplot, draw_mission
 import numpy as np
 
 RHOS = (5e-2, 5e-3, 5e-4)
@@ -45,7 +46,7 @@ def _zoom_inset(ax, result, half: float = 0.25) -> None:
     """Inset around the first target showing its final 95 % ellipse at centimetre scale."""
     t = result.targets[0]
     inset = ax.inset_axes([0.03, 0.03, 0.34, 0.34])
-    e = ellipse_xy(t.final_estimate, t.covariance)
+    e = ellipse_points(t.final_estimate, t.covariance)
     inset.plot(e[:, 0], e[:, 1], '-', color='tab:blue')
     inset.plot(*t.true_position, 'kx')
     inset.plot(*t.final_estimate, '.', color='tab:blue')

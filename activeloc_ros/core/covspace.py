@@ -31,6 +31,21 @@ def eig2(cov):
     return lam1, lam2, theta
 
 
+CHI2_95_2DOF = 5.991464547107979  # chi-square(2) 95 % quantile
+
+
+def ellipse_points(x, P, scale2: float = CHI2_95_2DOF, n: int = 96) -> np.ndarray:
+    """
+    Return (n + 1, 2) points of the closed ellipse (p - x)^T P^-1 (p - x) = scale2.
+
+    The default scale2 draws the 95 % confidence ellipse of N(x, P).
+    """
+    vals, vecs = np.linalg.eigh(np.asarray(P, dtype=float))
+    t = np.linspace(0.0, 2.0 * np.pi, n + 1)
+    circle = np.stack([np.cos(t), np.sin(t)], 1) * np.sqrt(np.maximum(vals, 0.0) * scale2)
+    return np.asarray(x, dtype=float) + circle @ vecs.T
+
+
 def _nearest(values, grid):
     """
     Index of the nearest grid entry (smallest |difference|, first index on ties).

@@ -7,25 +7,14 @@ views of the current target's grid, points), ``goal`` (an arrow at the current g
 Colours: open targets blue, failed red, closed green.
 """
 
-import math
-
+from activeloc_ros.core.covspace import ellipse_points
 from activeloc_ros.core.planner import CLOSED, FAILED
 from activeloc_ros.nodes.conversions import yaw_to_quaternion
 from geometry_msgs.msg import Point
-import numpy as np
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray
 
-CHI2_95_2DOF = 5.991464547107979  # chi-square(2) 95 % quantile
 _COLOURS = {CLOSED: (0.1, 0.7, 0.2), FAILED: (0.9, 0.1, 0.1)}
-
-
-def ellipse_points(x, P, scale2: float = CHI2_95_2DOF, n: int = 48) -> np.ndarray:
-    """Return (n + 1, 2) points of the ellipse (p - x)^T P^-1 (p - x) = scale2, closed."""
-    vals, vecs = np.linalg.eigh(np.asarray(P, dtype=float))
-    t = np.linspace(0.0, 2.0 * math.pi, n + 1)
-    circle = np.stack([np.cos(t), np.sin(t)], 1) * np.sqrt(np.maximum(vals, 0.0) * scale2)
-    return np.asarray(x) + circle @ vecs.T
 
 
 def _marker(ns: str, mid: int, kind: int, stamp, frame_id: str, rgb) -> Marker:
@@ -57,7 +46,7 @@ def mission_markers(names, estimates, planner, goal, stamp, frame_id='map') -> M
         strip = _marker('ellipses', i, Marker.LINE_STRIP, stamp, frame_id, rgb)
         strip.scale.x = 0.2
         strip.points = [Point(x=float(p[0]), y=float(p[1]), z=0.0)
-                        for p in ellipse_points(x, P)]
+                        for p in ellipse_points(x, P, n=48)]
         out.markers.append(strip)
     grid_fn = getattr(planner, 'grid_positions', None)
     if goal is not None and estimates[goal.target] is not None and grid_fn is not None:
