@@ -951,11 +951,12 @@ def test_sensor_process_killed_and_restarted_mid_mission(tmp_path):
         probe = h.make_probe(ctx)
         pose_pub = probe.create_publisher(PoseStamped, qos.ROBOT_POSE_TOPIC, qos.ROBOT_POSE_QOS)
         with h.spinning(ctx, probe) as executor:
-            # A slower robot (40 m/s simulated), so the mission lasts a few seconds; the
-            # filter starts last, once planner and sensor answer (as in
-            # test_mission_integration).
+            # A slower robot (10 m/s simulated), so the mission lasts several seconds and
+            # cannot end before the probe, starved for a moment on a loaded machine, sees
+            # the first fusion (at 40 m/s it once did, in CI); the filter starts last,
+            # once planner and sensor answer (as in test_mission_integration).
             for script, params in [
-                    ('robot_sim_node', dict(common, time_scale=20.0, publish_rate_hz=100.0)),
+                    ('robot_sim_node', dict(common, time_scale=5.0, publish_rate_hz=100.0)),
                     ('planner_node', dict(common, policy_file=policy_path,
                                           observe_timeout_s=2.0))]:
                 procs.append(h.Child(script, h.ros_args(**params), domain, tmp_path))
