@@ -36,18 +36,6 @@ class Policy:
     arrays: Dict[str, np.ndarray]
     stats: Dict[str, object] = field(default_factory=dict)
 
-    def __getattr__(self, name):
-        """Expose arrays as attributes (policy.global_value)."""
-        arrays = self.__dict__.get('arrays', {})
-        if name in arrays:
-            return arrays[name]
-        raise AttributeError(name)
-
-    @property
-    def horizon(self) -> int:
-        """K, the padded local trajectory length."""
-        return self.arrays['trajectory_view'].shape[-1] - 1
-
 
 def local_problem(mission: Mission, grid: GridConfig) -> LocalProblem:
     """Build the local problem of one grid with the mission's sensor and parameters."""
