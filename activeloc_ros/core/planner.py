@@ -190,7 +190,7 @@ class DPPlanner(Planner):
         self.v = (1 << m) - 1
         self.current: Optional[Tuple[int, int]] = None  # (target i, entry j)
         self.step = 0
-        self.horizon = self.traj_view.shape[-1] - 1
+        self.horizon = policy.horizon
         self.last_measured = False
         self.stuck = 0
 

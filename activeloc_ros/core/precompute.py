@@ -36,6 +36,11 @@ class Policy:
     arrays: Dict[str, np.ndarray]
     stats: Dict[str, object] = field(default_factory=dict)
 
+    @property
+    def horizon(self) -> int:
+        """Return K, the padded local trajectory length."""
+        return self.arrays['trajectory_view'].shape[-1] - 1
+
 
 def local_problem(mission: Mission, grid: GridConfig) -> LocalProblem:
     """Build the local problem of one grid with the mission's sensor and parameters."""
