@@ -56,7 +56,6 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
     from activeloc_ros.core.mission_sim import mission_truths, summarize
     from activeloc_ros.core.policy_file import load_policy
     from activeloc_ros.offline import cached_policy
-    from activeloc_ros.plotting import plot_mission
     from activeloc_ros.nodes.kf_node import KalmanFilterNode
     from activeloc_ros.nodes.planner_node import PlannerNode
     from activeloc_ros.nodes.robot_sim_node import RobotSimNode
@@ -70,28 +69,53 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
     estimator = estimator or ('pixel' if noise == 'pixel' else 'world')
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    mission = load_mission(mission_arg)
     log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
-    log(f'mission {mission.name}: {mission.n_targets} targets; {transport}')
-    policy = None
-    if planner == 'dp':
-        policy = load_policy(policy_path, expected=mission) if policy_path else \
-            cached_policy(mission, log=log)
-    mission_param = Parameter('mission', value=mission_arg or 'hex10')
-    ctx = Context()
-    rclpy.init(context=ctx, args=[])
-    nodes, executor = [], None
     interrupted = []
-    armed = []  # non-empty while the spin loop runs and may be cut short
+    # 'prepare' (loading, precompute: plain Python, safe to cut short), 'build' (inside
+    # rclpy calls: only note the signal, or the summary would be lost), 'spin'.
+    phase = ['prepare']
 
     def on_signal(signum, frame):
         interrupted.append(signal.Signals(signum).name)
-        if armed:
+        if phase[0] != 'build':
             raise _Stop()
-        # While the nodes are being built only note it (raising inside rclpy calls would
-        # lose the summary); the spin loop then does not start.
 
-    old_handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    mission = load_mission(mission_arg)
+    signals = (signal.SIGINT, signal.SIGTERM)
+    old_handlers = {s: signal.signal(s, on_signal) for s in signals}
+
+    def restore_handlers():
+        for s, h in old_handlers.items():
+            signal.signal(s, h)
+
+    try:
+        log(f'mission {mission.name}: {mission.n_targets} targets; {transport}')
+        policy = None
+        if planner == 'dp':
+            policy = load_policy(policy_path, expected=mission) if policy_path else \
+                cached_policy(mission, log=log)
+    except _Stop:
+        restore_handlers()
+        # Stopped before any node existed: the priors are the final state.
+        from activeloc_ros.core.kalman import StaticTargetKF
+        from activeloc_ros.core.planner import Planner
+        idle = Planner(mission.n_targets)
+        idle.name = planner
+        filters = [StaticTargetKF(t.prior_mean, t.prior_cov) for t in mission.targets]
+        result = summarize(mission, idle, filters, mission_truths(mission),
+                           [mission.robot.start], 0.0, 0, noise, seed,
+                           time.perf_counter() - t0, [], False)
+        return _write_outputs(out, mission, result, estimator, interrupted, timeout_s, log)
+    except BaseException:
+        restore_handlers()
+        raise
+    phase[0] = 'build'
+    mission_param = Parameter('mission', value=mission_arg or 'hex10')
+    ctx = Context()
+    rclpy.init(context=ctx, args=[])
+    for s in signals:  # rclpy.init installed its own handlers
+        signal.signal(s, on_signal)
+    nodes, executor = [], None
     bar = None
     try:
         robot = RobotSimNode(context=ctx, parameter_overrides=[
@@ -114,7 +138,7 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
             bar = tqdm(total=mission.n_targets, desc='targets done', unit='target',
                        file=sys.stderr, leave=False)
         deadline = time.monotonic() + timeout_s
-        armed.append(True)
+        phase[0] = 'spin'
         try:
             while not interrupted and not plan.done.done() and time.monotonic() < deadline:
                 executor.spin_once(timeout_sec=0.05)
@@ -124,7 +148,7 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
                     bar.update(finished - bar.n)
         except (_Stop, ExternalShutdownException):
             pass
-        armed.clear()
+        phase[0] = 'build'
         if bar is not None:
             bar.close()
         completed = plan.done.done()
@@ -134,13 +158,18 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
                            len(plan.outcomes), noise, seed, time.perf_counter() - t0,
                            plan.latencies, completed)
     finally:
-        for s, h in old_handlers.items():
-            signal.signal(s, h)
+        restore_handlers()
         if executor is not None:
             executor.shutdown()
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+    return _write_outputs(out, mission, result, estimator, interrupted, timeout_s, log)
+
+
+def _write_outputs(out: Path, mission, result, estimator, interrupted, timeout_s, log) -> dict:
+    """Write summary.json (always) and mission.png (when it can be drawn)."""
+    from activeloc_ros.plotting import plot_mission
     summary = dataclasses.asdict(result)
     summary['estimator'] = estimator
     summary['mission'] = mission.name
@@ -148,7 +177,7 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
     summary['interrupted_by'] = interrupted[0] if interrupted else None
     if interrupted:
         summary['done_reason'] = f'interrupted by {interrupted[0]}'
-    elif not completed:
+    elif not result.completed:
         summary['done_reason'] = f'timed out after {timeout_s:g} s'
     (out / 'summary.json').write_text(json.dumps(summary, indent=2) + '\n')
     try:

@@ -28,6 +28,7 @@ Findings that are documented here but not fixed:
 
 import json
 import math
+import os
 import pathlib
 import signal
 import threading
@@ -1035,3 +1036,24 @@ def test_late_joining_subscriber_gets_latched_goal_and_estimates(small):
             finally:
                 executor.remove_node(late)
                 late.destroy_node()
+
+
+@pytest.mark.ros
+def test_sim_stopped_while_it_solves_still_writes_an_incomplete_summary(tmp_path, monkeypatch):
+    from activeloc_ros import offline, sim
+    mission_path = h.write_mission(tmp_path)
+
+    def solve_then_get_signalled(mission, log=print):
+        os.kill(os.getpid(), signal.SIGTERM)  # arrives while the policy is being solved
+        raise AssertionError('the signal should have stopped the solve')
+
+    monkeypatch.setattr(offline, 'cached_policy', solve_then_get_signalled)
+    before = signal.getsignal(signal.SIGTERM)
+    summary = sim.run_sim(mission_path, None, str(tmp_path / 'out'), progress=False)
+    assert summary['completed'] is False
+    assert summary['interrupted_by'] == 'SIGTERM'
+    assert summary['steps'] == 0
+    written = json.loads((tmp_path / 'out' / 'summary.json').read_text())
+    assert written['completed'] is False and written['done_reason'] == 'interrupted by SIGTERM'
+    assert [t['status'] for t in written['targets']] == ['unobserved'] * len(h.NAMES)
+    assert signal.getsignal(signal.SIGTERM) is before  # the caller's handler is back
