@@ -3,9 +3,12 @@ Simulated stereo camera: node ``stereo_sensor``.
 
 On each ``observe_target`` request (std_msgs/String, the target name) the node measures the
 TRUE position of that target (the mission's ``true_position``; a target without one is
-measured at its prior mean, and a WARN status says so at start) from the latest
-``robot_pose`` (centre = position, heading = yaw) with
-:meth:`activeloc_ros.core.stereo.StereoModel.simulate` and publishes the result.
+measured at its prior mean, and a WARN status says so at start) from the first
+``robot_pose`` received after the request (centre = position, heading = yaw; the latest one
+if none arrives within ``fresh_pose_timeout_s``), with
+:meth:`activeloc_ros.core.stereo.StereoModel.simulate`, and publishes the result. Waiting
+for a fresh pose makes the picture come from where the requester saw the robot arrive: in
+separate processes the request can overtake the last pose of the drive.
 
 Topics (relative names, QoS from :mod:`activeloc_ros.nodes.qos`):
 
@@ -42,7 +45,8 @@ d_min is also ``not visible`` (detail says so). ``dropout`` happens with probabi
 carry a ``result`` key.
 
 Parameters: ``mission`` (read-only), ``noise_mode`` ('gaussian' | 'pixel', may change at run
-time), ``seed`` (read-only int >= 0), ``dropout`` (probability in [0, 1]).
+time), ``seed`` (read-only int >= 0), ``dropout`` (probability in [0, 1]),
+``fresh_pose_timeout_s`` (in [0, 60], default 0.5).
 Random streams: one noise generator per target and one dropout generator, derived from the
 seed exactly as the direct loop does (:func:`activeloc_ros.core.mission_sim.noise_streams`,
 :func:`~activeloc_ros.core.mission_sim.dropout_stream`); one dropout number is drawn per
@@ -50,6 +54,10 @@ observation of a known target with a pose, so a run is reproducible from the see
 request sequence, and a target's n-th measurement draws the same noise whatever the planner
 does elsewhere.
 """
+
+import collections
+import time
+from typing import Optional
 
 from activeloc_ros.core.config import load_mission
 from activeloc_ros.core.mission_sim import dropout_stream, noise_streams
@@ -113,6 +121,12 @@ class StereoSensorNode(Node):
                 description='Probability of no measurement although the target is visible.',
                 floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0,
                                                          step=0.0)]))
+        self.declare_parameter(
+            'fresh_pose_timeout_s', 0.5, ParameterDescriptor(
+                description='Wall seconds an observation waits for a robot_pose newer than '
+                            'the request before it uses the latest one.',
+                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0,
+                                                         step=0.0)]))
 
         mission = load_mission(mission_name)
         self._model = StereoModel(mission.sensor)
@@ -131,6 +145,7 @@ class StereoSensorNode(Node):
                 self._truth[target.name] = np.array(target.true_position, dtype=float)
         self._pose = None  # (centre (2,), heading, stamp) of the latest valid robot_pose
         self._observations = 0
+        self._pending = collections.deque()  # (target, observation, wall time) to measure
 
         self._diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
                                                qos.DIAGNOSTICS_QOS)
@@ -142,6 +157,7 @@ class StereoSensorNode(Node):
                                                   self._on_pose, qos.ROBOT_POSE_QOS)
         self._observe_sub = self.create_subscription(String, qos.OBSERVE_TARGET_TOPIC,
                                                      self._on_observe, qos.OBSERVE_TARGET_QOS)
+        self._pending_timer = self.create_timer(0.05, self._on_pending_timer)
 
         config = [('mission', mission.name), ('targets', ','.join(self._truth)),
                   ('no_true_position', ','.join(without_truth)), ('seed', seed)]
@@ -172,6 +188,8 @@ class StereoSensorNode(Node):
             self._reject_pose(str(exc))
             return
         self._pose = (centre, heading, msg.header.stamp)
+        while self._pending:
+            self._measure(*self._pending.popleft()[:2])
 
     def _on_observe(self, msg: String) -> None:
         self._observations += 1
@@ -184,6 +202,19 @@ class StereoSensorNode(Node):
             self._publish_result(name, RESULT_ERROR, REASON_NO_POSE, '',
                                  'no valid robot_pose received yet')
             return
+        # Take the picture from the next robot_pose, not the one in hand: the requester saw
+        # the robot arrive on a pose this node may not have received yet (separate
+        # processes deliver the two topics in no fixed order).
+        self._pending.append((name, self._observations, time.monotonic()))
+
+    def _on_pending_timer(self) -> None:
+        """Serve requests that waited too long for a new pose from the latest one."""
+        wait = self.get_parameter('fresh_pose_timeout_s').value
+        now = time.monotonic()
+        while self._pending and now - self._pending[0][2] >= wait:
+            self._measure(*self._pending.popleft()[:2])
+
+    def _measure(self, name: str, observation: int) -> None:
         centre, heading, stamp = self._pose
         if stamp_is_zero(stamp):
             stamp = self.get_clock().now().to_msg()
@@ -191,25 +222,29 @@ class StereoSensorNode(Node):
         truth = self._truth[name]
         dropped = self._dropout_rng.random() < self.get_parameter('dropout').value
         if not bool(self._model.visible(truth, centre, heading)):
-            self._publish_result(name, RESULT_MISS, REASON_NOT_VISIBLE, stamp_text, '')
+            self._publish_result(name, RESULT_MISS, REASON_NOT_VISIBLE, stamp_text, '',
+                                 observation)
             return
         if dropped:
-            self._publish_result(name, RESULT_MISS, REASON_DROPOUT, stamp_text, '')
+            self._publish_result(name, RESULT_MISS, REASON_DROPOUT, stamp_text, '',
+                                 observation)
             return
         mode = self.get_parameter('noise_mode').value
         measured = self._model.simulate(truth, centre, heading, self._noise_rngs[name],
                                         mode=mode)
         if measured is None:
             self._publish_result(name, RESULT_MISS, REASON_NOT_VISIBLE, stamp_text,
-                                 'measured disparity below min_disparity_px (pixel noise)')
+                                 'measured disparity below min_disparity_px (pixel noise)',
+                                 observation)
             return
         y, cov = measured
         self._measurement_pubs[name].publish(numpy_to_pose_cov(y, cov, stamp, FRAME_ID))
-        self._publish_result(name, RESULT_HIT, '', stamp_text, f'noise_mode {mode}')
+        self._publish_result(name, RESULT_HIT, '', stamp_text, f'noise_mode {mode}',
+                             observation)
 
     # --- helpers --------------------------------------------------------------------------
     def _publish_result(self, name: str, result: str, reason: str, stamp_text: str,
-                        detail: str) -> None:
+                        detail: str, observation: Optional[int] = None) -> None:
         level, message = {
             RESULT_HIT: (DiagnosticStatus.OK, 'measurement'),
             RESULT_MISS: (DiagnosticStatus.WARN, 'no measurement'),
@@ -217,7 +252,8 @@ class StereoSensorNode(Node):
         }[result]
         self._publish(STATUS_NAME, level, message, [
             ('target', name), ('result', result), ('reason', reason),
-            ('observation', self._observations), ('stamp', stamp_text), ('detail', detail)])
+            ('observation', self._observations if observation is None else observation),
+            ('stamp', stamp_text), ('detail', detail)])
 
     def _reject_pose(self, reason: str) -> None:
         self.get_logger().warning(f'robot_pose rejected: {reason}', throttle_duration_sec=5.0)
