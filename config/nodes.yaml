@@ -17,6 +17,7 @@ stereo_sensor:
     noise_mode: gaussian           # gaussian | pixel
     seed: 0                        # read-only, >= 0
     dropout: 0.0                   # [0, 1] probability of no measurement when visible
+    fresh_pose_timeout_s: 0.5      # [0, 60] wait for a robot_pose newer than the request
 
 kf:
   ros__parameters:
