@@ -71,13 +71,15 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
     out.mkdir(parents=True, exist_ok=True)
     log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
     interrupted = []
-    # 'prepare' (loading, precompute: plain Python, safe to cut short), 'build' (inside
-    # rclpy calls: only note the signal, or the summary would be lost), 'spin'.
+    # While the policy is loaded or solved (plain Python) a signal stops at once. Once
+    # rclpy is running it is only noted: an exception raised inside an executor call can
+    # leave a half-built rclpy Task behind (its __del__ then prints a traceback); the spin
+    # loop checks the note every 50 ms instead.
     phase = ['prepare']
 
     def on_signal(signum, frame):
         interrupted.append(signal.Signals(signum).name)
-        if phase[0] != 'build':
+        if phase[0] == 'prepare':
             raise _Stop()
 
     mission = load_mission(mission_arg)
@@ -109,7 +111,7 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
     except BaseException:
         restore_handlers()
         raise
-    phase[0] = 'build'
+    phase[0] = 'ros'
     mission_param = Parameter('mission', value=mission_arg or 'hex10')
     ctx = Context()
     rclpy.init(context=ctx, args=[])
@@ -138,7 +140,6 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
             bar = tqdm(total=mission.n_targets, desc='targets done', unit='target',
                        file=sys.stderr, leave=False)
         deadline = time.monotonic() + timeout_s
-        phase[0] = 'spin'
         try:
             while not interrupted and not plan.done.done() and time.monotonic() < deadline:
                 executor.spin_once(timeout_sec=0.05)
@@ -146,9 +147,8 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
                     finished = sum(t.status != 'open' for t in plan.planner.targets)
                     bar.set_postfix(steps=len(plan.outcomes), refresh=False)
                     bar.update(finished - bar.n)
-        except (_Stop, ExternalShutdownException):
+        except ExternalShutdownException:
             pass
-        phase[0] = 'build'
         if bar is not None:
             bar.close()
         completed = plan.done.done()
