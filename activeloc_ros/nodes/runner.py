@@ -7,13 +7,25 @@ down, so the constructor fails with 'context is invalid': a normal end, exit 0),
 mission, policy file or start parameter (one fatal log line, exit 2, no traceback).
 """
 
+import signal
+
 import rclpy
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 
 
+def _note_only(signum, frame) -> None:
+    """Python-level SIGINT handler that raises nothing (rclpy shuts the context down)."""
+
+
 def run_node(node_class, name: str, args=None) -> None:
     """Build `node_class()` and spin it until shutdown; see the module docstring."""
+    # rclpy's own handler shuts the context down (spin then raises
+    # ExternalShutdownException) and chains to the Python handler, whose default raises
+    # KeyboardInterrupt wherever the interpreter is: inside rclpy that can leave a
+    # half-built Task whose __del__ prints a traceback at exit. So the chained handler
+    # only notes the signal.
+    signal.signal(signal.SIGINT, _note_only)
     rclpy.init(args=args)
     # Build the executor rclpy.spin uses now, not after the node: one built after a
     # signal shut the context down fails, and its __del__ prints a traceback.
