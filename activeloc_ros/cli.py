@@ -194,7 +194,7 @@ def _register_bench(subparsers):
     planners = commands.add_parser(
         'planners', help='compare the DP planner with the baselines over seeds',
         description='Run every planner on the same seeds (same true targets, same noise '
-                    'streams) through the direct mission loop and report mean and 95 %% CI '
+                    'streams) through the direct mission loop and report mean and 95 % CI '
                     'of H, final errors, distance, measurements, planning time and failed '
                     'targets, as JSON and a markdown table.')
     _add_mission_argument(planners)
@@ -211,7 +211,7 @@ def _register_bench(subparsers):
         'estimators', help='world-frame KF vs pixel-space estimators: NEES, lost targets',
         description='Run the DP policy in closed loop with each estimator on the same seeds '
                     '(same true targets and noise streams) and report the NEES distribution, '
-                    'the fractions beyond the 95 %% and 99.9 %% ellipses, lost targets '
+                    'the fractions beyond the 95 % and 99.9 % ellipses, lost targets '
                     '(error > 1 m), final errors, measurements and misses, as JSON, a '
                     'markdown table and a NEES plot.')
     _add_mission_argument(estimators)
