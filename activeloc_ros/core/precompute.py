@@ -15,7 +15,7 @@ from typing import Callable, Dict, List, Optional
 from activeloc_ros.core.global_dp import GlobalInputs, solve_global, start_decision
 from activeloc_ros.core.local_dp import LocalProblem, LocalSolution, solve_local
 from activeloc_ros.core.mission import GridConfig, Mission
-from activeloc_ros.core.trajectories import entry_trajectories, pad_trajectories
+from activeloc_ros.core.trajectories import entry_trajectories
 import numpy as np
 
 
@@ -104,10 +104,10 @@ def precompute(mission: Mission, progress: Optional[Callable[[str, float], None]
     traj_view = np.empty((m, n_e, horizon + 1), dtype=np.int64)
     traj_cov = np.empty((m, n_e, horizon + 1), dtype=np.int64)
     for i, tr in enumerate(runs):
-        padded = pad_trajectories(
-            [list(zip(tr.view[j, :tr.steps[j] + 1], tr.cov[j, :tr.steps[j] + 1]))
-             for j in range(n_e)], horizon, tr.steps)
-        traj_view[i], traj_cov[i] = padded.view, padded.cov
+        # Each target's runs already end in their fixed point: extend it to the common K.
+        extra = ((0, 0), (0, horizon + 1 - tr.view.shape[1]))
+        traj_view[i] = np.pad(tr.view, extra, mode='edge')
+        traj_cov[i] = np.pad(tr.cov, extra, mode='edge')
     views = np.stack([p.grid.offsets for p in problems])
     covs = np.stack([p.covset.matrices for p in problems])
     traces = np.stack([p.covset.traces for p in problems])
