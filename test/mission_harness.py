@@ -9,24 +9,21 @@ Shared helpers of the mission integration and robustness tests (not a test modul
   by a timer; ``spin_until_future_complete`` with a deadline, no sleeps);
 * child processes of the nodes' console scripts (``python -m`` when the scripts are not
   installed), stopped by signalling their group;
-* ROS_DOMAIN_IDs claimed host-wide for the duration of a test (a lock file each), so
-  concurrent test sessions on one machine (Fast DDS shared memory crosses network
-  namespaces) never share a domain.
+* ROS_DOMAIN_IDs claimed host-wide for the duration of a test
+  (:func:`ros_isolation.claimed_domain`).
 
-Every function that touches rclpy must run inside ``../shared/bin/netns-run``.
+The session's DDS isolation is set up by ``conftest.py`` (``ros_isolation``).
 """
 
 import contextlib
 import copy
-import fcntl
-import itertools
 import os
 import pathlib
 import shutil
 import signal
 import subprocess
 import sys
-import tempfile
+import sysconfig
 import time
 
 from activeloc_ros.core.config import load_mission
@@ -38,6 +35,7 @@ from activeloc_ros.nodes.conversions import pose_cov_to_numpy, status_values
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import numpy as np
+from ros_isolation import claimed_domain
 import yaml
 
 REPO_ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -282,48 +280,15 @@ def estimate_of(msg):
 
 
 # --- child processes --------------------------------------------------------------------
-_DOMAIN_STEP = itertools.count()
-DOMAINS = range(101, 233)  # above netns-run's 1..100; 232 is Fast DDS's largest
-_DOMAIN_LOCKS = pathlib.Path(tempfile.gettempdir()) / 'activeloc_ros-test-domains'
-
-
-@contextlib.contextmanager
-def claimed_domain():
-    """
-    Yield a ROS_DOMAIN_ID that no other test on this host uses until the block ends.
-
-    Fast DDS shared memory reaches across network namespaces, so two test sessions (or
-    xdist workers) in one domain would hear each other. Each id in :data:`DOMAINS` has a
-    lock file; the first one this process can lock (starting from a pid-based offset) is
-    held until the block ends, or the process exits.
-    """
-    _DOMAIN_LOCKS.mkdir(exist_ok=True)
-    start = os.getpid() + 37 * next(_DOMAIN_STEP)
-    for k in range(len(DOMAINS)):
-        domain = DOMAINS[(start + k) % len(DOMAINS)]
-        handle = open(_DOMAIN_LOCKS / f'{domain}.lock', 'w')
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        try:
-            yield domain
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
-            handle.close()
-        return
-    raise RuntimeError(f'every ROS domain id in {DOMAINS} is in use on this host')
-
-
 def command(script):
     """
     Return the argv prefix that starts a console script.
 
-    The installed console script when ``shutil.which`` finds it (CI installs the package
-    into a venv on PATH), else ``python -m <module>`` from this source tree.
+    The console script installed beside this interpreter (a venv's bin/, whether or not it
+    is on PATH), else the one ``shutil.which`` finds, else ``python -m <module>`` from this
+    source tree.
     """
-    exe = shutil.which(script)
+    exe = shutil.which(script, path=sysconfig.get_path('scripts')) or shutil.which(script)
     if exe:
         return [exe]
     return [sys.executable, '-m', NODE_MODULES[script]]

@@ -11,6 +11,7 @@ import os
 import signal
 import time
 
+from activeloc_ros.sim import TRANSPORT_VARIABLES
 import mission_harness as h
 import pytest
 
@@ -38,9 +39,12 @@ def inet_socket_inodes(pid: int) -> set:
 def test_sim_opens_no_udp_or_tcp_socket_unless_asked(tmp_path, monkeypatch, chosen):
     mission_path = h.write_mission(tmp_path)
     policy_path = h.write_policy(mission_path)
-    if chosen is None:
-        monkeypatch.delenv('FASTDDS_BUILTIN_TRANSPORTS', raising=False)
-    else:
+    # sim's own default is under test, so the session's isolation (conftest) is lifted for
+    # the child; the UDPv4 case keeps discovery on localhost.
+    for variable in TRANSPORT_VARIABLES:
+        if chosen is None or variable != 'ROS_AUTOMATIC_DISCOVERY_RANGE':
+            monkeypatch.delenv(variable, raising=False)
+    if chosen is not None:
         monkeypatch.setenv('FASTDDS_BUILTIN_TRANSPORTS', chosen)
     seen = set()
     with h.claimed_domain() as domain, h.children() as procs:
