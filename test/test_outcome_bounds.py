@@ -1,0 +1,82 @@
+"""
+Bounds on the closed-loop outcome against what the policy predicts.
+
+The prediction is the policy's own open-loop plan (``policy_reference.predicted_plan``):
+targets at their prior means, covariances along the local trajectories, K_ij pictures per
+visit. Its discounted return must be the file's value at start; the closed loop (direct
+loop, real DP planner, truths drawn within 1.5 sigma of the priors, both noise modes) must
+land within a band of its objective H and within a bound of its picture count. The bands
+were measured on other seeds than these (README, "Online execution"); each one-line planner
+mutation of CONTRIBUTING.md breaks at least one of them.
+"""
+
+import pathlib
+
+from activeloc_ros.core.mission_sim import draw_truths, run_mission
+from activeloc_ros.core.planner import DPPlanner
+from activeloc_ros.core.policy_file import save_policy
+from activeloc_ros.core.precompute import precompute
+import numpy as np
+from policy_reference import OnlineRule, predicted_plan
+import pytest
+from test_policy_conformance import _missions
+
+SEEDS = range(100, 108)
+
+# (mission, noise): (band of the mean of H / predicted H, largest pictures / predicted);
+# at 1.25 the picture bound leaves room for misses that delay k (seen: 33 of 32, hex4 pixel).
+BOUNDS = {
+    ('paper_single', 'gaussian'): ((0.8, 1.5), 1.25),
+    ('paper_single', 'pixel'): ((0.8, 1.7), 1.25),
+    ('hex4', 'gaussian'): ((1.2, 1.9), 1.25),
+    ('hex4', 'pixel'): ((1.2, 2.1), 1.25),
+    ('hex10', 'gaussian'): ((1.3, 1.9), 1.25),
+    ('hex10', 'pixel'): ((1.3, 2.0), 1.25),
+    ('two_priors', 'gaussian'): ((0.9, 1.5), 1.25),
+    ('two_priors', 'pixel'): ((0.9, 1.5), 1.25),
+}
+
+
+@pytest.fixture(scope='module')
+def solved(tmp_path_factory):
+    """{name: (mission, policy, OnlineRule of its saved file)}."""
+    folder = tmp_path_factory.mktemp('bounds')
+    out = {}
+    for name, mission in _missions().items():
+        policy = precompute(mission)
+        path = pathlib.Path(folder) / f'{name}.npz'
+        save_policy(policy, path)
+        out[name] = (mission, policy, OnlineRule(path, mission))
+    return out
+
+
+def test_the_value_at_start_is_the_return_of_the_policys_plan(solved):
+    for name, (_, policy, rule) in solved.items():
+        plan = predicted_plan(rule)
+        assert plan['value'] == pytest.approx(float(policy.arrays['value_at_start']),
+                                              rel=1e-9), name
+        assert plan['observations'] >= 1, name
+
+
+@pytest.mark.parametrize('name, noise', sorted(BOUNDS),
+                         ids=[f'{n}-{m}' for n, m in sorted(BOUNDS)])
+def test_closed_loop_outcome_is_within_the_policys_prediction(solved, name, noise):
+    mission, policy, rule = solved[name]
+    plan = predicted_plan(rule)
+    (low, high), pictures = BOUNDS[name, noise]
+    ratios, taken = [], []
+    for seed in SEEDS:
+        result = run_mission(mission, DPPlanner(policy), seed=seed, noise=noise,
+                             estimator='world' if noise == 'gaussian' else 'pixel',
+                             truths=draw_truths(mission, seed))
+        assert result.completed, f'seed {seed}: {result.done_reason}'
+        assert all(t.status == 'localized' for t in result.targets), f'seed {seed}'
+        ratios.append(result.objective_H / plan['H'])
+        taken.append(sum(t.measurements for t in result.targets))
+    mean = float(np.mean(ratios))
+    print(f'{name} {noise}: H / predicted {mean:.3f} (seeds {min(ratios):.3f}-'
+          f'{max(ratios):.3f}); pictures {min(taken)}-{max(taken)} of '
+          f'{plan["observations"]} predicted')
+    assert low <= mean <= high, f'mean H / predicted H = {mean:.3f}, not in [{low}, {high}]'
+    assert max(taken) <= pictures * plan['observations'], (
+        f'{max(taken)} pictures, predicted {plan["observations"]}')

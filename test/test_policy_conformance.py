@@ -1,0 +1,118 @@
+"""
+Policy conformance: in the localization phase every DP action is the policy's answer.
+
+Missions run in the direct loop with the real DP planner; each decision is replayed through
+``policy_reference.OnlineRule``, which reads the saved policy file with the loader and numpy
+only, projects by enumerating C and applies the online rule as the README states it. Both
+noise modes; several mission families (one target, a 4-target lattice, hex10, two targets
+with different priors).
+"""
+
+import pathlib
+
+from activeloc_ros.core.config import load_mission, mission_from_dict
+from activeloc_ros.core.covspace import CovarianceSet
+from activeloc_ros.core.mission_sim import draw_truths, run_mission
+from activeloc_ros.core.planner import DPPlanner
+from activeloc_ros.core.policy_file import save_policy
+from activeloc_ros.core.precompute import precompute
+from activeloc_ros.core.scenarios import make_hex_mission
+import numpy as np
+from policy_reference import conformance, OnlineRule, Recorder, ReferenceProjection
+import pytest
+
+TWO_PRIORS = {
+    'name': 'two_priors',
+    'grid': {'radius_m': 20.0, 'rings': 4, 'bearings': 8},
+    'covariance_space': {'n_lambda': 8, 'n_alpha': 4, 'n_theta': 6},
+    'planner': {'rho': 0.01, 'gamma_local': 0.9, 'gamma_global': 0.999},
+    'robot': {'start': [-30.0, 5.0]},
+    'targets': [
+        {'name': 'a', 'prior_mean': [0.0, 0.0], 'prior_cov': [[16.0, 0.0], [0.0, 16.0]]},
+        {'name': 'b', 'prior_mean': [50.0, 10.0], 'prior_cov': [[30.0, 12.0], [12.0, 9.0]]},
+    ],
+}
+
+
+def _missions():
+    return {
+        'paper_single': load_mission('paper_single'),
+        'hex4': make_hex_mission(4),
+        'hex10': load_mission('hex10'),
+        'two_priors': mission_from_dict(TWO_PRIORS, 'two_priors'),
+    }
+
+
+@pytest.fixture(scope='module')
+def solved(tmp_path_factory):
+    """{name: (mission, policy, policy file path)}."""
+    folder = tmp_path_factory.mktemp('conformance')
+    out = {}
+    for name, mission in _missions().items():
+        policy = precompute(mission)
+        path = pathlib.Path(folder) / f'{name}.npz'
+        save_policy(policy, path)
+        out[name] = (mission, policy, path)
+    return out
+
+
+CASES = [('paper_single', 'gaussian', 'world', range(6)),
+         ('paper_single', 'pixel', 'pixel', range(6)),
+         ('hex4', 'gaussian', 'world', range(4)),
+         ('hex4', 'pixel', 'pixel', range(4)),
+         ('hex10', 'gaussian', 'world', range(2)),
+         ('hex10', 'pixel', 'pixel', range(2)),
+         ('two_priors', 'gaussian', 'world', range(4)),
+         ('two_priors', 'pixel', 'pixel', range(4))]
+
+
+@pytest.mark.parametrize('name, noise, estimator, seeds', CASES,
+                         ids=[f'{c[0]}-{c[1]}' for c in CASES])
+def test_every_localization_decision_is_the_policys_answer(solved, name, noise, estimator,
+                                                           seeds):
+    mission, policy, path = solved[name]
+    checked, decisions = 0, 0
+    for seed in seeds:
+        planner = Recorder(DPPlanner(policy))
+        result = run_mission(mission, planner, seed=seed, noise=noise, estimator=estimator,
+                             truths=draw_truths(mission, seed))
+        assert result.completed, f'seed {seed}: {result.done_reason}'
+        report = conformance(OnlineRule(path, mission), planner.steps)
+        assert not report['mismatches'], f'seed {seed}: ' + '; '.join(report['mismatches'][:3])
+        checked += report['checked']
+        decisions += len(planner.steps)
+    print(f'{name} {noise}: {checked} of {decisions} decisions checked')
+    # The check has teeth only if most decisions are in the localization phase (pixel
+    # noise misses about half of the outer-ring pictures on paper_single).
+    assert checked >= 0.4 * decisions and checked >= 4 * len(seeds)
+
+
+def test_the_entry_covariance_is_pi_of_the_prior(solved):
+    for name, (mission, policy, path) in solved.items():
+        rule = OnlineRule(path, mission)
+        a = rule.a
+        for i, target in enumerate(mission.targets):
+            g = a['target_local'][i]
+            c0 = rule.project[g](np.asarray(target.prior_cov))
+            assert a['entry_cov'][i] == c0, f'{name} target {i}'
+            # Every trajectory starts from Pi(prior) at its entry view.
+            np.testing.assert_array_equal(a['trajectory_cov'][i, :, 0], c0)
+            np.testing.assert_array_equal(a['trajectory_view'][i, :, 0], a['entry_views'])
+
+
+def test_reference_projection_agrees_with_the_core_on_random_covariances():
+    # Two independent implementations of eq. 10 on the same set: enumeration here, the
+    # core's binary search in covspace.
+    mission = load_mission('paper_single')
+    cs = CovarianceSet(mission.cov_space, beta=37.0)
+    ref = ReferenceProjection(cs.matrices, mission.cov_space.n_alpha,
+                              mission.cov_space.n_theta)
+    rng = np.random.default_rng(3)
+    for _ in range(400):
+        lam = np.exp(rng.uniform(np.log(1e-9), np.log(200.0), 2))
+        th = rng.uniform(0.0, np.pi)
+        R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        P = R @ np.diag(lam) @ R.T
+        assert ref(P) == int(cs.project(P)), P
+    assert ref(np.zeros((2, 2))) == 0
+    assert ref(np.eye(2) * 1e-12) == 0
