@@ -7,7 +7,7 @@ standard mission argument) and sets ``func=<handler>`` with ``set_defaults``; ca
 :func:`build_parser` in its marked spot. A handler takes the parsed ``argparse.Namespace``
 and returns the exit code (0 = success). Import heavy modules, and anything that imports
 rclpy, inside the handler so that ``activeloc --help`` and ``activeloc config`` stay fast
-and ROS-free. Raise :class:`~activeloc_ros.core.config.MissionError` for bad input: main()
+and ROS-free. Raise :class:`~activeloc_ros.mission.config.MissionError` for bad input: main()
 prints it as ``error: <message>`` and exits with status 2.
 """
 
@@ -15,7 +15,7 @@ import argparse
 import os
 import sys
 
-from .core.config import list_presets, load_mission, MissionError, preset_path
+from activeloc_ros.mission.config import list_presets, load_mission, MissionError, preset_path
 
 EXIT_OK = 0
 EXIT_USAGE = 2
@@ -142,8 +142,8 @@ def _register_sim(subparsers):
 
 
 def _cmd_sim(args) -> int:
-    from .core.policy_file import PolicyFileError
-    from .sim import run_sim
+    from activeloc_ros.solver.policy_file import PolicyFileError
+    from activeloc_ros.in_process import run_sim
     if not 0.0 <= args.dropout <= 1.0:
         raise MissionError('--dropout', '', f'must be in [0, 1], got {args.dropout}')
     if not 0.1 <= args.time_scale <= 1e4:

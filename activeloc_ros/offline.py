@@ -12,10 +12,11 @@ import resource
 import sys
 import time
 
-from activeloc_ros.core.config import load_mission
-from activeloc_ros.core.mission import Mission
-from activeloc_ros.core.policy_file import load_policy, PolicyFileError, save_policy
-from activeloc_ros.core.precompute import Policy, precompute
+from activeloc_ros.mission.config import load_mission
+from activeloc_ros.mission.model import Mission
+from activeloc_ros.solver.policy import Policy
+from activeloc_ros.solver.policy_file import load_policy, PolicyFileError, save_policy
+from activeloc_ros.solver.precompute import precompute
 
 
 def peak_rss_mb() -> float:

@@ -5,7 +5,7 @@ Style of the paper's figures: the robot starts at a square and ends at a triangl
 confidence ellipses of priors (dashed) and final estimates (solid); true targets as x.
 """
 
-from activeloc_ros.core.covspace import ellipse_points
+from activeloc_ros.solver.covspace import ellipse_points
 import numpy as np
 
 

@@ -1,9 +1,9 @@
 # Ten targets on a hexagonal lattice with 100 m spacing (DESIGN.md section 3; the paper's
 # Fig. 3). Rows: y = 0: x = 0, 100, 200, 300; y = +-86.602540 (50*sqrt(3)): x = 50, 150, 250.
-# Targets are listed in the order of activeloc_ros.core.scenarios.hex_lattice (by distance
+# Targets are listed in the order of activeloc_ros.mission.scenarios.hex_lattice (by distance
 # from (150, 0), then angle), so that make_hex_mission(10, seed=0) reproduces this file
 # exactly (same sha256); benchmarks over M use that function.
-# Reference: activeloc_ros/core/config.py and docs/config_schema.md.
+# Reference: activeloc_ros/mission/config.py and docs/config_schema.md.
 name: hex10
 
 sensor:
@@ -38,7 +38,7 @@ robot:
   max_speed_mps: 2.0
 
 # Priors: 100 I m^2 (sigma = 10 m). True positions drawn with
-# activeloc_ros.core.scenarios.draw_true_positions(means, covs, seed=0): for t0..t9 in order,
+# activeloc_ros.mission.scenarios.draw_true_positions(means, covs, seed=0): for t0..t9 in order,
 # z ~ N(0, I) from numpy.random.default_rng(0), redrawn while |z| > 1.5, x = mean + 10 z,
 # rounded to 6 decimals. The comment after each is its Mahalanobis distance from the prior.
 targets:

@@ -1,6 +1,6 @@
 # Single-target case of the paper (Freundlich, Mordohai, Zavlanos; see DESIGN.md section 3).
 # The outer ring R = 36 m is at the sensing limit: f*b/R ~= 1 px = min_disparity_px.
-# Reference: activeloc_ros/core/config.py and docs/config_schema.md.
+# Reference: activeloc_ros/mission/config.py and docs/config_schema.md.
 name: paper_single
 
 sensor:
@@ -38,7 +38,7 @@ targets:
   - name: target0
     prior_mean: [0.0, 0.0]
     prior_cov: [[100.0, 0.0], [0.0, 100.0]]
-    # Drawn with activeloc_ros.core.scenarios.draw_true_positions(means, covs, seed=1):
+    # Drawn with activeloc_ros.mission.scenarios.draw_true_positions(means, covs, seed=1):
     # z ~ N(0, I) from numpy.random.default_rng(1), redrawn while |z| > 1.5, x = mean + 10 z,
     # rounded to 6 decimals. Mahalanobis distance 0.891.
     true_position: [3.455842, 8.216181]

@@ -26,12 +26,12 @@ import sys
 import sysconfig
 import time
 
-from activeloc_ros.core.config import load_mission
-from activeloc_ros.core.mission_sim import mission_truths, summarize
-from activeloc_ros.core.policy_file import save_policy
-from activeloc_ros.core.precompute import precompute
+from activeloc_ros.direct_loop import mission_truths, summarize
+from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import pose_cov_to_numpy, status_values
+from activeloc_ros.solver.policy_file import save_policy
+from activeloc_ros.solver.precompute import precompute
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import numpy as np

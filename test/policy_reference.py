@@ -21,7 +21,7 @@ mission of the direct loop can be replayed through :class:`OnlineRule`.
 
 import math
 
-from activeloc_ros.core.policy_file import load_policy
+from activeloc_ros.solver.policy_file import load_policy
 import numpy as np
 
 STUCK_LIMIT = 10  # README, "Online execution": pictures at one step before k moves on

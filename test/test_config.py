@@ -8,9 +8,9 @@ import pickle
 import sys
 
 from activeloc_ros import cli
-from activeloc_ros.core import config
-from activeloc_ros.core import scenarios
-from activeloc_ros.core.config import MissionError
+from activeloc_ros.mission import config
+from activeloc_ros.mission import scenarios
+from activeloc_ros.mission.config import MissionError
 import numpy as np
 import pytest
 import yaml

@@ -13,10 +13,10 @@ import copy
 import pathlib
 import tempfile
 
-from activeloc_ros.core.config import (
+from activeloc_ros.mission.config import (
     load_mission, load_mission_text, mission_from_dict, MissionError,
 )
-from activeloc_ros.core.mission import Mission
+from activeloc_ros.mission.model import Mission
 from hypothesis import given, HealthCheck, settings, strategies as st
 import pytest
 import yaml

@@ -7,11 +7,11 @@ with a brute force built on numpy.linalg.eigh and plain nearest-value loops.
 
 import math
 
-from activeloc_ros.core import covspace
-from activeloc_ros.core.config import load_mission
-from activeloc_ros.core.covspace import CovarianceSet
-from activeloc_ros.core.local_dp import LocalProblem
-from activeloc_ros.core.mission import CovSpaceConfig
+from activeloc_ros.mission.config import load_mission
+from activeloc_ros.mission.model import CovSpaceConfig
+from activeloc_ros.solver import covspace
+from activeloc_ros.solver.covspace import CovarianceSet
+from activeloc_ros.solver.local_dp import LocalProblem
 import numpy as np
 import pytest
 from scipy import stats

@@ -6,8 +6,8 @@ is fast; this is the evidence that it measures what the nodes do: same observati
 path, same final estimates, for each noise mode with its estimator.
 """
 
-from activeloc_ros.core.mission_sim import run_mission
-from activeloc_ros.core.planner import make_planner
+from activeloc_ros.direct_loop import run_mission
+from activeloc_ros.planners.registry import make_planner
 import mission_harness as h
 import numpy as np
 import pytest

@@ -12,11 +12,11 @@ distinct-target optimum (a lower bound) and the optimum with revisits are compar
 import dataclasses
 import math
 
-from activeloc_ros.core import global_dp
-from activeloc_ros.core.config import load_mission, mission_from_dict, seal_mission
-from activeloc_ros.core.mission import CovSpaceConfig, GridConfig, TargetConfig
-from activeloc_ros.core.precompute import global_inputs, precompute
-from activeloc_ros.core.scenarios import make_hex_mission
+from activeloc_ros.mission.config import load_mission, mission_from_dict, seal_mission
+from activeloc_ros.mission.model import CovSpaceConfig, GridConfig, TargetConfig
+from activeloc_ros.mission.scenarios import make_hex_mission
+from activeloc_ros.solver import global_dp
+from activeloc_ros.solver.precompute import global_inputs, precompute
 import numpy as np
 import pytest
 

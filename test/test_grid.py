@@ -2,8 +2,8 @@
 
 import math
 
-from activeloc_ros.core.grid import ViewGrid
-from activeloc_ros.core.mission import GridConfig
+from activeloc_ros.mission.model import GridConfig
+from activeloc_ros.solver.grid import ViewGrid
 import numpy as np
 import pytest
 

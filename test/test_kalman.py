@@ -9,8 +9,8 @@ pairs, the exact rational value of (P^-1 + Q^-1)^-1 computed with fractions.Frac
 from fractions import Fraction
 import math
 
-from activeloc_ros.core import kalman
-from activeloc_ros.core.kalman import FilterInputError, StaticTargetKF
+from activeloc_ros.estimation import kalman
+from activeloc_ros.estimation.kalman import FilterInputError, StaticTargetKF
 import numpy as np
 import pytest
 from scipy import stats

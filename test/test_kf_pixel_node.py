@@ -10,11 +10,11 @@ try/finally. Run inside ``../shared/bin/netns-run``.
 
 import math
 
-from activeloc_ros.core.config import load_mission
-from activeloc_ros.core.kalman import chi2_gate
-from activeloc_ros.core.mission import SensorConfig
-from activeloc_ros.core.pixel_filter import PixelStereoFilter
-from activeloc_ros.core.stereo import camera_to_world, StereoModel, world_to_camera
+from activeloc_ros.estimation.kalman import chi2_gate
+from activeloc_ros.estimation.pixel_filter import PixelStereoFilter
+from activeloc_ros.estimation.stereo import camera_to_world, StereoModel, world_to_camera
+from activeloc_ros.mission.config import load_mission
+from activeloc_ros.mission.model import SensorConfig
 from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import (
     numpy_to_pose_cov, pose2d_to_pose_stamped, pose_cov_to_numpy, seconds_to_stamp,

@@ -8,11 +8,11 @@ fusion with numpy.linalg.inv and the projection by numpy.linalg.eigh and nearest
 
 import math
 
-from activeloc_ros.core import local_dp
-from activeloc_ros.core.config import load_mission
-from activeloc_ros.core.local_dp import LocalProblem, solve_local
-from activeloc_ros.core.mission import CovSpaceConfig, GridConfig, SensorConfig
-from activeloc_ros.core.trajectories import (
+from activeloc_ros.mission.config import load_mission
+from activeloc_ros.mission.model import CovSpaceConfig, GridConfig, SensorConfig
+from activeloc_ros.solver import local_dp
+from activeloc_ros.solver.local_dp import LocalProblem, solve_local
+from activeloc_ros.solver.trajectories import (
     entry_trajectories, follow_policy, pad_trajectories, TrajectoryCycleError,
 )
 import numpy as np

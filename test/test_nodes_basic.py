@@ -10,9 +10,9 @@ condition) with ``spin_until_future_complete``: no sleeps. Run inside
 import math
 import pathlib
 
-from activeloc_ros.core.config import load_mission
-from activeloc_ros.core.kalman import kf_update
-from activeloc_ros.core.stereo import heading_towards
+from activeloc_ros.estimation.kalman import kf_update
+from activeloc_ros.estimation.stereo import heading_towards
+from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import (
     numpy_to_pose_cov, pose2d_to_pose_stamped, pose_cov_to_numpy, pose_stamped_to_pose2d,

@@ -4,11 +4,11 @@ import json
 
 from activeloc_ros import cli
 from activeloc_ros.bench import planners as bench_planners
-from activeloc_ros.core.config import load_mission, mission_from_dict, mission_to_dict
-from activeloc_ros.core.local_dp import LocalProblem, solve_local
-from activeloc_ros.core.mission import GridConfig
-from activeloc_ros.core.policy_file import load_policy
-from activeloc_ros.core.precompute import precompute
+from activeloc_ros.mission.config import load_mission, mission_from_dict, mission_to_dict
+from activeloc_ros.mission.model import GridConfig
+from activeloc_ros.solver.local_dp import LocalProblem, solve_local
+from activeloc_ros.solver.policy_file import load_policy
+from activeloc_ros.solver.precompute import precompute
 import numpy as np
 import pytest
 

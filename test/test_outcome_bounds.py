@@ -12,10 +12,10 @@ mutation of CONTRIBUTING.md breaks at least one of them.
 
 import pathlib
 
-from activeloc_ros.core.mission_sim import draw_truths, run_mission
-from activeloc_ros.core.planner import DPPlanner
-from activeloc_ros.core.policy_file import save_policy
-from activeloc_ros.core.precompute import precompute
+from activeloc_ros.direct_loop import draw_truths, run_mission
+from activeloc_ros.planners.dp import DPPlanner
+from activeloc_ros.solver.policy_file import save_policy
+from activeloc_ros.solver.precompute import precompute
 import numpy as np
 from policy_reference import OnlineRule, predicted_plan
 import pytest

@@ -9,16 +9,16 @@ grid. Plain pytest, no rclpy.
 
 import math
 
-from activeloc_ros.core.config import load_mission
-from activeloc_ros.core.kalman import chi2_gate, FilterInputError
-from activeloc_ros.core.mission import SensorConfig
-from activeloc_ros.core.mission_sim import draw_truths, run_mission
-from activeloc_ros.core.pixel_filter import (
+from activeloc_ros.direct_loop import draw_truths, run_mission
+from activeloc_ros.estimation.kalman import chi2_gate, FilterInputError
+from activeloc_ros.estimation.pixel_filter import (
     make_target_filter, pixels_from_point, PixelStereoFilter,
 )
-from activeloc_ros.core.planner import make_planner
-from activeloc_ros.core.precompute import precompute
-from activeloc_ros.core.stereo import camera_to_world, StereoModel, world_to_camera
+from activeloc_ros.estimation.stereo import camera_to_world, StereoModel, world_to_camera
+from activeloc_ros.mission.config import load_mission
+from activeloc_ros.mission.model import SensorConfig
+from activeloc_ros.planners.registry import make_planner
+from activeloc_ros.solver.precompute import precompute
 import numpy as np
 import pytest
 from scipy import stats

@@ -8,11 +8,11 @@ provoked with a target whose truth lies far outside its view grid.
 
 import math
 
-from activeloc_ros.core.config import load_mission, mission_from_dict
-from activeloc_ros.core.mission_sim import draw_truths, run_mission
-from activeloc_ros.core.planner import DPPlanner
-from activeloc_ros.core.precompute import precompute
-from activeloc_ros.core.stereo import StereoModel
+from activeloc_ros.direct_loop import draw_truths, run_mission
+from activeloc_ros.estimation.stereo import StereoModel
+from activeloc_ros.mission.config import load_mission, mission_from_dict
+from activeloc_ros.planners.dp import DPPlanner
+from activeloc_ros.solver.precompute import precompute
 import numpy as np
 import pytest
 

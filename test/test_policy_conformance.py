@@ -10,13 +10,13 @@ with different priors).
 
 import pathlib
 
-from activeloc_ros.core.config import load_mission, mission_from_dict
-from activeloc_ros.core.covspace import CovarianceSet
-from activeloc_ros.core.mission_sim import draw_truths, run_mission
-from activeloc_ros.core.planner import DPPlanner
-from activeloc_ros.core.policy_file import save_policy
-from activeloc_ros.core.precompute import precompute
-from activeloc_ros.core.scenarios import make_hex_mission
+from activeloc_ros.direct_loop import draw_truths, run_mission
+from activeloc_ros.mission.config import load_mission, mission_from_dict
+from activeloc_ros.mission.scenarios import make_hex_mission
+from activeloc_ros.planners.dp import DPPlanner
+from activeloc_ros.solver.covspace import CovarianceSet
+from activeloc_ros.solver.policy_file import save_policy
+from activeloc_ros.solver.precompute import precompute
 import numpy as np
 from policy_reference import conformance, OnlineRule, Recorder, ReferenceProjection
 import pytest

@@ -3,10 +3,10 @@
 import hashlib
 import os
 
-from activeloc_ros.core import policy_file
-from activeloc_ros.core.config import dump_mission, load_mission_text, mission_from_dict
-from activeloc_ros.core.policy_file import load_policy, PolicyFileError, save_policy
-from activeloc_ros.core.precompute import precompute
+from activeloc_ros.mission.config import dump_mission, load_mission_text, mission_from_dict
+from activeloc_ros.solver import policy_file
+from activeloc_ros.solver.policy_file import load_policy, PolicyFileError, save_policy
+from activeloc_ros.solver.precompute import precompute
 import numpy as np
 import pytest
 

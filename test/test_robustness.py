@@ -34,8 +34,7 @@ import signal
 import threading
 import time
 
-from activeloc_ros.core.config import load_mission
-from activeloc_ros.core.policy_file import PolicyFileError
+from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import (
     pose2d_to_pose_stamped, pose_stamped_to_pose2d, seconds_to_stamp,
@@ -43,6 +42,7 @@ from activeloc_ros.nodes.conversions import (
 from activeloc_ros.nodes.kf_node import KalmanFilterNode
 from activeloc_ros.nodes.planner_node import PlannerNode
 from activeloc_ros.nodes.stereo_sensor_node import StereoSensorNode
+from activeloc_ros.solver.policy_file import PolicyFileError
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped

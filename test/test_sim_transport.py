@@ -11,7 +11,7 @@ import os
 import signal
 import time
 
-from activeloc_ros.sim import TRANSPORT_VARIABLES
+from activeloc_ros.in_process import TRANSPORT_VARIABLES
 import mission_harness as h
 import pytest
 

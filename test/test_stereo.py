@@ -9,8 +9,8 @@ with geometry written out in the test.
 
 import math
 
-from activeloc_ros.core import stereo
-from activeloc_ros.core.mission import SensorConfig
+from activeloc_ros.estimation import stereo
+from activeloc_ros.mission.model import SensorConfig
 import numpy as np
 import pytest
 

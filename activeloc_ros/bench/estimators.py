@@ -17,11 +17,11 @@ from pathlib import Path
 import sys
 from typing import List, Optional, Sequence
 
-from activeloc_ros.core.config import load_mission
-from activeloc_ros.core.mission_sim import draw_truths, run_mission
-from activeloc_ros.core.pixel_filter import ESTIMATORS
-from activeloc_ros.core.planner import make_planner
+from activeloc_ros.direct_loop import draw_truths, run_mission
+from activeloc_ros.estimation.pixel_filter import ESTIMATORS
+from activeloc_ros.mission.config import load_mission
 from activeloc_ros.offline import cached_policy
+from activeloc_ros.planners.registry import make_planner
 from activeloc_ros.plotting import _pyplot
 import numpy as np
 from scipy import stats

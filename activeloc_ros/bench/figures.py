@@ -18,13 +18,13 @@ import sys
 from typing import List
 
 from activeloc_ros.bench.planners import mean_ci
-from activeloc_ros.core.config import load_mission, seal_mission
-from activeloc_ros.core.covspace import ellipse_points
-from activeloc_ros.core.grid import ViewGrid
-from activeloc_ros.core.mission_sim import draw_truths, run_mission
-from activeloc_ros.core.planner import make_planner
-from activeloc_ros.core.precompute import precompute
+from activeloc_ros.direct_loop import draw_truths, run_mission
+from activeloc_ros.mission.config import load_mission, seal_mission
+from activeloc_ros.planners.registry import make_planner
 from activeloc_ros.plotting import _pyplot, draw_mission
+from activeloc_ros.solver.covspace import ellipse_points
+from activeloc_ros.solver.grid import ViewGrid
+from activeloc_ros.solver.precompute import precompute
 import numpy as np
 
 RHOS = (5e-2, 5e-3, 5e-4)

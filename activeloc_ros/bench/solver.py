@@ -13,9 +13,9 @@ import statistics
 import sys
 from typing import List
 
-from activeloc_ros.core.precompute import precompute
-from activeloc_ros.core.scenarios import make_hex_mission
+from activeloc_ros.mission.scenarios import make_hex_mission
 from activeloc_ros.offline import peak_rss_mb
+from activeloc_ros.solver.precompute import precompute
 
 
 def _measure(m: int) -> dict:

@@ -19,7 +19,7 @@ Conventions (DESIGN.md section 4):
 
 Every reader and writer raises ValueError naming the offending field and value when a number
 is not finite (or a shape is wrong); structural checks on covariances (symmetry, positive
-definiteness) are left to :func:`activeloc_ros.core.kalman.check_cov`.
+definiteness) are left to :func:`activeloc_ros.estimation.kalman.check_cov`.
 """
 
 import math

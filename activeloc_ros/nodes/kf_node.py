@@ -2,9 +2,9 @@
 Static-target Kalman filters: node ``kf``.
 
 One filter per mission target, started from the mission prior N(prior_mean, prior_cov):
-a :class:`activeloc_ros.core.kalman.StaticTargetKF` on the triangulated point and its Q
+a :class:`activeloc_ros.estimation.kalman.StaticTargetKF` on the triangulated point and its Q
 (``measurement_model`` = ``world``, the default), or a
-:class:`activeloc_ros.core.pixel_filter.PixelStereoFilter` (``pixel``), which recovers the
+:class:`activeloc_ros.estimation.pixel_filter.PixelStereoFilter` (``pixel``), which recovers the
 pixel columns (u_L, u_R) exactly from the triangulated point and the robot pose at the
 measurement's stamp and fuses them through the stereo projection model, with the gate in
 pixel space. The measurement's covariance block is still validated but not used.
@@ -38,7 +38,7 @@ category       '' when fused, ``reinitialised`` when fused by restarting the fil
                from the measurement (see below); else ``frame_id`` (frame is not 'map'),
                ``non_finite`` (NaN/Inf in x, y or the 2x2 covariance block),
                ``covariance`` (asymmetric, not positive definite or larger than 1e12:
-               :class:`~activeloc_ros.core.kalman.FilterInputError`), ``gate`` (squared
+               :class:`~activeloc_ros.estimation.kalman.FilterInputError`), ``gate`` (squared
                Mahalanobis distance above the chi-square gate), ``posterior`` (the update
                produced an unusable posterior, or in the pixel model: prior mean behind
                the camera, no converged MAP iterate), ``stamp`` (header.stamp older than
@@ -57,7 +57,7 @@ trace          trace of the target's covariance after this event
 A rejected measurement leaves that target's state unchanged and the node keeps running.
 Lock-out recovery: the ``max_consecutive_rejections``-th gate rejection in a row of a
 target (the ones before it are rejected) restarts its filter from that measurement, x = y,
-P = 10 Q (:data:`~activeloc_ros.core.kalman.REINIT_INFLATION`), and publishes it
+P = 10 Q (:data:`~activeloc_ros.estimation.kalman.REINIT_INFLATION`), and publishes it
 (category ``reinitialised``), so a wrong estimate can never lock a target out for good.
 
 Parameters: ``mission`` (read-only), ``gate_enabled`` (bool, default true),
@@ -74,12 +74,12 @@ measurement's, pixel model).
 from collections import deque
 import functools
 
-from activeloc_ros.core.config import load_mission
-from activeloc_ros.core.kalman import (
+from activeloc_ros.estimation.kalman import (
     check_cov, chi2_gate, FilterInputError, MAX_CONSECUTIVE_REJECTIONS, StaticTargetKF,
 )
-from activeloc_ros.core.pixel_filter import MIN_DEPTH_M, PixelStereoFilter
-from activeloc_ros.core.stereo import world_to_camera
+from activeloc_ros.estimation.pixel_filter import MIN_DEPTH_M, PixelStereoFilter
+from activeloc_ros.estimation.stereo import world_to_camera
+from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import (
     make_diagnostic_array, make_status, numpy_to_pose_cov, pose_cov_to_numpy,

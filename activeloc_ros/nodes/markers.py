@@ -7,9 +7,9 @@ views of the current target's grid, points), ``goal`` (an arrow at the current g
 Colours: open targets blue, failed red, closed green.
 """
 
-from activeloc_ros.core.covspace import ellipse_points
-from activeloc_ros.core.planner import CLOSED, FAILED
 from activeloc_ros.nodes.conversions import yaw_to_quaternion
+from activeloc_ros.planners.base import CLOSED, FAILED
+from activeloc_ros.solver.covspace import ellipse_points
 from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA
 from visualization_msgs.msg import Marker, MarkerArray

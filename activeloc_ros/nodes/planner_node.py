@@ -3,7 +3,7 @@ Mission planner: node ``planner``.
 
 Runs the cycle decide -> ``goal_pose`` -> wait until ``robot_pose`` reaches it ->
 ``observe_target`` -> wait for the observation's outcome -> decide again, with the
-decision logic of :mod:`activeloc_ros.core.planner` (the node only converts messages).
+decision logic of :mod:`activeloc_ros.planners.dp` (the node only converts messages).
 
 Outcome of an observation: a hit when a new ``targets/<name>/estimate`` arrives after the
 request (the filter fused the measurement); a miss when the stereo sensor reports
@@ -29,11 +29,8 @@ import math
 import time
 from typing import List, Optional
 
-from activeloc_ros.core.config import load_mission
-from activeloc_ros.core.kalman import check_cov, FilterInputError
-from activeloc_ros.core.planner import FAILED, make_planner, PLANNERS
-from activeloc_ros.core.policy_file import load_policy
-from activeloc_ros.core.precompute import Policy
+from activeloc_ros.estimation.kalman import check_cov, FilterInputError
+from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import (
     make_diagnostic_array, make_status, pose2d_to_pose_stamped, pose_cov_to_numpy,
@@ -41,6 +38,10 @@ from activeloc_ros.nodes.conversions import (
 )
 from activeloc_ros.nodes.markers import mission_markers
 from activeloc_ros.nodes.runner import run_node
+from activeloc_ros.planners.base import FAILED
+from activeloc_ros.planners.registry import make_planner, PLANNERS
+from activeloc_ros.solver.policy import Policy
+from activeloc_ros.solver.policy_file import load_policy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Path
@@ -167,7 +168,7 @@ class PlannerNode(Node):
     def _load_policy(self, path: str, mission) -> Policy:
         if path:
             return load_policy(path, expected=mission)
-        from activeloc_ros.core.precompute import precompute
+        from activeloc_ros.solver.precompute import precompute
         self.get_logger().info('no policy_file given: solving the mission now')
         return precompute(mission)
 

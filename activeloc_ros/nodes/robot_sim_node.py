@@ -32,7 +32,7 @@ robot.start_yaw), ``max_speed_mps`` (> 0; default the mission's), ``time_scale``
 import math
 import time
 
-from activeloc_ros.core.config import load_mission
+from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import (
     make_diagnostic_array, make_status, pose2d_to_pose_stamped, pose_stamped_to_pose2d,

@@ -6,7 +6,7 @@ TRUE position of that target (the mission's ``true_position``; a target without 
 measured at its prior mean, and a WARN status says so at start) from the first
 ``robot_pose`` received after the request (centre = position, heading = yaw; the latest one
 if none arrives within ``fresh_pose_timeout_s``), with
-:meth:`activeloc_ros.core.stereo.StereoModel.simulate`, and publishes the result. Waiting
+:meth:`activeloc_ros.estimation.stereo.StereoModel.simulate`, and publishes the result. Waiting
 for a fresh pose makes the picture come from where the requester saw the robot arrive: in
 separate processes the request can overtake the last pose of the drive.
 
@@ -48,8 +48,8 @@ Parameters: ``mission`` (read-only), ``noise_mode`` ('gaussian' | 'pixel', may c
 time), ``seed`` (read-only int >= 0), ``dropout`` (probability in [0, 1]),
 ``fresh_pose_timeout_s`` (in [0, 60], default 0.5).
 Random streams: one noise generator per target and one dropout generator, derived from the
-seed exactly as the direct loop does (:func:`activeloc_ros.core.mission_sim.noise_streams`,
-:func:`~activeloc_ros.core.mission_sim.dropout_stream`); one dropout number is drawn per
+seed exactly as the direct loop does (:func:`activeloc_ros.direct_loop.noise_streams`,
+:func:`~activeloc_ros.direct_loop.dropout_stream`); one dropout number is drawn per
 observation of a known target with a pose, so a run is reproducible from the seed and the
 request sequence, and a target's n-th measurement draws the same noise whatever the planner
 does elsewhere.
@@ -59,9 +59,9 @@ import collections
 import time
 from typing import Optional
 
-from activeloc_ros.core.config import load_mission
-from activeloc_ros.core.mission_sim import dropout_stream, noise_streams
-from activeloc_ros.core.stereo import StereoModel
+from activeloc_ros.direct_loop import dropout_stream, noise_streams
+from activeloc_ros.estimation.stereo import StereoModel
+from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import (
     make_diagnostic_array, make_status, numpy_to_pose_cov, pose_stamped_to_pose2d,

@@ -13,7 +13,7 @@ Cameras sit at +/- b/2 along the baseline; u_L = f(X + b/2)/Z, u_R = f(X - b/2)/
 import math
 from typing import Optional, Tuple
 
-from activeloc_ros.core.mission import SensorConfig
+from activeloc_ros.mission.model import SensorConfig
 import numpy as np
 
 

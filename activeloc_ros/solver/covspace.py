@@ -6,7 +6,7 @@ T = {pi (j - 1) / N_T}, j = 1..N. Index 0 is the zero matrix; index
 1 + (l N_A + a) N_T + t holds R_theta diag(lambda, alpha lambda) R_theta^T.
 """
 
-from activeloc_ros.core.mission import CovSpaceConfig
+from activeloc_ros.mission.model import CovSpaceConfig
 import numpy as np
 
 

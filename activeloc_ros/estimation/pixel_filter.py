@@ -38,12 +38,12 @@ A triangulated stereo point y and the rig pose give back the pixels exactly:
 import math
 from typing import List, Optional, Tuple
 
-from activeloc_ros.core.kalman import (
+from activeloc_ros.estimation.kalman import (
     check_cov, check_vector, FilterInputError, MAX_CONSECUTIVE_REJECTIONS, StaticTargetKF,
     UpdateResult,
 )
-from activeloc_ros.core.mission import SensorConfig
-from activeloc_ros.core.stereo import rotation, StereoModel, world_to_camera
+from activeloc_ros.estimation.stereo import rotation, StereoModel, world_to_camera
+from activeloc_ros.mission.model import SensorConfig
 import numpy as np
 
 METHODS = ('batch', 'iekf')
@@ -98,7 +98,7 @@ class PixelStereoFilter:
         into the prior.
     :param max_rejections: consecutive gate rejections after which the filter restarts
         from its initial prior and the rejected measurement alone (the lock-out recovery
-        of :class:`~activeloc_ros.core.kalman.StaticTargetKF`; None: never).
+        of :class:`~activeloc_ros.estimation.kalman.StaticTargetKF`; None: never).
     """
 
     def __init__(self, x, P, sensor, gate: Optional[float] = None, method: str = 'batch',
@@ -398,7 +398,7 @@ def make_target_filter(estimator: str, x, P, sensor: SensorConfig,
     """
     Build one target's filter by estimator name (see :data:`ESTIMATORS`).
 
-    'world' gives the world-frame :class:`~activeloc_ros.core.kalman.StaticTargetKF`
+    'world' gives the world-frame :class:`~activeloc_ros.estimation.kalman.StaticTargetKF`
     (fed (y, Q) with ``update``); the others a :class:`PixelStereoFilter` (fed the
     triangulated point and the rig pose with ``update_point``).
     """

@@ -2,7 +2,7 @@
 Policy files: one .npz, written atomically, read without pickle and validated whole.
 
 The file carries `format_version`, the mission's canonical YAML (`mission_yaml`) and its
-sha256 (`mission_sha256`) beside the arrays of :class:`~activeloc_ros.core.precompute.Policy`.
+sha256 (`mission_sha256`) beside the arrays of :class:`~activeloc_ros.solver.precompute.Policy`.
 Loading checks every array's dtype, shape, finiteness and index ranges against the mission
 embedded in the file, and, when the caller passes the mission it expects, the hash.
 """
@@ -14,9 +14,9 @@ from pathlib import Path
 import tempfile
 import zipfile
 
-from activeloc_ros.core.config import load_mission_text
-from activeloc_ros.core.mission import Mission
-from activeloc_ros.core.precompute import Policy
+from activeloc_ros.mission.config import load_mission_text
+from activeloc_ros.mission.model import Mission
+from activeloc_ros.solver.policy import Policy
 import numpy as np
 
 FORMAT_VERSION = 1

@@ -13,12 +13,12 @@ import math
 import time
 from typing import Callable, List, Optional
 
-from activeloc_ros.core.kalman import chi2_gate, FilterInputError
-from activeloc_ros.core.mission import Mission
-from activeloc_ros.core.pixel_filter import make_target_filter
-from activeloc_ros.core.planner import CLOSED, FAILED, OPEN, Planner
-from activeloc_ros.core.scenarios import draw_true_positions
-from activeloc_ros.core.stereo import StereoModel
+from activeloc_ros.estimation.kalman import chi2_gate, FilterInputError
+from activeloc_ros.estimation.pixel_filter import make_target_filter
+from activeloc_ros.estimation.stereo import StereoModel
+from activeloc_ros.mission.model import Mission
+from activeloc_ros.mission.scenarios import draw_true_positions
+from activeloc_ros.planners.base import CLOSED, FAILED, OPEN, Planner
 import numpy as np
 
 
@@ -123,7 +123,7 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
     :param gate_probability: chi-square gate of the filters, or None to fuse everything.
     :param dropout: probability that a visible target yields no measurement.
     :param estimator: 'world' (StaticTargetKF on (y, Q)) or a pixel-space estimator of
-        :data:`activeloc_ros.core.pixel_filter.ESTIMATORS` ('pixel', ...), fed the pixels
+        :data:`activeloc_ros.estimation.pixel_filter.ESTIMATORS` ('pixel', ...), fed the pixels
         recovered from the triangulated point and the rig pose.
     """
     t0 = time.perf_counter()

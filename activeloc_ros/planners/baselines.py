@@ -21,12 +21,12 @@ until a measurement arrives, and `max_misses` consecutive misses mark the target
 import math
 from typing import List, Optional
 
-from activeloc_ros.core.covspace import CovarianceSet
-from activeloc_ros.core.grid import ViewGrid
-from activeloc_ros.core.kalman import fuse_cov
-from activeloc_ros.core.mission import Mission
-from activeloc_ros.core.planner import Action, CLOSED, facing, FAILED, OPEN, Planner
-from activeloc_ros.core.stereo import StereoModel
+from activeloc_ros.estimation.kalman import fuse_cov
+from activeloc_ros.estimation.stereo import StereoModel
+from activeloc_ros.mission.model import Mission
+from activeloc_ros.planners.base import Action, CLOSED, facing, FAILED, OPEN, Planner
+from activeloc_ros.solver.covspace import CovarianceSet
+from activeloc_ros.solver.grid import ViewGrid
 import numpy as np
 
 

@@ -1,7 +1,7 @@
 """
 Typed, immutable mission description.
 
-The loader in :mod:`activeloc_ros.core.config` builds these objects from YAML after
+The loader in :mod:`activeloc_ros.mission.config` builds these objects from YAML after
 validating every field; everything downstream (sensor model, solvers, nodes) takes them
 as its only source of parameters.
 """

@@ -6,7 +6,7 @@ a Fast DDS XML profile, ROS_AUTOMATIC_DISCOVERY_RANGE), the process runs Fast DD
 shared memory only: a one-process simulation needs no network and sends nothing onto it,
 while RViz or other processes on the same host still see its topics.
 
-Writes OUT/summary.json (see :class:`activeloc_ros.core.mission_sim.MissionResult`) and
+Writes OUT/summary.json (see :class:`activeloc_ros.direct_loop.MissionResult`) and
 OUT/mission.png. SIGINT / SIGTERM end the mission early: the summary is still written,
 with ``completed: false``.
 """
@@ -52,9 +52,9 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
     """
     transport = choose_transport()
     # Heavy and ROS imports only now, after the transport choice is in os.environ.
-    from activeloc_ros.core.config import load_mission
-    from activeloc_ros.core.mission_sim import mission_truths, summarize
-    from activeloc_ros.core.policy_file import load_policy
+    from activeloc_ros.mission.config import load_mission
+    from activeloc_ros.direct_loop import mission_truths, summarize
+    from activeloc_ros.solver.policy_file import load_policy
     from activeloc_ros.offline import cached_policy
     from activeloc_ros.nodes.kf_node import KalmanFilterNode
     from activeloc_ros.nodes.planner_node import PlannerNode
@@ -99,8 +99,8 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
     except _Stop:
         restore_handlers()
         # Stopped before any node existed: the priors are the final state.
-        from activeloc_ros.core.kalman import StaticTargetKF
-        from activeloc_ros.core.planner import Planner
+        from activeloc_ros.estimation.kalman import StaticTargetKF
+        from activeloc_ros.planners.base import Planner
         idle = Planner(mission.n_targets)
         idle.name = planner
         filters = [StaticTargetKF(t.prior_mean, t.prior_cov) for t in mission.targets]

@@ -9,10 +9,9 @@ import dataclasses
 import math
 from typing import Optional
 
+from activeloc_ros.mission.config import load_mission, mission_from_dict, mission_to_dict
+from activeloc_ros.mission.model import Mission
 import numpy as np
-
-from .config import load_mission, mission_from_dict, mission_to_dict
-from .mission import Mission
 
 #: Coordinates produced here are rounded to this many decimals (micrometres), so that preset
 #: files can state them literally and reproduce them exactly.

@@ -17,11 +17,11 @@ cycles of equal-trace members.
 from dataclasses import dataclass
 from typing import List
 
-from activeloc_ros.core.covspace import CovarianceSet
-from activeloc_ros.core.grid import ViewGrid
-from activeloc_ros.core.kalman import fuse_cov
-from activeloc_ros.core.mission import CovSpaceConfig, GridConfig, SensorConfig
-from activeloc_ros.core.stereo import StereoModel
+from activeloc_ros.estimation.kalman import fuse_cov
+from activeloc_ros.estimation.stereo import StereoModel
+from activeloc_ros.mission.model import CovSpaceConfig, GridConfig, SensorConfig
+from activeloc_ros.solver.covspace import CovarianceSet
+from activeloc_ros.solver.grid import ViewGrid
 import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import connected_components

@@ -6,7 +6,7 @@ view index (k-1) N_phi + a; at every view the rig faces the grid centre. The bou
 (entry views) is the outer ring in bearing order.
 """
 
-from activeloc_ros.core.mission import GridConfig
+from activeloc_ros.mission.model import GridConfig
 import numpy as np
 
 

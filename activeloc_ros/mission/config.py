@@ -2,7 +2,7 @@
 Load, validate and canonicalize mission YAML files into :class:`~.mission.Mission`.
 
 Schema (every section except ``name`` and ``targets`` may be omitted; omitted fields take the
-dataclass defaults of :mod:`activeloc_ros.core.mission`, which are the paper's values)::
+dataclass defaults of :mod:`activeloc_ros.mission.model`, which are the paper's values)::
 
     name: hex10                     # str, non-empty
     sensor:
@@ -65,13 +65,12 @@ import site
 import sys
 from typing import Any, Dict, List, Optional, Tuple, Union
 
-import numpy as np
-import yaml
-
-from .mission import (
+from activeloc_ros.mission.model import (
     _frozen_array, CovSpaceConfig, GridConfig, Mission, PlannerConfig, RobotConfig,
     SensorConfig, TargetConfig,
 )
+import numpy as np
+import yaml
 
 DEFAULT_PRESET = 'hex10'
 MAX_TARGETS = 20

@@ -1,1 +1,0 @@
-"""Numerical core: sensor model, Kalman filter, covariance set, planners (no rclpy)."""

@@ -1,0 +1,1 @@
+"""Missions: the typed model, YAML I/O and validation, presets, generated scenarios."""
