@@ -100,7 +100,7 @@ def _register_precompute(subparsers):
 
 
 def _cmd_precompute(args) -> int:
-    from .offline import run_precompute
+    from activeloc_ros.offline import run_precompute
     return run_precompute(args.mission, args.output, as_json=args.json)
 
 
@@ -255,7 +255,7 @@ def _positive_seeds(n: int) -> int:
 
 def _cmd_bench_planners(args) -> int:
     from pathlib import Path
-    from .bench import planners
+    from activeloc_ros.bench import planners
     kinds = [k.strip() for k in args.planners.split(',') if k.strip()]
     unknown = [k for k in kinds if k not in ('dp', 'greedy', 'nearest', 'random')]
     if not kinds or unknown:
@@ -266,21 +266,21 @@ def _cmd_bench_planners(args) -> int:
 
 def _cmd_bench_estimators(args) -> int:
     from pathlib import Path
-    from .bench import estimators
+    from activeloc_ros.bench import estimators
     return estimators.main(args.mission, _positive_seeds(args.seeds), args.noise,
                            Path(args.out))
 
 
 def _cmd_bench_figures(args) -> int:
     from pathlib import Path
-    from .bench import figures
+    from activeloc_ros.bench import figures
     figures.main(Path(args.outdir), seeds=_positive_seeds(args.seeds))
     return EXIT_OK
 
 
 def _cmd_bench_solver(args) -> int:
     from pathlib import Path
-    from .bench import solver
+    from activeloc_ros.bench import solver
     if args.repeats < 1:
         raise MissionError('--repeats', '', f'must be >= 1, got {args.repeats}')
     return solver.main(_parse_range(args.targets), args.repeats, Path(args.output))
