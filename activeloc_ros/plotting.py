@@ -9,7 +9,8 @@ from activeloc_ros.solver.covspace import ellipse_points
 import numpy as np
 
 
-def _pyplot():
+def pyplot():
+    """Return matplotlib.pyplot on the Agg backend (files only, no display needed)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -47,7 +48,7 @@ def draw_mission(ax, mission, result, title: str = '') -> None:
 
 def plot_mission(mission, result, out_png) -> None:
     """Write a mission figure (like the paper's Fig. 3) to `out_png`."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 6), dpi=110)
     draw_mission(ax, mission, result)
     ax.plot([], [], '--', color='0.6', label='prior 95 %')

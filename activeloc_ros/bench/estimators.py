@@ -22,7 +22,7 @@ from activeloc_ros.estimation.pixel_filter import ESTIMATORS
 from activeloc_ros.mission.config import load_mission
 from activeloc_ros.offline import cached_policy
 from activeloc_ros.planners.registry import make_planner
-from activeloc_ros.plotting import _pyplot
+from activeloc_ros.plotting import pyplot
 import numpy as np
 from scipy import stats
 
@@ -159,7 +159,7 @@ def verdict(report: dict) -> List[str]:
 
 def plot_nees(report: dict, out_png) -> None:
     """Write the NEES ECDF of every estimator against the chi-square(2) CDF to `out_png`."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.5), dpi=110)
     values = [np.sort(np.asarray([t['nees'] for t in r['targets']], dtype=float))
               for r in report['results']]

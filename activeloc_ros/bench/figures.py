@@ -21,7 +21,7 @@ from activeloc_ros.bench.planners import mean_ci
 from activeloc_ros.direct_loop import draw_truths, run_mission
 from activeloc_ros.mission.config import load_mission, seal_mission
 from activeloc_ros.planners.registry import make_planner
-from activeloc_ros.plotting import _pyplot, draw_mission
+from activeloc_ros.plotting import draw_mission, pyplot
 from activeloc_ros.solver.covspace import ellipse_points
 from activeloc_ros.solver.grid import ViewGrid
 from activeloc_ros.solver.precompute import precompute
@@ -59,7 +59,7 @@ def _zoom_inset(ax, result, half: float = 0.25) -> None:
 
 def fig1(out: Path, seed: int = 0) -> Path:
     """Draw the single-target DP trajectories for three rho values."""
-    plt = _pyplot()
+    plt = pyplot()
     base = load_mission('paper_single')
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.6), dpi=110)
     for ax, rho in zip(axes, RHOS):
@@ -81,7 +81,7 @@ def fig1(out: Path, seed: int = 0) -> Path:
 
 def fig2(out: Path, seeds: int = 20, n_rho: int = 10) -> Path:
     """Plot terminal error and distance against rho (mean, 95 % CI over seeds)."""
-    plt = _pyplot()
+    plt = pyplot()
     base = load_mission('paper_single')
     rhos = np.logspace(-4, -1, n_rho)
     err, dist = [], []
@@ -119,7 +119,7 @@ def fig2(out: Path, seeds: int = 20, n_rho: int = 10) -> Path:
 
 def fig3(out: Path, seed: int = 0) -> Path:
     """Draw the hex10 mission."""
-    plt = _pyplot()
+    plt = pyplot()
     mission = load_mission('hex10')
     result = _dp_run(mission, seed)
     fig, ax = plt.subplots(figsize=(9, 6.5), dpi=110)
@@ -133,7 +133,7 @@ def fig3(out: Path, seed: int = 0) -> Path:
 
 def fig4(out: Path, seed: int = 0) -> Path:
     """Draw hex10 for the three rho values."""
-    plt = _pyplot()
+    plt = pyplot()
     base = load_mission('hex10')
     fig, axes = plt.subplots(3, 1, figsize=(8, 15), dpi=100)
     for ax, rho in zip(axes, RHOS):

@@ -7,10 +7,12 @@ Baseline planners behind the same interface as the DP planner.
   from the same place reaches 0), and w the visible fraction of the estimate's 2-sigma
   ellipse from that view (only views that see all of it, when any do); the mission stops
   when no step has a positive value.
-* ``nearest``: nearest target first, a fixed number of views per target, spread evenly in
-  bearing on the ring that minimises that target's predicted (1 - rho) sqrt(tr P_n) +
-  rho (distance to the ring + distance around it), among the rings from which the
-  estimate's 2-sigma ellipse is fully in view (the outer ring if none is).
+* ``nearest``: nearest target first, a fixed number n of views per target on one ring,
+  starting at the bearing nearest the robot and stepping max(1, N_phi // n) bearings (so
+  adjacent bearings when n > N_phi / 2, as with the default 6 of 10), on the ring that
+  minimises that target's predicted (1 - rho) sqrt(tr P_n) + rho (distance to the ring +
+  distance around it), among the rings from which the estimate's 2-sigma ellipse is fully
+  in view (the outer ring if none is).
 * ``random``: targets in random order, a fixed number of uniformly random views each.
 
 All three use the same view grids as the DP planner (centred on the live estimate, facing
