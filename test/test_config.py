@@ -9,6 +9,7 @@ import sys
 
 from activeloc_ros import cli
 from activeloc_ros.mission import config
+from activeloc_ros.mission import presets
 from activeloc_ros.mission import scenarios
 from activeloc_ros.mission.config import MissionError
 import numpy as np
@@ -480,7 +481,7 @@ def _fake_install(root, names=('hex10',)):
 
 def test_presets_resolve_from_sys_prefix(tmp_path, monkeypatch):
     directory = _fake_install(tmp_path / 'prefix')
-    monkeypatch.setattr(config, '_source_tree_config_dir', lambda: None)
+    monkeypatch.setattr(presets, '_source_tree_config_dir', lambda: None)
     monkeypatch.delenv('AMENT_PREFIX_PATH', raising=False)
     monkeypatch.setattr(sys, 'prefix', str(tmp_path / 'prefix'))
     assert config.preset_path('hex10') == directory.resolve() / 'hex10.yaml'
@@ -493,7 +494,7 @@ def test_presets_resolve_from_ament_index(tmp_path, monkeypatch):
     index = tmp_path / 'ament' / 'share' / 'ament_index' / 'resource_index' / 'packages'
     index.mkdir(parents=True)
     (index / 'activeloc_ros').write_text('', encoding='utf-8')
-    monkeypatch.setattr(config, '_source_tree_config_dir', lambda: None)
+    monkeypatch.setattr(presets, '_source_tree_config_dir', lambda: None)
     monkeypatch.setenv('AMENT_PREFIX_PATH', str(tmp_path / 'ament'))
     assert config.preset_dirs()[0] == directory.resolve()
     assert config.preset_path('hex10') == directory.resolve() / 'hex10.yaml'

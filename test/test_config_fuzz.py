@@ -6,7 +6,7 @@ nested structures (as mappings and as dumped YAML), valid missions with random m
 and random bytes in a file. Every input either loads into a Mission whose canonical YAML
 loads back to the same sha256, or raises MissionError (a ValueError subclass) with a
 message; any other exception fails the test. No rclpy. Plus regression cases for deeply
-nested YAML, which raised RecursionError from PyYAML before config._parse_yaml caught it.
+nested YAML, which raised RecursionError from PyYAML before yaml_io.parse_yaml caught it.
 """
 
 import copy

@@ -11,6 +11,9 @@ exact arithmetic, and then symmetrised and checked for positive definiteness.
 from dataclasses import dataclass
 from typing import Optional
 
+from activeloc_ros.mission.spd import (
+    is_positive_definite, NotPositiveDefiniteError, NotSymmetricError, symmetrized_spd,
+)
 import numpy as np
 from scipy import stats
 
@@ -32,11 +35,12 @@ def check_vector(name: str, v, dim: int = 2) -> np.ndarray:
 def check_cov(name: str, cov, dim: int = 2, max_abs: float = 1e12,
               sym_tol: float = 1e-9) -> np.ndarray:
     """
-    Return cov as a symmetric positive-definite (dim, dim) matrix or raise.
+    Return cov, symmetrized, as a symmetric positive-definite (dim, dim) matrix or raise.
 
     Rejects non-finite entries, entries above `max_abs` (a 1e308 covariance would overflow
     every later product), asymmetry beyond `sym_tol` relative to the largest entry, and
-    matrices whose Cholesky factorisation fails.
+    matrices that are not positive definite by the rule mission files obey too
+    (:func:`activeloc_ros.mission.spd.symmetrized_spd`).
     """
     arr = np.asarray(cov, dtype=float)
     if arr.shape != (dim, dim):
@@ -46,15 +50,13 @@ def check_cov(name: str, cov, dim: int = 2, max_abs: float = 1e12,
     scale = float(np.max(np.abs(arr)))
     if scale > max_abs:
         raise FilterInputError(f'{name} has an entry of magnitude {scale:g} > {max_abs:g}')
-    if np.max(np.abs(arr - arr.T)) > sym_tol * max(scale, 1e-300):
-        raise FilterInputError(f'{name} must be symmetric, got {arr.tolist()}')
-    arr = 0.5 * (arr + arr.T)
     try:
-        np.linalg.cholesky(arr)
-    except np.linalg.LinAlgError:
+        return symmetrized_spd(arr, sym_tol)
+    except NotSymmetricError:
+        raise FilterInputError(f'{name} must be symmetric, got {arr.tolist()}') from None
+    except NotPositiveDefiniteError as exc:
         raise FilterInputError(
-            f'{name} must be positive definite, got {arr.tolist()}') from None
-    return arr
+            f'{name} must be positive definite, got {exc.matrix.tolist()}') from None
 
 
 def fuse_cov(P, Q):
@@ -180,12 +182,10 @@ class StaticTargetKF:
         K = np.linalg.solve(S.T, self.P.T).T  # K = P S^-1
         x_new = self.x + K @ nu  # x+ = x + K (y - x)
         P_new = fuse_cov(self.P, Q)  # P+ = (P^-1 + Q^-1)^-1
-        try:
-            np.linalg.cholesky(P_new)
-        except np.linalg.LinAlgError:
-            return UpdateResult(False, m2, 'posterior covariance not positive definite')
         if not (np.all(np.isfinite(x_new)) and np.all(np.isfinite(P_new))):
             return UpdateResult(False, m2, 'posterior not finite')
+        if not is_positive_definite(P_new):
+            return UpdateResult(False, m2, 'posterior covariance not positive definite')
         self.x, self.P = x_new, P_new
         self.n_fused += 1
         self.consecutive_rejections = 0

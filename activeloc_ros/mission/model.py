@@ -1,33 +1,48 @@
 """
-Typed, immutable mission description.
+Typed, immutable mission description, and the mission YAML schema.
 
-The loader in :mod:`activeloc_ros.mission.config` builds these objects from YAML after
-validating every field; everything downstream (sensor model, solvers, nodes) takes them
-as its only source of parameters.
+Each field's metadata is its entry in the YAML schema (kind, bounds, YAML key, meaning; see
+:mod:`activeloc_ros.mission.fields` and :mod:`activeloc_ros.mission.schema`): validation
+(:func:`activeloc_ros.mission.config.mission_from_dict`), the canonical YAML
+(:func:`~activeloc_ros.mission.config.dump_mission`) and the table in docs/config_schema.md
+(:mod:`activeloc_ros.mission.schema_doc`) are all generated from it. The defaults are the
+paper's values. Everything downstream (sensor model, solvers, nodes) takes these objects as
+its only source of parameters.
 """
 
 from dataclasses import dataclass
 import math
+import re
 from typing import Optional, Tuple
 
+from activeloc_ros.mission import fields, schema
+from activeloc_ros.mission.units import fov_rad_to_deg
 import numpy as np
 
+#: Most targets a mission may have.
+MAX_TARGETS = 20
+#: A target name is used in ROS topic names (``/targets/<name>/estimate``).
+TARGET_NAME_RE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
 
-def _frozen_array(values, shape) -> np.ndarray:
-    arr = np.array(values, dtype=float).reshape(shape)
-    arr.setflags(write=False)
-    return arr
+# Shorthands for the bounds of the declarations below.
+_POSITIVE = {'low': 0, 'low_open': True}
+_COUNT = {'low': 1}
+_OPEN_UNIT = {'low': 0, 'high': 1, 'low_open': True, 'high_open': True}
 
 
 @dataclass(frozen=True)
 class SensorConfig:
     """Stereo rig: image width W (px), FOV (rad), baseline b (m), pixel noise sigma (px)."""
 
-    image_width_px: float = 1024.0
-    fov_rad: float = math.radians(70.0)
-    baseline_m: float = 0.05
-    pixel_sigma_px: float = 1.0
-    min_disparity_px: float = 1.0
+    image_width_px: float = fields.number(1024.0, **_POSITIVE, doc='image width W (px)')
+    fov_rad: float = fields.number(
+        math.radians(70.0), key='fov_deg', low=0, high=180, low_open=True, high_open=True,
+        to_yaml=fov_rad_to_deg, from_yaml=math.radians,
+        doc='horizontal field of view (deg; stored in radians as SensorConfig.fov_rad)')
+    baseline_m: float = fields.number(0.05, **_POSITIVE, doc='stereo baseline b (m)')
+    pixel_sigma_px: float = fields.number(1.0, **_POSITIVE, doc='pixel noise sigma (px)')
+    min_disparity_px: float = fields.number(1.0, **_POSITIVE,
+                                            doc='smallest usable disparity d_min (px)')
 
     @property
     def focal_px(self) -> float:
@@ -39,9 +54,9 @@ class SensorConfig:
 class GridConfig:
     """Polar view grid: N_r rings up to radius R (m), N_phi bearings."""
 
-    radius_m: float = 36.0
-    rings: int = 10
-    bearings: int = 10
+    radius_m: float = fields.number(36.0, **_POSITIVE, doc='outer ring radius R (m)')
+    rings: int = fields.integer(10, **_COUNT, doc='number of rings N_r')
+    bearings: int = fields.integer(10, **_COUNT, doc='number of bearings N_phi')
 
     @property
     def n_views(self) -> int:
@@ -53,11 +68,11 @@ class GridConfig:
 class CovSpaceConfig:
     """Covariance set C (paper eqs. 6-9): counts N_L, N_A, N_T and gains kappa_L, kappa_A."""
 
-    n_lambda: int = 10
-    n_alpha: int = 10
-    n_theta: int = 15
-    kappa_lambda: float = 15.0
-    kappa_alpha: float = 12.0
+    n_lambda: int = fields.integer(10, **_COUNT, doc='eigenvalue count N_L')
+    n_alpha: int = fields.integer(10, **_COUNT, doc='aspect-ratio count N_A')
+    n_theta: int = fields.integer(15, **_COUNT, doc='orientation count N_T')
+    kappa_lambda: float = fields.number(15.0, **_POSITIVE, doc='eigenvalue gain kappa_L')
+    kappa_alpha: float = fields.number(12.0, **_POSITIVE, doc='aspect-ratio gain kappa_A')
 
     @property
     def size(self) -> int:
@@ -69,20 +84,32 @@ class CovSpaceConfig:
 class PlannerConfig:
     """Objective weight rho, discounts, and the online miss rules."""
 
-    rho: float = 5e-4
-    gamma_local: float = 0.9
-    gamma_global: float = 0.9999
-    rho_sweep: Tuple[float, ...] = ()
-    max_misses: int = 15
+    rho: float = fields.number(5e-4, low=0, high=1, doc='objective weight rho')
+    gamma_local: float = fields.number(0.9, **_OPEN_UNIT, doc='discount of the local DP')
+    gamma_global: float = fields.number(0.9999, **_OPEN_UNIT, doc='discount of the global DP')
+    rho_sweep: Tuple[float, ...] = fields.number_list(
+        (), item=fields.Number(low=0, high=1), doc='rho values the benchmarks sweep (Fig. 1)')
+    max_misses: int = fields.integer(
+        15, **_COUNT, doc='consecutive misses before a target is marked failed')
+
+
+def _start_on_first_ring(mission: dict) -> np.ndarray:
+    """Return the default start: the first target's outer ring at bearing 0."""
+    first = mission['targets'][0]
+    radius = (first.grid or mission['grid']).radius_m
+    return fields.frozen_array(first.prior_mean + np.array([radius, 0.0]), (2,))
 
 
 @dataclass(frozen=True)
 class RobotConfig:
     """Robot start pose (x, y, yaw) in `map` and its kinematic speed limit (m/s)."""
 
-    start: np.ndarray = None
-    start_yaw: float = 0.0
-    max_speed_mps: float = 2.0
+    start: np.ndarray = fields.point(
+        None, derive=_start_on_first_ring, needs=('targets', 'grid'),
+        default_doc="first target's `prior_mean` + [R, 0], R its grid radius",
+        doc='start position [x, y] in `map` (m)')
+    start_yaw: float = fields.number(0.0, doc='start heading (rad)')
+    max_speed_mps: float = fields.number(2.0, **_POSITIVE, doc='speed limit (m/s)')
 
 
 @dataclass(frozen=True)
@@ -94,24 +121,30 @@ class TargetConfig:
     grid: a per-target view grid, or None to use the mission's.
     """
 
-    name: str
-    prior_mean: np.ndarray
-    prior_cov: np.ndarray
-    true_position: Optional[np.ndarray] = None
-    grid: Optional[GridConfig] = None
+    name: str = fields.text(pattern=TARGET_NAME_RE, why='it is used in ROS topic names',
+                            doc='target name, unique in the mission')
+    prior_mean: np.ndarray = fields.point(doc='prior mean [x, y] (m)')
+    prior_cov: np.ndarray = fields.covariance(doc='prior covariance (m^2)')
+    true_position: Optional[np.ndarray] = fields.point(
+        None, optional=True, doc='true position (simulation needs it); null: unknown')
+    grid: Optional[GridConfig] = schema.override(
+        'grid', ('radius_m',), doc="this target's view grid; null: the mission's")
 
 
 @dataclass(frozen=True)
 class Mission:
     """A whole mission; `canonical_yaml` is the exact text its sha256 is taken over."""
 
-    name: str
-    sensor: SensorConfig
-    grid: GridConfig
-    cov_space: CovSpaceConfig
-    planner: PlannerConfig
-    robot: RobotConfig
-    targets: Tuple[TargetConfig, ...]
+    name: str = fields.text(doc='mission name')
+    sensor: SensorConfig = schema.section(SensorConfig, doc='stereo rig')
+    grid: GridConfig = schema.section(GridConfig, doc='view grid of every target')
+    cov_space: CovSpaceConfig = schema.section(CovSpaceConfig, key='covariance_space',
+                                               doc='covariance set C')
+    planner: PlannerConfig = schema.section(PlannerConfig, doc='planner settings')
+    robot: RobotConfig = schema.section(RobotConfig, doc='robot start and speed')
+    targets: Tuple[TargetConfig, ...] = schema.sections(
+        TargetConfig, noun='target', min_items=1, max_items=MAX_TARGETS, unique='name',
+        doc='static point targets')
     canonical_yaml: str = ''
     sha256: str = ''
     source: str = ''
