@@ -55,8 +55,7 @@ def test_the_readme_example_runs(tmp_path, monkeypatch):
     assert [t.status for t in result.targets] == ['localized']
     # The same run from a saved and reloaded policy is the same mission.
     path = al.save_policy(policy, tmp_path / 'p.npz')
-    again = al.run_mission(mission, al.make_planner('dp', mission, al.load_policy(path,
-                                                                                 mission)),
-                           seed=1, truths=al.draw_truths(mission, seed=1))
+    planner = al.make_planner('dp', mission, al.load_policy(path, mission))
+    again = al.run_mission(mission, planner, seed=1, truths=al.draw_truths(mission, seed=1))
     assert again.objective_H == result.objective_H
     np.testing.assert_array_equal(again.path, result.path)
