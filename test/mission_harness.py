@@ -28,7 +28,7 @@ import time
 
 from activeloc_ros.direct_loop import mission_truths, summarize
 from activeloc_ros.mission.config import load_mission
-from activeloc_ros.nodes import qos
+from activeloc_ros.nodes import interface
 from activeloc_ros.nodes.conversions import pose_cov_to_numpy, status_values
 from activeloc_ros.solver.policy_file import save_policy
 from activeloc_ros.solver.precompute import precompute
@@ -196,16 +196,17 @@ def make_probe(ctx, targets=NAMES, name='probe', latched_goal=True):
             self.goals, self.poses, self.statuses = [], [], []
             self.estimates = {t: [] for t in targets}
             if latched_goal:
-                self.create_subscription(PoseStamped, qos.GOAL_POSE_TOPIC, self.goals.append,
-                                         qos.GOAL_POSE_QOS)
-            self.create_subscription(PoseStamped, qos.ROBOT_POSE_TOPIC, self.poses.append,
-                                     qos.ROBOT_POSE_QOS)
-            self.create_subscription(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
+                self.create_subscription(PoseStamped, interface.GOAL_POSE_TOPIC, self.goals.append,
+                                         interface.GOAL_POSE_QOS)
+            self.create_subscription(PoseStamped, interface.ROBOT_POSE_TOPIC, self.poses.append,
+                                     interface.ROBOT_POSE_QOS)
+            self.create_subscription(DiagnosticArray, interface.DIAGNOSTICS_TOPIC,
                                      lambda msg: self.statuses.extend(msg.status),
-                                     qos.DIAGNOSTICS_QOS)
+                                     interface.DIAGNOSTICS_QOS)
             for target in targets:
-                self.create_subscription(PoseWithCovarianceStamped, qos.estimate_topic(target),
-                                         self.estimates[target].append, qos.ESTIMATE_QOS)
+                self.create_subscription(PoseWithCovarianceStamped,
+                                         interface.estimate_topic(target),
+                                         self.estimates[target].append, interface.ESTIMATE_QOS)
 
         def named(self, status_name):
             return [(s, status_values(s)) for s in self.statuses if s.name == status_name]

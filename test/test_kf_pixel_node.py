@@ -15,7 +15,7 @@ from activeloc_ros.estimation.pixel_filter import PixelStereoFilter
 from activeloc_ros.estimation.stereo import camera_to_world, StereoModel, world_to_camera
 from activeloc_ros.mission.config import load_mission
 from activeloc_ros.mission.model import SensorConfig
-from activeloc_ros.nodes import qos
+from activeloc_ros.nodes import interface
 from activeloc_ros.nodes.conversions import (
     numpy_to_pose_cov, pose2d_to_pose_stamped, pose_cov_to_numpy, seconds_to_stamp,
     status_values,
@@ -65,15 +65,16 @@ class Probe(Node):
         self.statuses = []
         self.estimates = []
         self.create_subscription(
-            DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
+            DiagnosticArray, interface.DIAGNOSTICS_TOPIC,
             lambda msg: self.statuses.extend(s for s in msg.status if s.name == 'kf'),
-            qos.DIAGNOSTICS_QOS)
-        self.create_subscription(PoseWithCovarianceStamped, qos.estimate_topic('t0'),
-                                 self.estimates.append, qos.ESTIMATE_QOS)
-        self.pose_pub = self.create_publisher(PoseStamped, qos.ROBOT_POSE_TOPIC,
-                                              qos.ROBOT_POSE_QOS)
+            interface.DIAGNOSTICS_QOS)
+        self.create_subscription(PoseWithCovarianceStamped, interface.estimate_topic('t0'),
+                                 self.estimates.append, interface.ESTIMATE_QOS)
+        self.pose_pub = self.create_publisher(PoseStamped, interface.ROBOT_POSE_TOPIC,
+                                              interface.ROBOT_POSE_QOS)
         self.measurement_pub = self.create_publisher(
-            PoseWithCovarianceStamped, qos.measurement_topic('t0'), qos.MEASUREMENT_QOS)
+            PoseWithCovarianceStamped, interface.measurement_topic('t0'),
+            interface.MEASUREMENT_QOS)
 
     def publish_pose(self, seconds, centre=CENTRE, heading=HEADING):
         self.pose_pub.publish(pose2d_to_pose_stamped(centre, heading,

@@ -17,7 +17,7 @@ Each test has a fresh Context; waits are futures with deadlines. Run inside
 import signal
 import warnings
 
-from activeloc_ros.nodes import qos
+from activeloc_ros.nodes import interface
 from activeloc_ros.nodes.conversions import (
     pose2d_to_pose_stamped, pose_stamped_to_pose2d, stamp_to_seconds,
 )
@@ -197,7 +197,8 @@ def test_mission_with_four_node_processes_over_dds(tmp_path):
     with h.claimed_domain() as domain, h.children() as procs, \
             h.fresh_context(domain_id=domain) as ctx:
         probe = h.make_probe(ctx)
-        pose_pub = probe.create_publisher(PoseStamped, qos.ROBOT_POSE_TOPIC, qos.ROBOT_POSE_QOS)
+        pose_pub = probe.create_publisher(PoseStamped, interface.ROBOT_POSE_TOPIC,
+                                          interface.ROBOT_POSE_QOS)
         with h.spinning(ctx, probe) as executor:
             # Start order: the filter last, so the planner (blocked until it has every
             # estimate) and the sensor already have robot poses when the mission starts,
@@ -237,8 +238,8 @@ def test_mission_with_four_node_processes_over_dds(tmp_path):
             try:
                 for name in h.NAMES:
                     reader.create_subscription(
-                        PoseWithCovarianceStamped, qos.estimate_topic(name),
-                        lambda msg, name=name: late.setdefault(name, msg), qos.ESTIMATE_QOS)
+                        PoseWithCovarianceStamped, interface.estimate_topic(name),
+                        lambda msg, name=name: late.setdefault(name, msg), interface.ESTIMATE_QOS)
                 assert h.wait_until(executor, reader, lambda: len(late) == len(h.NAMES))
             finally:
                 executor.remove_node(reader)

@@ -13,7 +13,7 @@ import pathlib
 from activeloc_ros.estimation.kalman import kf_update
 from activeloc_ros.estimation.stereo import heading_towards
 from activeloc_ros.mission.config import load_mission
-from activeloc_ros.nodes import qos
+from activeloc_ros.nodes import interface
 from activeloc_ros.nodes.conversions import (
     numpy_to_pose_cov, pose2d_to_pose_stamped, pose_cov_to_numpy, pose_stamped_to_pose2d,
     stamp_to_seconds, status_values,
@@ -81,23 +81,24 @@ class Probe(Node):
         self.estimates = {name: [] for name in targets}
         self.measurements = {name: [] for name in targets}
         self.statuses = []
-        self.create_subscription(PoseStamped, qos.ROBOT_POSE_TOPIC, self.poses.append,
-                                 qos.ROBOT_POSE_QOS)
-        self.create_subscription(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
+        self.create_subscription(PoseStamped, interface.ROBOT_POSE_TOPIC, self.poses.append,
+                                 interface.ROBOT_POSE_QOS)
+        self.create_subscription(DiagnosticArray, interface.DIAGNOSTICS_TOPIC,
                                  lambda msg: self.statuses.extend(msg.status),
-                                 qos.DIAGNOSTICS_QOS)
+                                 interface.DIAGNOSTICS_QOS)
         for name in targets:
-            self.create_subscription(PoseWithCovarianceStamped, qos.estimate_topic(name),
-                                     self.estimates[name].append, qos.ESTIMATE_QOS)
-            self.create_subscription(PoseWithCovarianceStamped, qos.measurement_topic(name),
-                                     self.measurements[name].append, qos.MEASUREMENT_QOS)
-        self.goal_pub = self.create_publisher(PoseStamped, qos.GOAL_POSE_TOPIC,
-                                              qos.GOAL_POSE_QOS)
-        self.observe_pub = self.create_publisher(String, qos.OBSERVE_TARGET_TOPIC,
-                                                 qos.OBSERVE_TARGET_QOS)
+            self.create_subscription(PoseWithCovarianceStamped, interface.estimate_topic(name),
+                                     self.estimates[name].append, interface.ESTIMATE_QOS)
+            self.create_subscription(PoseWithCovarianceStamped, interface.measurement_topic(name),
+                                     self.measurements[name].append, interface.MEASUREMENT_QOS)
+        self.goal_pub = self.create_publisher(PoseStamped, interface.GOAL_POSE_TOPIC,
+                                              interface.GOAL_POSE_QOS)
+        self.observe_pub = self.create_publisher(String, interface.OBSERVE_TARGET_TOPIC,
+                                                 interface.OBSERVE_TARGET_QOS)
         self.measurement_pubs = {
-            name: self.create_publisher(PoseWithCovarianceStamped, qos.measurement_topic(name),
-                                        qos.MEASUREMENT_QOS)
+            name: self.create_publisher(PoseWithCovarianceStamped,
+                                        interface.measurement_topic(name),
+                                        interface.MEASUREMENT_QOS)
             for name in targets}
 
     def named(self, name):

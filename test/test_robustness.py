@@ -35,7 +35,7 @@ import threading
 import time
 
 from activeloc_ros.mission.config import load_mission
-from activeloc_ros.nodes import qos
+from activeloc_ros.nodes import interface
 from activeloc_ros.nodes.conversions import (
     pose2d_to_pose_stamped, pose_stamped_to_pose2d, seconds_to_stamp,
 )
@@ -96,7 +96,8 @@ class KfBench:
             Parameter('mission', value=mission_path), *kf_params])
         self.probe = h.make_probe(ctx, latched_goal=False)
         self.pubs = {name: self.probe.create_publisher(
-            PoseWithCovarianceStamped, qos.measurement_topic(name), qos.MEASUREMENT_QOS)
+            PoseWithCovarianceStamped, interface.measurement_topic(name),
+            interface.MEASUREMENT_QOS)
             for name in h.NAMES}
 
     def statuses(self, target='a'):
@@ -216,7 +217,8 @@ def test_kf_subscribes_only_the_mission_targets(mission_path):
     with h.fresh_context() as ctx:
         bench = KfBench(ctx, mission_path)
         stray = bench.probe.create_publisher(PoseWithCovarianceStamped,
-                                             qos.measurement_topic('zz'), qos.MEASUREMENT_QOS)
+                                             interface.measurement_topic('zz'),
+                                             interface.MEASUREMENT_QOS)
         with h.spinning(ctx, bench.kf, bench.probe) as executor:
             bench.ready(executor)
             subscribed = {s.topic_name for s in bench.kf.subscriptions}
@@ -342,13 +344,13 @@ def test_flood_within_the_qos_depth_is_fused_whole_in_bounded_memory_and_time(mi
     with h.fresh_context() as ctx:
         kf = TimedKf(context=ctx, parameter_overrides=[Parameter('mission', value=mission_path)])
         sender = Node('flood_sender', context=ctx)
-        pub = sender.create_publisher(PoseWithCovarianceStamped, qos.measurement_topic('a'),
-                                      qos.MEASUREMENT_QOS)
+        pub = sender.create_publisher(PoseWithCovarianceStamped, interface.measurement_topic('a'),
+                                      interface.MEASUREMENT_QOS)
         msgs = _flood_messages(kf)
         with h.spinning(ctx, kf, sender) as executor:
             assert h.wait_until(executor, sender, lambda: pub.get_subscription_count() >= 1)
             rss_before = _rss_mb()
-            depth = qos.MEASUREMENT_QOS.depth
+            depth = interface.MEASUREMENT_QOS.depth
             deadline = time.monotonic() + 60.0
             for k in range(0, N_FLOOD, depth):
                 for msg in msgs[k:k + depth]:
@@ -374,7 +376,8 @@ def test_unpaced_flood_loses_only_to_the_qos_depth(mission_path):
         kf = TimedKf(context=ctx, parameter_overrides=[Parameter('mission', value=mission_path)])
         bench_probe = h.make_probe(ctx, latched_goal=False)
         pub = bench_probe.create_publisher(PoseWithCovarianceStamped,
-                                           qos.measurement_topic('a'), qos.MEASUREMENT_QOS)
+                                           interface.measurement_topic('a'),
+                                           interface.MEASUREMENT_QOS)
         msgs = _flood_messages(kf)
         with h.spinning(ctx, kf, bench_probe) as executor:
             assert h.wait_until(executor, bench_probe,
@@ -578,10 +581,10 @@ class PlannerBench:
         self.planner = PlannerNode(policy=policy, context=ctx, parameter_overrides=[
             Parameter('mission', value=mission_path), *planner_params])
         self.probe = h.make_probe(ctx)
-        self.pose_pub = self.probe.create_publisher(PoseStamped, qos.ROBOT_POSE_TOPIC,
-                                                    qos.ROBOT_POSE_QOS)
+        self.pose_pub = self.probe.create_publisher(PoseStamped, interface.ROBOT_POSE_TOPIC,
+                                                    interface.ROBOT_POSE_QOS)
         self.estimate_pubs = {n: self.probe.create_publisher(
-            PoseWithCovarianceStamped, qos.estimate_topic(n), qos.ESTIMATE_QOS)
+            PoseWithCovarianceStamped, interface.estimate_topic(n), interface.ESTIMATE_QOS)
             for n in h.NAMES}
         self.pose = None  # the message the 50 Hz pose timer publishes (None: nothing)
         self.probe.create_timer(0.02, self._publish_pose)
@@ -785,8 +788,8 @@ def test_a_sensor_without_a_robot_pose_costs_no_misses(small):
             cli_args=['--ros-args', '-r', 'robot_pose:=sensor_pose'])
         kf = KalmanFilterNode(context=ctx, parameter_overrides=[mission])
         probe = h.make_probe(ctx)
-        to_planner = probe.create_publisher(PoseStamped, 'planner_pose', qos.ROBOT_POSE_QOS)
-        to_sensor = probe.create_publisher(PoseStamped, 'sensor_pose', qos.ROBOT_POSE_QOS)
+        to_planner = probe.create_publisher(PoseStamped, 'planner_pose', interface.ROBOT_POSE_QOS)
+        to_sensor = probe.create_publisher(PoseStamped, 'sensor_pose', interface.ROBOT_POSE_QOS)
         start = h.SMALL_MISSION['robot']['start']
         state = {'pose': pose2d_to_pose_stamped(start, 0.0, None, 'map'), 'sensor': False}
 
@@ -865,8 +868,8 @@ def test_signal_ends_every_process_with_exit_0(tmp_path, script, signum, phase):
             h.fresh_context(domain_id=domain) as ctx:
         probe = Node('signal_probe', context=ctx)
         goals = []
-        probe.create_subscription(PoseStamped, qos.GOAL_POSE_TOPIC, goals.append,
-                                  qos.GOAL_POSE_QOS)
+        probe.create_subscription(PoseStamped, interface.GOAL_POSE_TOPIC, goals.append,
+                                  interface.GOAL_POSE_QOS)
         with h.spinning(ctx, probe) as executor:
             child = h.Child(script, args, domain, tmp_path)
             procs.append(child)
@@ -950,7 +953,8 @@ def test_sensor_process_killed_and_restarted_mid_mission(tmp_path):
     with h.claimed_domain() as domain, h.children() as procs, \
             h.fresh_context(domain_id=domain) as ctx:
         probe = h.make_probe(ctx)
-        pose_pub = probe.create_publisher(PoseStamped, qos.ROBOT_POSE_TOPIC, qos.ROBOT_POSE_QOS)
+        pose_pub = probe.create_publisher(PoseStamped, interface.ROBOT_POSE_TOPIC,
+                                          interface.ROBOT_POSE_QOS)
         with h.spinning(ctx, probe) as executor:
             # A slower robot (10 m/s simulated), so the mission lasts several seconds and
             # cannot end before the probe, starved for a moment on a loaded machine, sees
@@ -1014,10 +1018,10 @@ def test_late_joining_subscriber_gets_latched_goal_and_estimates(small):
             assert plan.done.done()
             late = h.make_probe(ctx, name='late_joiner')
             paths, markers = [], []
-            late.create_subscription(Path, qos.PLANNER_PATH_TOPIC, paths.append,
-                                     qos.PLANNER_PATH_QOS)
-            late.create_subscription(MarkerArray, qos.PLANNER_MARKERS_TOPIC, markers.append,
-                                     qos.PLANNER_MARKERS_QOS)
+            late.create_subscription(Path, interface.PLANNER_PATH_TOPIC, paths.append,
+                                     interface.PLANNER_PATH_QOS)
+            late.create_subscription(MarkerArray, interface.PLANNER_MARKERS_TOPIC, markers.append,
+                                     interface.PLANNER_MARKERS_QOS)
             executor.add_node(late)
             try:
                 assert h.wait_until(executor, late, lambda: late.goals and paths and markers
@@ -1040,7 +1044,7 @@ def test_late_joining_subscriber_gets_latched_goal_and_estimates(small):
 
 @pytest.mark.ros
 def test_sim_stopped_while_it_solves_still_writes_an_incomplete_summary(tmp_path, monkeypatch):
-    from activeloc_ros import offline, sim
+    from activeloc_ros import in_process, offline
     mission_path = h.write_mission(tmp_path)
 
     def solve_then_get_signalled(mission, log=print):
@@ -1049,7 +1053,7 @@ def test_sim_stopped_while_it_solves_still_writes_an_incomplete_summary(tmp_path
 
     monkeypatch.setattr(offline, 'cached_policy', solve_then_get_signalled)
     before = signal.getsignal(signal.SIGTERM)
-    summary = sim.run_sim(mission_path, None, str(tmp_path / 'out'), progress=False)
+    summary = in_process.run_sim(mission_path, None, str(tmp_path / 'out'), progress=False)
     assert summary['completed'] is False
     assert summary['interrupted_by'] == 'SIGTERM'
     assert summary['steps'] == 0

@@ -22,6 +22,7 @@ is not finite (or a shape is wrong); structural checks on covariances (symmetry,
 definiteness) are left to :func:`activeloc_ros.estimation.kalman.check_cov`.
 """
 
+from enum import Enum
 import math
 from typing import Iterable, Optional, Sequence, Tuple, Union
 
@@ -234,19 +235,24 @@ def make_status(name: str, level: DiagnosticLevel, message: str,
     """
     Build a DiagnosticStatus; every value is converted with str() (floats with repr).
 
+    Enum members (the ``str`` enums of :mod:`activeloc_ros.nodes.interface`) become their
+    plain value, in the name, message and hardware_id as in keys and values.
+
     :param level: DiagnosticStatus.OK/WARN/ERROR/STALE (bytes) or the int 0..3.
     :param values: (key, value) pairs, kept in order.
     """
     status = DiagnosticStatus()
     status.level = _level_bytes(level)
-    status.name = name
-    status.message = message
-    status.hardware_id = hardware_id
-    status.values = [KeyValue(key=str(k), value=_value_text(v)) for k, v in values]
+    status.name = _value_text(name)
+    status.message = _value_text(message)
+    status.hardware_id = _value_text(hardware_id)
+    status.values = [KeyValue(key=_value_text(k), value=_value_text(v)) for k, v in values]
     return status
 
 
 def _value_text(value) -> str:
+    if isinstance(value, Enum):
+        value = value.value
     if isinstance(value, float):
         return repr(value)
     return str(value)

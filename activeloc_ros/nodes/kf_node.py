@@ -9,7 +9,7 @@ pixel columns (u_L, u_R) exactly from the triangulated point and the robot pose 
 measurement's stamp and fuses them through the stereo projection model, with the gate in
 pixel space. The measurement's covariance block is still validated but not used.
 
-Topics (relative names, QoS from :mod:`activeloc_ros.nodes.qos`):
+Topics (relative names, QoS from :mod:`activeloc_ros.nodes.interface`):
 
 * subscribes ``targets/<name>/measurement`` (geometry_msgs/PoseWithCovarianceStamped,
   reliable, depth 10) for every target;
@@ -80,39 +80,26 @@ from activeloc_ros.estimation.kalman import (
 from activeloc_ros.estimation.pixel_filter import MIN_DEPTH_M, PixelStereoFilter
 from activeloc_ros.estimation.stereo import world_to_camera
 from activeloc_ros.mission.config import load_mission
-from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import (
-    make_diagnostic_array, make_status, numpy_to_pose_cov, pose_cov_to_numpy,
-    pose_stamped_to_pose2d, stamp_is_zero,
+    numpy_to_pose_cov, pose_cov_to_numpy, pose_stamped_to_pose2d, stamp_is_zero,
 )
+from activeloc_ros.nodes.diagnostics import StatusPublisher
+from activeloc_ros.nodes.interface import (
+    ESTIMATE_QOS, estimate_topic, FRAME_ID, KfCategory, KfResult, MEASUREMENT_QOS,
+    measurement_topic, NodeName, ROBOT_POSE_QOS, ROBOT_POSE_TOPIC, StatusKey, StatusName,
+)
+from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.runner import run_node
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import numpy as np
-from rcl_interfaces.msg import (
-    FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult,
-)
 from rclpy.node import Node
 
-NODE_NAME = 'kf'
-STATUS_NAME = 'kf'
-FRAME_ID = 'map'
 GATE_PROBABILITY_RANGE = (0.001, 0.99999)
 MEASUREMENT_MODELS = ('world', 'pixel')
 POSE_TOLERANCE_RANGE = (0.0, 1.0)
 POSE_HISTORY = 200
 MAX_PENDING = 20
-
-RESULT_FUSED = 'fused'
-RESULT_REJECTED = 'rejected'
-CATEGORY_FRAME = 'frame_id'
-CATEGORY_NON_FINITE = 'non_finite'
-CATEGORY_COVARIANCE = 'covariance'
-CATEGORY_GATE = 'gate'
-CATEGORY_POSTERIOR = 'posterior'
-CATEGORY_REINITIALISED = 'reinitialised'
-CATEGORY_STAMP = 'stamp'
-CATEGORY_POSE = 'pose'
 
 
 def _stamp_ns(stamp) -> int:
@@ -127,45 +114,23 @@ class KalmanFilterNode(Node):
     """
 
     def __init__(self, **kwargs):
-        super().__init__(NODE_NAME, **kwargs)
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        mission_name = self.declare_parameter(
-            'mission', 'hex10', ParameterDescriptor(
-                description='Mission preset name or YAML path (target priors).',
-                read_only=True)).value
-        self.declare_parameter(
-            'gate_enabled', True, ParameterDescriptor(
-                description='Reject measurements outside the chi-square gate.'))
-        low, high = GATE_PROBABILITY_RANGE
-        self.declare_parameter(
-            'gate_probability', 0.999, ParameterDescriptor(
-                description='Chi-square (2 dof) probability of the gate.',
-                floating_point_range=[FloatingPointRange(from_value=low, to_value=high,
-                                                         step=0.0)]))
-        max_rej = self.declare_parameter(
-            'max_consecutive_rejections', MAX_CONSECUTIVE_REJECTIONS, ParameterDescriptor(
-                description='Gate rejections in a row after which a target restarts from '
-                            'the measurement (0: never).',
-                integer_range=[IntegerRange(from_value=0, to_value=1000, step=1)],
-                read_only=True)).value
-        self.declare_parameter(
-            'max_future_s', 10.0, ParameterDescriptor(
-                description='Reject measurements stamped more than this many seconds after '
-                            'the node clock.',
-                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1e6,
-                                                         step=0.0)]))
-        model = self.declare_parameter(
-            'measurement_model', 'world', ParameterDescriptor(
-                description="'world': KF on the triangulated point and its Q; 'pixel': "
-                            'pixel-space estimator on (u_L, u_R) recovered with robot_pose.',
-                additional_constraints="one of 'world', 'pixel'", read_only=True)).value
-        low, high = POSE_TOLERANCE_RANGE
-        self.declare_parameter(
-            'pose_tolerance_s', 0.001, ParameterDescriptor(
-                description='Largest stamp difference (s) between a measurement and the '
-                            'robot_pose it is matched with (pixel model).',
-                floating_point_range=[FloatingPointRange(from_value=low, to_value=high,
-                                                         step=0.0)]))
+        super().__init__(NodeName.KF.value, **kwargs)
+        p = NodeParameters(self).declare
+        mission_name = p('mission', 'hex10', 'Mission preset name or YAML path (target '
+                         'priors).', read_only=True)
+        p('gate_enabled', True, 'Reject measurements outside the chi-square gate.')
+        p('gate_probability', 0.999, 'Chi-square (2 dof) probability of the gate.',
+          bounds=GATE_PROBABILITY_RANGE)
+        max_rej = p('max_consecutive_rejections', MAX_CONSECUTIVE_REJECTIONS,
+                    'Gate rejections in a row after which a target restarts from the '
+                    'measurement (0: never).', bounds=(0, 1000), read_only=True)
+        p('max_future_s', 10.0, 'Reject measurements stamped more than this many seconds '
+          'after the node clock.', bounds=(0.0, 1e6))
+        model = p('measurement_model', 'world', "'world': KF on the triangulated point and "
+                  "its Q; 'pixel': pixel-space estimator on (u_L, u_R) recovered with "
+                  'robot_pose.', choices=MEASUREMENT_MODELS, read_only=True)
+        p('pose_tolerance_s', 0.001, 'Largest stamp difference (s) between a measurement and '
+          'the robot_pose it is matched with (pixel model).', bounds=POSE_TOLERANCE_RANGE)
         mission = load_mission(mission_name)
         gate = self._gate_threshold()
         if model == 'pixel':
@@ -182,23 +147,22 @@ class KalmanFilterNode(Node):
         self._last_reason = dict.fromkeys(self._filters, '')
         self._last_stamp = dict.fromkeys(self._filters, -1)  # of the last fused, ns
 
-        self._diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
-                                               qos.DIAGNOSTICS_QOS)
+        self._status = StatusPublisher(self)
         self._estimate_pubs = {}
         self._measurement_subs = {}
         for name in self._filters:
             self._estimate_pubs[name] = self.create_publisher(
-                PoseWithCovarianceStamped, qos.estimate_topic(name), qos.ESTIMATE_QOS)
+                PoseWithCovarianceStamped, estimate_topic(name), ESTIMATE_QOS)
             self._measurement_subs[name] = self.create_subscription(
-                PoseWithCovarianceStamped, qos.measurement_topic(name),
-                functools.partial(self._on_measurement, name), qos.MEASUREMENT_QOS)
+                PoseWithCovarianceStamped, measurement_topic(name),
+                functools.partial(self._on_measurement, name), MEASUREMENT_QOS)
         self.add_post_set_parameters_callback(self._on_parameters_set)
         self._poses = None  # pixel model: deque of (stamp ns, centre (2,), heading)
         self._pending = deque()  # pixel model: (name, msg) waiting for a later pose
         if model == 'pixel':
             self._poses = deque(maxlen=POSE_HISTORY)
             self._pose_sub = self.create_subscription(
-                PoseStamped, qos.ROBOT_POSE_TOPIC, self._on_pose, qos.ROBOT_POSE_QOS)
+                PoseStamped, ROBOT_POSE_TOPIC, self._on_pose, ROBOT_POSE_QOS)
 
         now = self.get_clock().now().to_msg()
         for name in self._filters:
@@ -229,15 +193,6 @@ class KalmanFilterNode(Node):
             return None
         return chi2_gate(self.get_parameter('gate_probability').value)
 
-    def _validate_parameters(self, parameters) -> SetParametersResult:
-        for parameter in parameters:
-            if parameter.name == 'measurement_model' and \
-                    parameter.value not in MEASUREMENT_MODELS:
-                return SetParametersResult(
-                    successful=False, reason=f'measurement_model must be one of '
-                                             f'{MEASUREMENT_MODELS}, got {parameter.value!r}')
-        return SetParametersResult(successful=True)
-
     def _on_parameters_set(self, parameters) -> None:
         if any(p.name in ('gate_enabled', 'gate_probability') for p in parameters):
             gate = self._gate_threshold()
@@ -248,7 +203,7 @@ class KalmanFilterNode(Node):
     def _on_measurement(self, name: str, msg: PoseWithCovarianceStamped) -> None:
         kf = self._filters[name]
         if msg.header.frame_id != FRAME_ID:
-            self._reject(name, CATEGORY_FRAME,
+            self._reject(name, KfCategory.FRAME_ID,
                          f'frame_id must be {FRAME_ID!r}, got {msg.header.frame_id!r}')
             return
         now = self.get_clock().now()
@@ -257,20 +212,20 @@ class KalmanFilterNode(Node):
         ahead = (nanoseconds - now.nanoseconds) * 1e-9
         max_future = self.get_parameter('max_future_s').value
         if ahead > max_future:
-            self._reject(name, CATEGORY_STAMP, f'stamp {stamp.sec}.{stamp.nanosec:09d} is '
-                                               f'{ahead:.3g} s in the future (max_future_s '
-                                               f'= {max_future:g})')
+            self._reject(name, KfCategory.STAMP,
+                         f'stamp {stamp.sec}.{stamp.nanosec:09d} is {ahead:.3g} s in the '
+                         f'future (max_future_s = {max_future:g})')
             return
         if nanoseconds < self._last_stamp[name]:
             last = self._last_stamp[name]
-            self._reject(name, CATEGORY_STAMP, f'stamp {stamp.sec}.{stamp.nanosec:09d} is older '
-                                               f'than the last fused one ({last // 10 ** 9}.'
-                                               f'{last % 10 ** 9:09d})')
+            self._reject(name, KfCategory.STAMP,
+                         f'stamp {stamp.sec}.{stamp.nanosec:09d} is older than the last fused '
+                         f'one ({last // 10 ** 9}.{last % 10 ** 9:09d})')
             return
         try:
             y, cov = pose_cov_to_numpy(msg)
         except ValueError as exc:
-            self._reject(name, CATEGORY_NON_FINITE, str(exc))
+            self._reject(name, KfCategory.NON_FINITE, str(exc))
             return
         pose = None
         if self._poses is not None:
@@ -283,25 +238,26 @@ class KalmanFilterNode(Node):
             else:
                 check_cov('measurement covariance', cov)  # the same input rules as 'world'
                 if not world_to_camera(y, *pose)[1] > MIN_DEPTH_M:
-                    self._reject(name, CATEGORY_POSE, 'measurement is behind the camera of '
-                                                      'the robot_pose at its stamp')
+                    self._reject(name, KfCategory.POSE, 'measurement is behind the camera '
+                                                        'of the robot_pose at its stamp')
                     return
                 result = kf.update_point(y, *pose)
         except FilterInputError as exc:
-            self._reject(name, CATEGORY_COVARIANCE, str(exc))
+            self._reject(name, KfCategory.COVARIANCE, str(exc))
             return
         if not result.accepted:
             gated = kf.gate is not None and result.mahalanobis2 > kf.gate
-            self._reject(name, CATEGORY_GATE if gated else CATEGORY_POSTERIOR, result.reason,
-                         result.mahalanobis2)
+            self._reject(name, KfCategory.GATE if gated else KfCategory.POSTERIOR,
+                         result.reason, result.mahalanobis2)
             return
         self._fused[name] += 1
         self._last_stamp[name] = nanoseconds
         self._publish_estimate(name, stamp)
         if result.reinitialised:
             self.get_logger().warning(f'{name}: {result.reason}')
-        self._publish_status(name, RESULT_FUSED,
-                             CATEGORY_REINITIALISED if result.reinitialised else '',
+        self._publish_status(name, KfResult.FUSED,
+                             KfCategory.REINITIALISED if result.reinitialised
+                             else KfCategory.NONE,
                              result.reason, result.mahalanobis2)
 
     def _on_pose(self, msg: PoseStamped) -> None:
@@ -323,7 +279,7 @@ class KalmanFilterNode(Node):
     def _pose_for(self, name: str, msg: PoseWithCovarianceStamped):
         """Return (centre (2,), heading) of the pose at msg's stamp; None if rejected/waiting."""
         if stamp_is_zero(msg.header.stamp):
-            self._reject(name, CATEGORY_POSE, 'stamp is zero: no robot_pose can be matched')
+            self._reject(name, KfCategory.POSE, 'stamp is zero: no robot_pose can be matched')
             return None
         stamp = _stamp_ns(msg.header.stamp)
         tolerance_s = self.get_parameter('pose_tolerance_s').value
@@ -331,48 +287,46 @@ class KalmanFilterNode(Node):
         if not self._poses or max(p[0] for p in self._poses) < stamp - tolerance:
             if len(self._pending) >= MAX_PENDING:
                 old_name, _ = self._pending.popleft()
-                self._reject(old_name, CATEGORY_POSE, f'no robot_pose arrived for its stamp '
-                                                      f'({MAX_PENDING} measurements waiting)')
+                self._reject(old_name, KfCategory.POSE,
+                             f'no robot_pose arrived for its stamp ({MAX_PENDING} '
+                             f'measurements waiting)')
             self._pending.append((name, msg))
             return None
         nearest = min(self._poses, key=lambda p: abs(p[0] - stamp))
         if abs(nearest[0] - stamp) > tolerance:
-            self._reject(name, CATEGORY_POSE, f'no robot_pose within {tolerance_s:g} s of '
-                                              f'stamp {stamp * 1e-9:.9f} (nearest '
-                                              f'{(nearest[0] - stamp) * 1e-9:+.3g} s away)')
+            self._reject(name, KfCategory.POSE,
+                         f'no robot_pose within {tolerance_s:g} s of stamp {stamp * 1e-9:.9f} '
+                         f'(nearest {(nearest[0] - stamp) * 1e-9:+.3g} s away)')
             return None
         return nearest[1], nearest[2]
 
     # --- helpers --------------------------------------------------------------------------
-    def _reject(self, name: str, category: str, reason: str, mahalanobis2=None) -> None:
+    def _reject(self, name: str, category: KfCategory, reason: str,
+                mahalanobis2=None) -> None:
         self._rejected[name] += 1
         self._last_reason[name] = reason
         self.get_logger().warning(f'{name}: measurement rejected ({category}): {reason}')
-        self._publish_status(name, RESULT_REJECTED, category, reason, mahalanobis2)
+        self._publish_status(name, KfResult.REJECTED, category, reason, mahalanobis2)
 
     def _publish_estimate(self, name: str, stamp) -> None:
         kf = self._filters[name]
         self._estimate_pubs[name].publish(numpy_to_pose_cov(kf.x, kf.P, stamp, FRAME_ID))
 
-    def _publish_status(self, name: str, result: str, category: str, reason: str,
-                        mahalanobis2) -> None:
-        fused = result == RESULT_FUSED
-        status = make_status(
-            STATUS_NAME, DiagnosticStatus.OK if fused else DiagnosticStatus.WARN,
-            RESULT_FUSED if fused else RESULT_REJECTED, [
-                ('target', name), ('result', result), ('category', category),
-                ('reason', reason), ('fused', self._fused[name]),
-                ('rejected', self._rejected[name]), ('last_reason', self._last_reason[name]),
-                ('mahalanobis2', '' if mahalanobis2 is None else float(mahalanobis2)),
-                ('trace', float(np.trace(self._filters[name].P)))],
-            hardware_id=self.get_fully_qualified_name())
-        self._diag_pub.publish(make_diagnostic_array(
-            [status], self.get_clock().now().to_msg()))
+    def _publish_status(self, name: str, result: KfResult, category: KfCategory,
+                        reason: str, mahalanobis2) -> None:
+        level = DiagnosticStatus.OK if result == KfResult.FUSED else DiagnosticStatus.WARN
+        self._status.publish(StatusName.KF, level, result, [
+            (StatusKey.TARGET, name), (StatusKey.RESULT, result),
+            (StatusKey.CATEGORY, category), (StatusKey.REASON, reason),
+            ('fused', self._fused[name]), ('rejected', self._rejected[name]),
+            ('last_reason', self._last_reason[name]),
+            ('mahalanobis2', '' if mahalanobis2 is None else float(mahalanobis2)),
+            ('trace', float(np.trace(self._filters[name].P)))])
 
 
 def main(args=None):
     """Run the kf node until shutdown."""
-    run_node(KalmanFilterNode, NODE_NAME, args)
+    run_node(KalmanFilterNode, NodeName.KF.value, args)
 
 
 if __name__ == '__main__':

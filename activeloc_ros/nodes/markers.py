@@ -8,6 +8,7 @@ Colours: open targets blue, failed red, closed green.
 """
 
 from activeloc_ros.nodes.conversions import yaw_to_quaternion
+from activeloc_ros.nodes.interface import FRAME_ID
 from activeloc_ros.planners.base import CLOSED, FAILED
 from activeloc_ros.solver.covspace import ellipse_points
 from geometry_msgs.msg import Point
@@ -30,7 +31,8 @@ def _marker(ns: str, mid: int, kind: int, stamp, frame_id: str, rgb) -> Marker:
     return m
 
 
-def mission_markers(names, estimates, planner, goal, stamp, frame_id='map') -> MarkerArray:
+def mission_markers(names, estimates, planner, goal, stamp,
+                    frame_id: str = FRAME_ID) -> MarkerArray:
     """Build the planner's MarkerArray from the live estimates and its state."""
     out = MarkerArray()
     for i, (name, est) in enumerate(zip(names, estimates)):

@@ -23,20 +23,32 @@ Mission state is published on ``diagnostics`` as status ``planner`` with keys ``
 (waiting | driving | observing | complete), ``target``, ``step``, ``decisions``,
 ``measurements``, ``misses``, ``failed``, ``reason``. When the policy stops, the node
 publishes ``state`` = ``complete`` and stops commanding.
+
+Topic names, QoS, status names and the values above are those of
+:mod:`activeloc_ros.nodes.interface` (the planner reads the sensor's and the filter's
+values from there, never spelled again here).
 """
 
 import math
 import time
-from typing import List, Optional
+from typing import Optional
 
 from activeloc_ros.estimation.kalman import check_cov, FilterInputError
 from activeloc_ros.mission.config import load_mission
-from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import (
-    make_diagnostic_array, make_status, pose2d_to_pose_stamped, pose_cov_to_numpy,
-    pose_stamped_to_pose2d, stamp_to_seconds, status_values,
+    pose2d_to_pose_stamped, pose_cov_to_numpy, pose_stamped_to_pose2d, stamp_to_seconds,
+    status_values,
+)
+from activeloc_ros.nodes.diagnostics import StatusPublisher
+from activeloc_ros.nodes.interface import (
+    DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, ESTIMATE_QOS, estimate_topic, FRAME_ID, GOAL_POSE_QOS,
+    GOAL_POSE_TOPIC, KfResult, NodeName, OBSERVE_TARGET_QOS, OBSERVE_TARGET_TOPIC,
+    PLANNER_MARKERS_QOS, PLANNER_MARKERS_TOPIC, PLANNER_PATH_QOS, PLANNER_PATH_TOPIC,
+    PlannerState, ROBOT_POSE_QOS, ROBOT_POSE_TOPIC, SensorReason, SensorResult, StatusKey,
+    StatusName,
 )
 from activeloc_ros.nodes.markers import mission_markers
+from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.runner import run_node
 from activeloc_ros.planners.base import FAILED
 from activeloc_ros.planners.registry import make_planner, PLANNERS
@@ -46,28 +58,15 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Path
 import numpy as np
-from rcl_interfaces.msg import (
-    FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult,
-)
 from rclpy.node import Node
 from rclpy.task import Future
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
-NODE_NAME = 'planner'
-STATUS_NAME = 'planner'
-INPUT_STATUS_NAME = 'planner/input'
-SENSOR_STATUS_NAME = 'stereo_sensor'
-KF_STATUS_NAME = 'kf'
-SENSOR_NOT_READY = 'no robot pose'
 RETRY_PERIOD_S = 0.1
-FRAME_ID = 'map'
-
-WAITING, DRIVING, OBSERVING, COMPLETE = 'waiting', 'driving', 'observing', 'complete'
-
-
-def _frange(low: float, high: float) -> List[FloatingPointRange]:
-    return [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+# Outcome statuses the planner reads, and the results among them that count as a miss.
+OUTCOME_STATUS_NAMES = (StatusName.STEREO_SENSOR, StatusName.KF)
+MISS_RESULTS = (SensorResult.MISS, SensorResult.ERROR, KfResult.REJECTED)
 
 
 class PlannerNode(Node):
@@ -81,37 +80,26 @@ class PlannerNode(Node):
     """
 
     def __init__(self, policy: Optional[Policy] = None, **kwargs):
-        super().__init__(NODE_NAME, **kwargs)
-        p = self.declare_parameter
-        mission_arg = p('mission', 'hex10', ParameterDescriptor(
-            description='Mission preset name or YAML path; must match the policy file.',
-            read_only=True)).value
-        policy_file = p('policy_file', '', ParameterDescriptor(
-            description='Policy .npz from `activeloc precompute`; empty: solve at start.',
-            read_only=True)).value
-        kind = p('planner', 'dp', ParameterDescriptor(
-            description=f'Planner: one of {", ".join(PLANNERS)}.',
-            additional_constraints=f'one of {PLANNERS}', read_only=True)).value
-        seed = p('seed', 0, ParameterDescriptor(
-            description='Seed of randomised planners (the random baseline).',
-            integer_range=[IntegerRange(from_value=0, to_value=2 ** 31 - 1, step=1)],
-            read_only=True)).value
-        p('goal_tolerance_m', 0.05, ParameterDescriptor(
-            description='Distance at which the robot counts as arrived at the goal.',
-            floating_point_range=_frange(1e-4, 10.0)))
-        p('observe_timeout_s', 5.0, ParameterDescriptor(
-            description='Wall seconds to wait for an observation outcome before a miss.',
-            floating_point_range=_frange(0.01, 600.0)))
-        p('stale_timeout_s', 5.0, ParameterDescriptor(
-            description='A robot pose older than this (wall seconds) blocks new goals.',
-            floating_point_range=_frange(0.01, 3600.0)))
-        p('tick_hz', 50.0, ParameterDescriptor(
-            description='Rate of the state-machine timer.',
-            floating_point_range=_frange(1.0, 1000.0), read_only=True))
+        super().__init__(NodeName.PLANNER.value, **kwargs)
         try:
+            p = NodeParameters(self).declare
+            mission_arg = p('mission', 'hex10', 'Mission preset name or YAML path; must '
+                            'match the policy file.', read_only=True)
+            policy_file = p('policy_file', '', 'Policy .npz from `activeloc precompute`; '
+                            'empty: solve at start.', read_only=True)
+            kind = p('planner', 'dp', f'Planner: one of {", ".join(PLANNERS)}.',
+                     choices=PLANNERS, read_only=True)
+            seed = p('seed', 0, 'Seed of randomised planners (the random baseline).',
+                     bounds=(0, 2 ** 31 - 1), read_only=True)
+            p('goal_tolerance_m', 0.05, 'Distance at which the robot counts as arrived at '
+              'the goal.', bounds=(1e-4, 10.0))
+            p('observe_timeout_s', 5.0, 'Wall seconds to wait for an observation outcome '
+              'before a miss.', bounds=(0.01, 600.0))
+            p('stale_timeout_s', 5.0, 'A robot pose older than this (wall seconds) blocks '
+              'new goals.', bounds=(0.01, 3600.0))
+            p('tick_hz', 50.0, 'Rate of the state-machine timer.', bounds=(1.0, 1000.0),
+              read_only=True)
             mission = load_mission(mission_arg)
-            if kind not in PLANNERS:
-                raise ValueError(f'parameter planner must be one of {PLANNERS}, got {kind!r}')
             if policy is None and kind == 'dp' or policy_file:
                 policy = self._load_policy(policy_file, mission)
             self.planner = make_planner(kind, mission, policy, seed=seed)
@@ -122,9 +110,8 @@ class PlannerNode(Node):
             raise
         self.mission = mission
         self.names = [t.name for t in mission.targets]
-        self.add_on_set_parameters_callback(self._check_parameters)
 
-        self.state = WAITING
+        self.state = PlannerState.WAITING
         self.pose = None  # (position (2,), yaw, wall time received)
         self.estimates = [None] * len(self.names)  # (x, P) per target
         self.estimate_stamps = [-math.inf] * len(self.names)
@@ -141,24 +128,20 @@ class PlannerNode(Node):
         self.done = Future()
         self._last_block = ''
 
-        self.goal_pub = self.create_publisher(PoseStamped, qos.GOAL_POSE_TOPIC,
-                                              qos.GOAL_POSE_QOS)
-        self.observe_pub = self.create_publisher(String, qos.OBSERVE_TARGET_TOPIC,
-                                                 qos.OBSERVE_TARGET_QOS)
-        self.path_pub = self.create_publisher(Path, qos.PLANNER_PATH_TOPIC,
-                                              qos.PLANNER_PATH_QOS)
-        self.markers_pub = self.create_publisher(MarkerArray, qos.PLANNER_MARKERS_TOPIC,
-                                                 qos.PLANNER_MARKERS_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
-                                              qos.DIAGNOSTICS_QOS)
-        self.create_subscription(PoseStamped, qos.ROBOT_POSE_TOPIC, self._on_pose,
-                                 qos.ROBOT_POSE_QOS)
+        self.goal_pub = self.create_publisher(PoseStamped, GOAL_POSE_TOPIC, GOAL_POSE_QOS)
+        self.observe_pub = self.create_publisher(String, OBSERVE_TARGET_TOPIC,
+                                                 OBSERVE_TARGET_QOS)
+        self.path_pub = self.create_publisher(Path, PLANNER_PATH_TOPIC, PLANNER_PATH_QOS)
+        self.markers_pub = self.create_publisher(MarkerArray, PLANNER_MARKERS_TOPIC,
+                                                 PLANNER_MARKERS_QOS)
+        self.status = StatusPublisher(self)
+        self.create_subscription(PoseStamped, ROBOT_POSE_TOPIC, self._on_pose, ROBOT_POSE_QOS)
         for i, name in enumerate(self.names):
             self.create_subscription(
-                PoseWithCovarianceStamped, qos.estimate_topic(name),
-                lambda msg, i=i: self._on_estimate(i, msg), qos.ESTIMATE_QOS)
-        self.create_subscription(DiagnosticArray, qos.DIAGNOSTICS_TOPIC, self._on_diagnostics,
-                                 qos.DIAGNOSTICS_QOS)
+                PoseWithCovarianceStamped, estimate_topic(name),
+                lambda msg, i=i: self._on_estimate(i, msg), ESTIMATE_QOS)
+        self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
+                                 DIAGNOSTICS_QOS)
         self.timer = self.create_timer(1.0 / self.get_parameter('tick_hz').value, self._tick)
         self.get_logger().info(
             f'planner {self.planner.name!r} ready for mission {mission.name!r} '
@@ -172,20 +155,13 @@ class PlannerNode(Node):
         self.get_logger().info('no policy_file given: solving the mission now')
         return precompute(mission)
 
-    def _check_parameters(self, parameters) -> SetParametersResult:
-        for prm in parameters:
-            if isinstance(prm.value, float) and not math.isfinite(prm.value):
-                return SetParametersResult(successful=False,
-                                           reason=f'{prm.name} must be finite')
-        return SetParametersResult(successful=True)
-
     # --- inputs ---------------------------------------------------------------------------
     def _reject(self, what: str, reason: str) -> None:
         self.rejected += 1
         self.get_logger().warning(f'{what} rejected: {reason}', throttle_duration_sec=5.0)
-        self._publish_status(INPUT_STATUS_NAME, DiagnosticStatus.WARN, f'{what} rejected',
-                             [('input', what), ('reason', reason),
-                              ('rejected_total', self.rejected)])
+        self.status.publish(StatusName.PLANNER_INPUT, DiagnosticStatus.WARN, f'{what} rejected',
+                            [('input', what), (StatusKey.REASON, reason),
+                             ('rejected_total', self.rejected)])
 
     def _on_pose(self, msg: PoseStamped) -> None:
         if msg.header.frame_id != FRAME_ID:
@@ -219,41 +195,42 @@ class PlannerNode(Node):
         self.estimates[i] = (x, cov)
         self.estimate_stamps[i] = stamp
         self.estimate_arrivals[i] = time.monotonic()
-        if self.state == OBSERVING and self.goal.target == i:
+        if self.state == PlannerState.OBSERVING and self.goal.target == i:
             self._finish_observation(True)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        if self.state != OBSERVING:
+        if self.state != PlannerState.OBSERVING:
             return
         for status in msg.status:
-            if status.name not in (SENSOR_STATUS_NAME, KF_STATUS_NAME):
+            if status.name not in OUTCOME_STATUS_NAMES:
                 continue
             values = status_values(status)
-            if values.get('target') != self.names[self.goal.target]:
+            if values.get(StatusKey.TARGET) != self.names[self.goal.target]:
                 continue
-            if status.name == SENSOR_STATUS_NAME and values.get('result') == 'error' and \
-                    values.get('reason') == SENSOR_NOT_READY:
+            result = values.get(StatusKey.RESULT)
+            if status.name == StatusName.STEREO_SENSOR and result == SensorResult.ERROR and \
+                    values.get(StatusKey.REASON) == SensorReason.NO_ROBOT_POSE:
                 self.retry_at = time.monotonic() + RETRY_PERIOD_S  # not a miss: ask again
                 continue
             # The sensor saw nothing, or the filter refused what it saw (e.g. the gate).
-            if values.get('result') in ('miss', 'error', 'rejected'):
+            if result in MISS_RESULTS:
                 self._finish_observation(False)
                 return
 
     # --- state machine --------------------------------------------------------------------
     def _tick(self) -> None:
-        if self.state == COMPLETE:
+        if self.state == PlannerState.COMPLETE:
             return
         now = time.monotonic()
-        if self.state == WAITING:
+        if self.state == PlannerState.WAITING:
             self._try_decide(now)
-        elif self.state == DRIVING:
+        elif self.state == PlannerState.DRIVING:
             position = self.pose[0] if self.pose else None
             tol = self.get_parameter('goal_tolerance_m').value
             if position is not None and self.pose[2] >= self.goal_sent_at and \
                     float(np.linalg.norm(position - self.goal.position)) <= tol:
                 self._observe(now)
-        elif self.state == OBSERVING:
+        elif self.state == PlannerState.OBSERVING:
             if now - self.observe_sent_at > self.get_parameter('observe_timeout_s').value:
                 self.get_logger().warning(
                     f'no outcome for observation of {self.names[self.goal.target]}; '
@@ -285,7 +262,7 @@ class PlannerNode(Node):
         self.latencies.append(time.perf_counter() - tic)
         self.decisions += 1
         if action is None:
-            self.state = COMPLETE
+            self.state = PlannerState.COMPLETE
             self._publish_state(self.planner.done_reason)
             self._publish_markers()
             self.get_logger().info(f'mission complete: {self.planner.done_reason}')
@@ -297,7 +274,7 @@ class PlannerNode(Node):
         stamp = self.get_clock().now().to_msg()
         self.goal_pub.publish(pose2d_to_pose_stamped(action.position, action.heading, stamp,
                                                      FRAME_ID))
-        self.state = DRIVING
+        self.state = PlannerState.DRIVING
         self._publish_path(stamp)
         self._publish_markers()
         self._publish_state(action.note)
@@ -306,34 +283,28 @@ class PlannerNode(Node):
         self.path.append(self.pose[0].copy())
         self.observe_sent_at = now
         self.retry_at = None
-        self.state = OBSERVING
+        self.state = PlannerState.OBSERVING
         self.observe_pub.publish(String(data=self.names[self.goal.target]))
 
     def _finish_observation(self, measured: bool) -> None:
         self.planner.report(measured)
         self.outcomes.append(measured)
-        self.state = WAITING
+        self.state = PlannerState.WAITING
         self._try_decide(time.monotonic())
 
     # --- outputs --------------------------------------------------------------------------
     def _publish_state(self, reason: str = '') -> None:
         logs = self.planner.targets
         target = self.names[self.goal.target] if self.goal is not None else ''
-        level = DiagnosticStatus.OK if self.state != WAITING or not reason.startswith(
-            ('robot_pose is stale',)) else DiagnosticStatus.WARN
-        self._publish_status(STATUS_NAME, level, self.state, [
-            ('state', self.state), ('target', target),
+        stale = self.state == PlannerState.WAITING and reason.startswith('robot_pose is stale')
+        level = DiagnosticStatus.WARN if stale else DiagnosticStatus.OK
+        self.status.publish(StatusName.PLANNER, level, self.state, [
+            (StatusKey.STATE, self.state), (StatusKey.TARGET, target),
             ('step', getattr(self.planner, 'step', '')), ('decisions', self.decisions),
             ('measurements', sum(t.measurements for t in logs)),
             ('misses', sum(t.misses for t in logs)),
             ('failed', ','.join(n for n, t in zip(self.names, logs) if t.status == FAILED)),
-            ('reason', reason)])
-
-    def _publish_status(self, name, level, message, values) -> None:
-        status = make_status(name, level, message, values,
-                             hardware_id=self.get_fully_qualified_name())
-        self.diag_pub.publish(make_diagnostic_array([status],
-                                                    self.get_clock().now().to_msg()))
+            (StatusKey.REASON, reason)])
 
     def _publish_path(self, stamp) -> None:
         msg = Path()
@@ -362,7 +333,7 @@ class PlannerNode(Node):
 
 def main(args=None):
     """Run the planner node until the mission completes or shutdown."""
-    run_node(PlannerNode, NODE_NAME, args)
+    run_node(PlannerNode, NodeName.PLANNER.value, args)
 
 
 if __name__ == '__main__':

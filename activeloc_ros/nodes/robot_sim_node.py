@@ -8,7 +8,7 @@ position and takes the goal's yaw. Simulated time runs ``time_scale`` times fast
 steady (wall) clock, measured between timer ticks, so missions can run faster than real
 time. Header stamps are the node clock's time (ROS time), not simulated time.
 
-Topics (relative names, QoS from :mod:`activeloc_ros.nodes.qos`):
+Topics (relative names, QoS from :mod:`activeloc_ros.nodes.interface`):
 
 * publishes ``robot_pose`` (geometry_msgs/PoseStamped, frame ``frame_id``) at
   ``publish_rate_hz``;
@@ -33,23 +33,18 @@ import math
 import time
 
 from activeloc_ros.mission.config import load_mission
-from activeloc_ros.nodes import qos
-from activeloc_ros.nodes.conversions import (
-    make_diagnostic_array, make_status, pose2d_to_pose_stamped, pose_stamped_to_pose2d,
+from activeloc_ros.nodes.conversions import pose2d_to_pose_stamped, pose_stamped_to_pose2d
+from activeloc_ros.nodes.diagnostics import StatusPublisher
+from activeloc_ros.nodes.interface import (
+    FRAME_ID, GOAL_POSE_QOS, GOAL_POSE_TOPIC, NodeName, ROBOT_POSE_QOS, ROBOT_POSE_TOPIC,
+    RobotSimEvent, StatusKey, StatusName,
 )
+from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.runner import run_node
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 import numpy as np
-from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.node import Node
-
-NODE_NAME = 'robot_sim'
-STATUS_NAME = 'robot_sim'
-
-
-def _range(low: float, high: float) -> FloatingPointRange:
-    return FloatingPointRange(from_value=low, to_value=high, step=0.0)
 
 
 class RobotSimNode(Node):
@@ -61,49 +56,36 @@ class RobotSimNode(Node):
     """
 
     def __init__(self, **kwargs):
-        super().__init__(NODE_NAME, **kwargs)
-        mission_name = self.declare_parameter(
-            'mission', 'hex10', ParameterDescriptor(
-                description='Mission preset name or YAML path (start pose, default speed).',
-                read_only=True)).value
+        super().__init__(NodeName.ROBOT_SIM.value, **kwargs)
+        p = NodeParameters(self).declare
+        mission_name = p('mission', 'hex10', 'Mission preset name or YAML path (start pose, '
+                         'default speed).', read_only=True)
         mission = load_mission(mission_name)
         robot = mission.robot
-        start = self.declare_parameter(
-            'start', [float(robot.start[0]), float(robot.start[1]), float(robot.start_yaw)],
-            ParameterDescriptor(
-                description='Start pose [x, y, yaw] in frame_id (default: from the mission).',
-                read_only=True)).value
+        start = p('start', [float(robot.start[0]), float(robot.start[1]),
+                            float(robot.start_yaw)],
+                  'Start pose [x, y, yaw] in frame_id (default: from the mission).',
+                  read_only=True)
         if len(start) != 3 or not all(math.isfinite(v) for v in start):
             raise ValueError(f'parameter start must be 3 finite numbers [x, y, yaw], got '
                              f'{list(start)}')
-        self.declare_parameter(
-            'max_speed_mps', float(robot.max_speed_mps), ParameterDescriptor(
-                description='Speed in simulated m/s (default: from the mission).',
-                floating_point_range=[_range(0.001, 1000.0)]))
-        self.declare_parameter(
-            'time_scale', 1.0, ParameterDescriptor(
-                description='Simulated seconds per wall-clock second.',
-                floating_point_range=[_range(0.1, 1e4)]))
-        rate = self.declare_parameter(
-            'publish_rate_hz', 20.0, ParameterDescriptor(
-                description='robot_pose publication (and integration) rate, wall-clock Hz.',
-                floating_point_range=[_range(0.1, 1000.0)], read_only=True)).value
-        self._frame_id = self.declare_parameter(
-            'frame_id', 'map', ParameterDescriptor(
-                description='Frame of robot_pose; goals in any other frame are rejected.',
-                read_only=True)).value
+        p('max_speed_mps', float(robot.max_speed_mps), 'Speed in simulated m/s (default: '
+          'from the mission).', bounds=(0.001, 1000.0))
+        p('time_scale', 1.0, 'Simulated seconds per wall-clock second.', bounds=(0.1, 1e4))
+        rate = p('publish_rate_hz', 20.0, 'robot_pose publication (and integration) rate, '
+                 'wall-clock Hz.', bounds=(0.1, 1000.0), read_only=True)
+        self._frame_id = p('frame_id', FRAME_ID, 'Frame of robot_pose; goals in any other '
+                           'frame are rejected.', read_only=True)
 
         self._position = np.array(start[:2], dtype=float)
         self._yaw = float(start[2])
         self._goal = None  # (position (2,), yaw) of the latest accepted goal
         self._goal_reached = False
 
-        self._pose_pub = self.create_publisher(PoseStamped, qos.ROBOT_POSE_TOPIC,
-                                               qos.ROBOT_POSE_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
-                                               qos.DIAGNOSTICS_QOS)
-        self._goal_sub = self.create_subscription(PoseStamped, qos.GOAL_POSE_TOPIC,
-                                                  self._on_goal, qos.GOAL_POSE_QOS)
+        self._pose_pub = self.create_publisher(PoseStamped, ROBOT_POSE_TOPIC, ROBOT_POSE_QOS)
+        self._status = StatusPublisher(self)
+        self._goal_sub = self.create_subscription(PoseStamped, GOAL_POSE_TOPIC, self._on_goal,
+                                                  GOAL_POSE_QOS)
         self._last_tick = time.monotonic()
         self._timer = self.create_timer(1.0 / rate, self._on_timer)
         self.get_logger().info(
@@ -123,7 +105,7 @@ class RobotSimNode(Node):
             return
         self._goal = (position, yaw)
         self._goal_reached = False
-        self._publish_status(DiagnosticStatus.OK, 'goal accepted', 'goal_accepted',
+        self._publish_status(DiagnosticStatus.OK, 'goal accepted', RobotSimEvent.GOAL_ACCEPTED,
                              [('x', position[0]), ('y', position[1]), ('yaw', yaw)])
 
     def _on_timer(self) -> None:
@@ -146,7 +128,8 @@ class RobotSimNode(Node):
             self._position = goal_position.copy()
             self._yaw = goal_yaw
             self._goal_reached = True
-            self._publish_status(DiagnosticStatus.OK, 'goal reached', 'goal_reached',
+            self._publish_status(DiagnosticStatus.OK, 'goal reached',
+                                 RobotSimEvent.GOAL_REACHED,
                                  [('x', goal_position[0]), ('y', goal_position[1]),
                                   ('yaw', goal_yaw)])
             return
@@ -155,19 +138,18 @@ class RobotSimNode(Node):
 
     def _reject_goal(self, reason: str, frame_id: str) -> None:
         self.get_logger().warning(f'goal rejected: {reason}')
-        self._publish_status(DiagnosticStatus.WARN, 'goal rejected', 'goal_rejected',
-                             [('reason', reason), ('frame_id', frame_id)])
+        self._publish_status(DiagnosticStatus.WARN, 'goal rejected',
+                             RobotSimEvent.GOAL_REJECTED,
+                             [(StatusKey.REASON, reason), ('frame_id', frame_id)])
 
-    def _publish_status(self, level, message: str, event: str, values) -> None:
-        status = make_status(STATUS_NAME, level, message, [('event', event), *values],
-                             hardware_id=self.get_fully_qualified_name())
-        self._diag_pub.publish(make_diagnostic_array(
-            [status], self.get_clock().now().to_msg()))
+    def _publish_status(self, level, message: str, event: RobotSimEvent, values) -> None:
+        self._status.publish(StatusName.ROBOT_SIM, level, message,
+                             [(StatusKey.EVENT, event), *values])
 
 
 def main(args=None):
     """Run the robot_sim node until shutdown."""
-    run_node(RobotSimNode, NODE_NAME, args)
+    run_node(RobotSimNode, NodeName.ROBOT_SIM.value, args)
 
 
 if __name__ == '__main__':

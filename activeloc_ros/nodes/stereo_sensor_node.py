@@ -10,7 +10,7 @@ if none arrives within ``fresh_pose_timeout_s``), with
 for a fresh pose makes the picture come from where the requester saw the robot arrive: in
 separate processes the request can overtake the last pose of the drive.
 
-Topics (relative names, QoS from :mod:`activeloc_ros.nodes.qos`):
+Topics (relative names, QoS from :mod:`activeloc_ros.nodes.interface`):
 
 * subscribes ``robot_pose`` (geometry_msgs/PoseStamped, frame ``map``; the latest valid one
   is kept) and ``observe_target`` (std_msgs/String);
@@ -62,35 +62,30 @@ from typing import Optional
 from activeloc_ros.direct_loop import dropout_stream, noise_streams
 from activeloc_ros.estimation.stereo import StereoModel
 from activeloc_ros.mission.config import load_mission
-from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import (
-    make_diagnostic_array, make_status, numpy_to_pose_cov, pose_stamped_to_pose2d,
-    stamp_is_zero, stamp_to_seconds,
+    numpy_to_pose_cov, pose_stamped_to_pose2d, stamp_is_zero, stamp_to_seconds,
 )
+from activeloc_ros.nodes.diagnostics import StatusPublisher
+from activeloc_ros.nodes.interface import (
+    FRAME_ID, MEASUREMENT_QOS, measurement_topic, NodeName, OBSERVE_TARGET_QOS,
+    OBSERVE_TARGET_TOPIC, ROBOT_POSE_QOS, ROBOT_POSE_TOPIC, SensorReason, SensorResult,
+    StatusKey, StatusName,
+)
+from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.runner import run_node
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import numpy as np
-from rcl_interfaces.msg import (
-    FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult,
-)
 from rclpy.node import Node
 from std_msgs.msg import String
 
-NODE_NAME = 'stereo_sensor'
-STATUS_NAME = 'stereo_sensor'
-CONFIG_STATUS_NAME = 'stereo_sensor/config'
-INPUT_STATUS_NAME = 'stereo_sensor/input'
-FRAME_ID = 'map'
 NOISE_MODES = ('gaussian', 'pixel')
-
-RESULT_HIT = 'hit'
-RESULT_MISS = 'miss'
-RESULT_ERROR = 'error'
-REASON_NOT_VISIBLE = 'not visible'
-REASON_DROPOUT = 'dropout'
-REASON_UNKNOWN_TARGET = 'unknown target'
-REASON_NO_POSE = 'no robot pose'
+# Level and message of a stereo_sensor status, by result.
+RESULT_LEVELS = {
+    SensorResult.HIT: (DiagnosticStatus.OK, 'measurement'),
+    SensorResult.MISS: (DiagnosticStatus.WARN, 'no measurement'),
+    SensorResult.ERROR: (DiagnosticStatus.ERROR, 'observation refused'),
+}
 
 
 class StereoSensorNode(Node):
@@ -101,32 +96,17 @@ class StereoSensorNode(Node):
     """
 
     def __init__(self, **kwargs):
-        super().__init__(NODE_NAME, **kwargs)
-        self.add_on_set_parameters_callback(self._validate_parameters)
-        mission_name = self.declare_parameter(
-            'mission', 'hex10', ParameterDescriptor(
-                description='Mission preset name or YAML path (sensor, true positions).',
-                read_only=True)).value
-        self.declare_parameter(
-            'noise_mode', 'gaussian', ParameterDescriptor(
-                description='Measurement noise model.',
-                additional_constraints="one of 'gaussian', 'pixel'"))
-        seed = self.declare_parameter(
-            'seed', 0, ParameterDescriptor(
-                description='Seed of the noise and dropout generators.',
-                integer_range=[IntegerRange(from_value=0, to_value=2 ** 31 - 1, step=1)],
-                read_only=True)).value
-        self.declare_parameter(
-            'dropout', 0.0, ParameterDescriptor(
-                description='Probability of no measurement although the target is visible.',
-                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=1.0,
-                                                         step=0.0)]))
-        self.declare_parameter(
-            'fresh_pose_timeout_s', 0.5, ParameterDescriptor(
-                description='Wall seconds an observation waits for a robot_pose newer than '
-                            'the request before it uses the latest one.',
-                floating_point_range=[FloatingPointRange(from_value=0.0, to_value=60.0,
-                                                         step=0.0)]))
+        super().__init__(NodeName.STEREO_SENSOR.value, **kwargs)
+        p = NodeParameters(self).declare
+        mission_name = p('mission', 'hex10', 'Mission preset name or YAML path (sensor, true '
+                         'positions).', read_only=True)
+        p('noise_mode', 'gaussian', 'Measurement noise model.', choices=NOISE_MODES)
+        seed = p('seed', 0, 'Seed of the noise and dropout generators.',
+                 bounds=(0, 2 ** 31 - 1), read_only=True)
+        p('dropout', 0.0, 'Probability of no measurement although the target is visible.',
+          bounds=(0.0, 1.0))
+        p('fresh_pose_timeout_s', 0.5, 'Wall seconds an observation waits for a robot_pose '
+          'newer than the request before it uses the latest one.', bounds=(0.0, 60.0))
 
         mission = load_mission(mission_name)
         self._model = StereoModel(mission.sensor)
@@ -147,16 +127,15 @@ class StereoSensorNode(Node):
         self._observations = 0
         self._pending = collections.deque()  # (target, observation, wall time) to measure
 
-        self._diag_pub = self.create_publisher(DiagnosticArray, qos.DIAGNOSTICS_TOPIC,
-                                               qos.DIAGNOSTICS_QOS)
+        self._status = StatusPublisher(self)
         self._measurement_pubs = {
-            name: self.create_publisher(PoseWithCovarianceStamped,
-                                        qos.measurement_topic(name), qos.MEASUREMENT_QOS)
+            name: self.create_publisher(PoseWithCovarianceStamped, measurement_topic(name),
+                                        MEASUREMENT_QOS)
             for name in self._truth}
-        self._pose_sub = self.create_subscription(PoseStamped, qos.ROBOT_POSE_TOPIC,
-                                                  self._on_pose, qos.ROBOT_POSE_QOS)
-        self._observe_sub = self.create_subscription(String, qos.OBSERVE_TARGET_TOPIC,
-                                                     self._on_observe, qos.OBSERVE_TARGET_QOS)
+        self._pose_sub = self.create_subscription(PoseStamped, ROBOT_POSE_TOPIC,
+                                                  self._on_pose, ROBOT_POSE_QOS)
+        self._observe_sub = self.create_subscription(String, OBSERVE_TARGET_TOPIC,
+                                                     self._on_observe, OBSERVE_TARGET_QOS)
         self._pending_timer = self.create_timer(0.05, self._on_pending_timer)
 
         config = [('mission', mission.name), ('targets', ','.join(self._truth)),
@@ -164,18 +143,11 @@ class StereoSensorNode(Node):
         if without_truth:
             message = 'targets without true_position are measured at their prior mean'
             self.get_logger().warning(f'{message}: {", ".join(without_truth)}')
-            self._publish(CONFIG_STATUS_NAME, DiagnosticStatus.WARN, message, config)
+            self._status.publish(StatusName.STEREO_SENSOR_CONFIG, DiagnosticStatus.WARN,
+                                 message, config)
         else:
-            self._publish(CONFIG_STATUS_NAME, DiagnosticStatus.OK, 'started', config)
-
-    # --- parameters -----------------------------------------------------------------------
-    def _validate_parameters(self, parameters) -> SetParametersResult:
-        for parameter in parameters:
-            if parameter.name == 'noise_mode' and parameter.value not in NOISE_MODES:
-                return SetParametersResult(
-                    successful=False,
-                    reason=f'noise_mode must be one of {NOISE_MODES}, got {parameter.value!r}')
-        return SetParametersResult(successful=True)
+            self._status.publish(StatusName.STEREO_SENSOR_CONFIG, DiagnosticStatus.OK,
+                                 'started', config)
 
     # --- callbacks ------------------------------------------------------------------------
     def _on_pose(self, msg: PoseStamped) -> None:
@@ -195,11 +167,11 @@ class StereoSensorNode(Node):
         self._observations += 1
         name = msg.data
         if name not in self._truth:
-            self._publish_result(name, RESULT_ERROR, REASON_UNKNOWN_TARGET, '',
+            self._publish_result(name, SensorResult.ERROR, SensorReason.UNKNOWN_TARGET, '',
                                  f'known targets: {", ".join(self._truth)}')
             return
         if self._pose is None:
-            self._publish_result(name, RESULT_ERROR, REASON_NO_POSE, '',
+            self._publish_result(name, SensorResult.ERROR, SensorReason.NO_ROBOT_POSE, '',
                                  'no valid robot_pose received yet')
             return
         # Take the picture from the next robot_pose, not the one in hand: the requester saw
@@ -222,54 +194,45 @@ class StereoSensorNode(Node):
         truth = self._truth[name]
         dropped = self._dropout_rng.random() < self.get_parameter('dropout').value
         if not bool(self._model.visible(truth, centre, heading)):
-            self._publish_result(name, RESULT_MISS, REASON_NOT_VISIBLE, stamp_text, '',
-                                 observation)
+            self._publish_result(name, SensorResult.MISS, SensorReason.NOT_VISIBLE,
+                                 stamp_text, '', observation)
             return
         if dropped:
-            self._publish_result(name, RESULT_MISS, REASON_DROPOUT, stamp_text, '',
-                                 observation)
+            self._publish_result(name, SensorResult.MISS, SensorReason.DROPOUT, stamp_text,
+                                 '', observation)
             return
         mode = self.get_parameter('noise_mode').value
         measured = self._model.simulate(truth, centre, heading, self._noise_rngs[name],
                                         mode=mode)
         if measured is None:
-            self._publish_result(name, RESULT_MISS, REASON_NOT_VISIBLE, stamp_text,
+            self._publish_result(name, SensorResult.MISS, SensorReason.NOT_VISIBLE, stamp_text,
                                  'measured disparity below min_disparity_px (pixel noise)',
                                  observation)
             return
         y, cov = measured
         self._measurement_pubs[name].publish(numpy_to_pose_cov(y, cov, stamp, FRAME_ID))
-        self._publish_result(name, RESULT_HIT, '', stamp_text, f'noise_mode {mode}',
-                             observation)
+        self._publish_result(name, SensorResult.HIT, SensorReason.NONE, stamp_text,
+                             f'noise_mode {mode}', observation)
 
     # --- helpers --------------------------------------------------------------------------
-    def _publish_result(self, name: str, result: str, reason: str, stamp_text: str,
-                        detail: str, observation: Optional[int] = None) -> None:
-        level, message = {
-            RESULT_HIT: (DiagnosticStatus.OK, 'measurement'),
-            RESULT_MISS: (DiagnosticStatus.WARN, 'no measurement'),
-            RESULT_ERROR: (DiagnosticStatus.ERROR, 'observation refused'),
-        }[result]
-        self._publish(STATUS_NAME, level, message, [
-            ('target', name), ('result', result), ('reason', reason),
+    def _publish_result(self, name: str, result: SensorResult, reason: SensorReason,
+                        stamp_text: str, detail: str,
+                        observation: Optional[int] = None) -> None:
+        level, message = RESULT_LEVELS[result]
+        self._status.publish(StatusName.STEREO_SENSOR, level, message, [
+            (StatusKey.TARGET, name), (StatusKey.RESULT, result), (StatusKey.REASON, reason),
             ('observation', self._observations if observation is None else observation),
             ('stamp', stamp_text), ('detail', detail)])
 
     def _reject_pose(self, reason: str) -> None:
         self.get_logger().warning(f'robot_pose rejected: {reason}', throttle_duration_sec=5.0)
-        self._publish(INPUT_STATUS_NAME, DiagnosticStatus.WARN, 'robot_pose rejected',
-                      [('reason', reason)])
-
-    def _publish(self, name: str, level, message: str, values) -> None:
-        status = make_status(name, level, message, values,
-                             hardware_id=self.get_fully_qualified_name())
-        self._diag_pub.publish(make_diagnostic_array(
-            [status], self.get_clock().now().to_msg()))
+        self._status.publish(StatusName.STEREO_SENSOR_INPUT, DiagnosticStatus.WARN,
+                             'robot_pose rejected', [(StatusKey.REASON, reason)])
 
 
 def main(args=None):
     """Run the stereo_sensor node until shutdown."""
-    run_node(StereoSensorNode, NODE_NAME, args)
+    run_node(StereoSensorNode, NodeName.STEREO_SENSOR.value, args)
 
 
 if __name__ == '__main__':

@@ -1,0 +1,162 @@
+"""
+The ROS interface of the package in one module (DESIGN.md section 4).
+
+Everything two nodes (or a node and a test) must spell the same way lives here: topic names
+and QoS profiles, the frame, node names, diagnostic status names and the closed sets of
+values a status carries (results, reasons, categories, states, events).
+
+Every topic name is relative (no leading slash), so a node's namespace and remaps apply.
+Both ends of a topic use the profile named here; latched state (the current goal, estimates,
+plans) is reliable + transient local with depth 1 on both ends, so a late subscriber gets
+the last message.
+
+The value sets are ``str`` enums (:class:`WireText`): a member equals, hashes and formats as
+its value, and :func:`activeloc_ros.nodes.conversions.make_status` puts the plain value into
+a DiagnosticStatus, so what is published is exactly the documented string.
+"""
+
+from enum import Enum
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+# --- frame and topics ---------------------------------------------------------------------
+FRAME_ID = 'map'
+
+ROBOT_POSE_TOPIC = 'robot_pose'
+GOAL_POSE_TOPIC = 'goal_pose'
+OBSERVE_TARGET_TOPIC = 'observe_target'
+PLANNER_PATH_TOPIC = 'planner/path'
+PLANNER_MARKERS_TOPIC = 'planner/markers'
+DIAGNOSTICS_TOPIC = 'diagnostics'
+
+
+def measurement_topic(target_name: str) -> str:
+    """Return the relative measurement topic of a target: 'targets/<name>/measurement'."""
+    return f'targets/{target_name}/measurement'
+
+
+def estimate_topic(target_name: str) -> str:
+    """Return the relative estimate topic of a target: 'targets/<name>/estimate'."""
+    return f'targets/{target_name}/estimate'
+
+
+# --- QoS ----------------------------------------------------------------------------------
+def reliable(depth: int = 10) -> QoSProfile:
+    """Return a reliable, volatile, keep-last profile of `depth` (a fresh object)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
+def latched() -> QoSProfile:
+    """Return the reliable, transient-local, depth-1 profile of latched state."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+ROBOT_POSE_QOS = reliable(10)
+GOAL_POSE_QOS = latched()
+OBSERVE_TARGET_QOS = reliable(10)
+MEASUREMENT_QOS = reliable(10)
+ESTIMATE_QOS = latched()
+PLANNER_PATH_QOS = latched()
+PLANNER_MARKERS_QOS = latched()
+# 'default' in DESIGN.md: the rmw default profile (reliable, volatile, keep last 10).
+DIAGNOSTICS_QOS = reliable(10)
+
+
+# --- names and values ---------------------------------------------------------------------
+class WireText(str, Enum):
+    """A closed set of strings on the wire: str() and format() give the plain value."""
+
+    def __str__(self) -> str:
+        return self.value
+
+
+class NodeName(WireText):
+    """Default node names."""
+
+    PLANNER = 'planner'
+    STEREO_SENSOR = 'stereo_sensor'
+    KF = 'kf'
+    ROBOT_SIM = 'robot_sim'
+
+
+class StatusName(WireText):
+    """DiagnosticStatus.name of every status the nodes publish on ``diagnostics``."""
+
+    PLANNER = 'planner'  # mission state
+    PLANNER_INPUT = 'planner/input'  # a rejected robot_pose or estimate
+    STEREO_SENSOR = 'stereo_sensor'  # one per observe_target message, key result
+    STEREO_SENSOR_CONFIG = 'stereo_sensor/config'  # once at start
+    STEREO_SENSOR_INPUT = 'stereo_sensor/input'  # a rejected robot_pose
+    KF = 'kf'  # one per measurement message, key result
+    ROBOT_SIM = 'robot_sim'  # one per goal event, key event
+
+
+class StatusKey(WireText):
+    """Status keys that carry the value sets below (and the target a status is about)."""
+
+    TARGET = 'target'
+    RESULT = 'result'
+    REASON = 'reason'
+    CATEGORY = 'category'
+    STATE = 'state'
+    EVENT = 'event'
+
+
+class PlannerState(WireText):
+    """Key ``state`` of status ``planner``."""
+
+    WAITING = 'waiting'
+    DRIVING = 'driving'
+    OBSERVING = 'observing'
+    COMPLETE = 'complete'
+
+
+class SensorResult(WireText):
+    """Key ``result`` of status ``stereo_sensor``."""
+
+    HIT = 'hit'
+    MISS = 'miss'
+    ERROR = 'error'
+
+
+class SensorReason(WireText):
+    """Key ``reason`` of status ``stereo_sensor``."""
+
+    NONE = ''  # hit
+    NOT_VISIBLE = 'not visible'  # miss
+    DROPOUT = 'dropout'  # miss
+    UNKNOWN_TARGET = 'unknown target'  # error
+    NO_ROBOT_POSE = 'no robot pose'  # error: not ready yet, says nothing about visibility
+
+
+class KfResult(WireText):
+    """Key ``result`` of status ``kf`` (also its message)."""
+
+    FUSED = 'fused'
+    REJECTED = 'rejected'
+
+
+class KfCategory(WireText):
+    """Key ``category`` of status ``kf``."""
+
+    NONE = ''  # fused
+    REINITIALISED = 'reinitialised'  # fused by restarting the filter from the measurement
+    FRAME_ID = 'frame_id'
+    NON_FINITE = 'non_finite'
+    COVARIANCE = 'covariance'
+    GATE = 'gate'
+    POSTERIOR = 'posterior'
+    STAMP = 'stamp'
+    POSE = 'pose'
+
+
+class RobotSimEvent(WireText):
+    """Key ``event`` of status ``robot_sim``."""
+
+    GOAL_ACCEPTED = 'goal_accepted'
+    GOAL_REJECTED = 'goal_rejected'
+    GOAL_REACHED = 'goal_reached'
