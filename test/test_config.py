@@ -356,6 +356,110 @@ def test_other_ranges(tmp_path):
                   'covariance_space.n_theta', '>= 1')
 
 
+# Boundary values the rules imply (config module docstring): each rejected by the field's
+# name. Open bounds: 0 < gamma < 1, 0 < fov_deg < 180 and every '> 0' field; closed ones:
+# 0 <= rho <= 1 (and each rho_sweep entry); counts are ints >= 1.
+BOUNDARY_REJECTED = [
+    ('planner', 'gamma_local', 0, '> 0, got 0'),
+    ('planner', 'gamma_local', 0.0, '> 0, got 0.0'),
+    ('planner', 'gamma_local', -0.5, '> 0'),
+    ('planner', 'gamma_global', 0, '> 0, got 0'),
+    ('planner', 'gamma_global', 0.0, '> 0, got 0.0'),
+    ('planner', 'gamma_global', 1, '< 1, got 1'),
+    ('planner', 'gamma_global', 1.0, '< 1, got 1.0'),
+    ('planner', 'rho', -1e-300, '>= 0'),
+    ('planner', 'rho', math.nextafter(1.0, 2.0), '<= 1'),
+    ('planner', 'max_misses', -1, '>= 1'),
+    ('sensor', 'image_width_px', 0, '> 0'),
+    ('sensor', 'baseline_m', 0.0, '> 0'),
+    ('sensor', 'pixel_sigma_px', 0, '> 0'),
+    ('sensor', 'min_disparity_px', -0.0, '> 0'),
+    ('sensor', 'fov_deg', -1e-9, '> 0'),
+    ('sensor', 'fov_deg', math.nextafter(180.0, 200.0), '< 180'),
+    # > 0 but degenerate in double precision: 0 rad, or an infinite focal length.
+    ('sensor', 'fov_deg', 5e-324, 'focal length'),
+    ('sensor', 'fov_deg', 1e-308, 'focal length'),
+    ('grid', 'radius_m', 0, '> 0'),
+    ('grid', 'rings', 0, '>= 1'),
+    ('grid', 'bearings', 0, '>= 1'),
+    ('covariance_space', 'n_lambda', 0, '>= 1'),
+    ('covariance_space', 'n_alpha', 0, '>= 1'),
+    ('covariance_space', 'kappa_lambda', 0.0, '> 0'),
+    ('covariance_space', 'kappa_alpha', -1.0, '> 0'),
+    ('robot', 'max_speed_mps', 0.0, '> 0'),
+]
+
+
+@pytest.mark.parametrize('section, key, value, reason', BOUNDARY_REJECTED,
+                         ids=[f'{c[0]}.{c[1]}={c[2]!r}' for c in BOUNDARY_REJECTED])
+def test_boundary_values_are_rejected_by_name(tmp_path, section, key, value, reason):
+    _expect_error(tmp_path, _changed([((section, key), value)]), f'{section}.{key}', reason)
+
+
+def test_rho_sweep_entries_have_the_bounds_of_rho(tmp_path):
+    _expect_error(tmp_path, _changed([(('planner', 'rho_sweep'), [0.5, -1e-9])]),
+                  'planner.rho_sweep[1]', '>= 0')
+    _expect_error(tmp_path, _changed([(('planner', 'rho_sweep'), [1.5])]),
+                  'planner.rho_sweep[0]', '<= 1')
+
+
+def test_per_target_grid_radius_must_be_positive(tmp_path):
+    _expect_error(tmp_path, _with_target_field('grid', {'radius_m': 0.0}),
+                  'targets[1].grid.radius_m', '> 0')
+
+
+def test_values_just_inside_the_bounds_are_kept_exactly(tmp_path):
+    tiny = 5e-324  # the smallest positive double
+    below_one = math.nextafter(1.0, 0.0)
+    data = _changed([(('planner', 'gamma_local'), tiny), (('planner', 'gamma_global'), below_one),
+                     (('planner', 'rho'), 1), (('planner', 'rho_sweep'), [0, 1.0, 0.0]),
+                     (('planner', 'max_misses'), 1), (('grid', 'rings'), 1),
+                     (('grid', 'bearings'), 1), (('sensor', 'fov_deg'), math.nextafter(180.0, 0)),
+                     (('sensor', 'baseline_m'), tiny), (('robot', 'max_speed_mps'), tiny)])
+    m = config.load_mission(str(_write(tmp_path, data)))
+    assert (m.planner.gamma_local, m.planner.gamma_global) == (tiny, below_one)
+    assert m.planner.rho == 1.0 and m.planner.rho_sweep == (0.0, 1.0, 0.0)
+    assert (m.planner.max_misses, m.grid.rings, m.grid.bearings) == (1, 1, 1)
+    assert m.sensor.fov_rad == math.radians(math.nextafter(180.0, 0)) < math.pi
+    assert (m.sensor.baseline_m, m.robot.max_speed_mps) == (tiny, tiny)
+    zero = config.load_mission(str(_write(tmp_path, _changed([(('planner', 'rho'), 0)]))))
+    assert zero.planner.rho == 0.0 and type(zero.planner.rho) is float
+
+
+@pytest.mark.parametrize('text', ['.nan', '.NaN', '.inf', '-.inf', '+.inf'])
+def test_start_yaw_not_finite(tmp_path, text):
+    data = yaml.safe_dump(_changed([(('robot', 'start_yaw'), 0.25)]))
+    assert 'start_yaw: 0.25' in data
+    _expect_error(tmp_path, data.replace('start_yaw: 0.25', f'start_yaw: {text}'),
+                  'robot.start_yaw', 'must be finite')
+
+
+@pytest.mark.parametrize('value, words', [
+    ('0.0', 'must be a number, got str'), (True, 'must be a number, got bool'),
+    (None, 'must be a number, got null'), ([0.0], 'must be a number, got list'),
+    ({'rad': 0.0}, 'must be a number, got mapping'),
+])
+def test_start_yaw_of_the_wrong_type(tmp_path, value, words):
+    _expect_error(tmp_path, _changed([(('robot', 'start_yaw'), value)]), 'robot.start_yaw',
+                  words)
+
+
+def test_start_yaw_is_any_finite_number(tmp_path):
+    for value in (-7, 0, 2 * math.pi + 0.5, -1e300):
+        data = _changed([(('robot', 'start_yaw'), value)])
+        m = config.load_mission(str(_write(tmp_path, data)))
+        assert m.robot.start_yaw == float(value) and type(m.robot.start_yaw) is float
+
+
+def test_mission_name_with_a_next_line_character_round_trips(tmp_path):
+    # U+0085 (NEL) used to come back from the canonical YAML as a space ('a b'), so the
+    # canonical text described another mission; it is written double-quoted ("\N") now.
+    m = config.load_mission_text(yaml.safe_dump(_changed([(('name',), 'a\x85b')])))
+    assert m.name == 'a\x85b'
+    again = config.load_mission_text(m.canonical_yaml)
+    assert (again.name, again.sha256) == ('a\x85b', m.sha256)
+
+
 def test_missing_targets(tmp_path):
     _expect_error(tmp_path, {'name': 'x'}, 'targets', 'required')
 

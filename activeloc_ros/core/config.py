@@ -41,7 +41,9 @@ dataclass defaults of :mod:`activeloc_ros.core.mission`, which are the paper's v
 Rules: unknown keys anywhere are errors; duplicate keys are errors; a number is a YAML int or
 float (never a bool or a string; ``5e-4`` is read as a float, as in YAML 1.2); an int field
 must be a YAML int (``10.0`` is rejected); every number must be finite (``.nan``/``.inf``
-are rejected); prior_cov must satisfy |b - c| <= 1e-9 * max|entry| and is stored symmetrized.
+are rejected); fov_deg must also leave a finite focal length (W/2) / tan(FOV/2) in double
+precision (1e-308 does not); prior_cov must satisfy |b - c| <= 1e-9 * max|entry| and is
+stored symmetrized.
 A per-target grid equal to the mission grid is normalized away (stored as None).
 
 Every failure raises :class:`MissionError` with the message
@@ -144,6 +146,13 @@ def _represent_float(dumper, value):
     return dumper.represent_scalar('tag:yaml.org,2002:float', text)
 
 
+def _represent_str(dumper, value):
+    # PyYAML writes U+0085 (NEL) raw inside a quoted scalar, and reading folds it into a
+    # space ('a\x85b' came back as 'a b'); the double-quoted style escapes it as \N.
+    style = '"' if '\x85' in value else None
+    return dumper.represent_scalar('tag:yaml.org,2002:str', value, style=style)
+
+
 def _represent_list(dumper, value):
     flow = not any(isinstance(v, dict) for v in value)
     return dumper.represent_sequence('tag:yaml.org,2002:seq', value, flow_style=flow)
@@ -155,6 +164,7 @@ for _cls in (_Loader, _Dumper):
                                list('-+0123456789.'))
 _Dumper.add_representer(float, _represent_float)
 _Dumper.add_representer(list, _represent_list)
+_Dumper.add_representer(str, _represent_str)
 
 
 def _parse_yaml(text: str, source: str) -> Any:
@@ -573,10 +583,16 @@ def _sensor(v: _Validator, d: dict) -> SensorConfig:
     base = SensorConfig()
     fov_deg = v.bounded(_take(d, 'fov_deg', fov_rad_to_deg(base.fov_rad)), 'sensor.fov_deg',
                         low=0, high=180, low_open=True, high_open=True)
+    width = v.positive(_take(d, 'image_width_px', base.image_width_px), 'sensor.image_width_px')
+    fov_rad = math.radians(fov_deg)
+    # A tiny fov_deg passes '> 0' but underflows to 0 rad (5e-324), or leaves the focal
+    # length (W/2) / tan(FOV/2) beyond the largest double (1e-308).
+    if not (fov_rad > 0.0 and math.isfinite(0.5 * width / math.tan(0.5 * fov_rad))):
+        v.fail('sensor.fov_deg', f'too small: the focal length (W/2) / tan(FOV/2) is not '
+                                 f'finite, got {fov_deg!r}')
     return SensorConfig(
-        image_width_px=v.positive(_take(d, 'image_width_px', base.image_width_px),
-                                  'sensor.image_width_px'),
-        fov_rad=math.radians(fov_deg),
+        image_width_px=width,
+        fov_rad=fov_rad,
         baseline_m=v.positive(_take(d, 'baseline_m', base.baseline_m), 'sensor.baseline_m'),
         pixel_sigma_px=v.positive(_take(d, 'pixel_sigma_px', base.pixel_sigma_px),
                                   'sensor.pixel_sigma_px'),
