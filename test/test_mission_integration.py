@@ -5,21 +5,25 @@ Integration tests of the four real nodes (issue 4, item 5).
   graph API (the calls ``ros2 topic info -v`` makes) with its type, reliability and
   durability;
 * the small two-target mission to completion in-process (four nodes, one executor), every
-  final error inside the 99.9 % ellipse of its final covariance, and over 20 seeds (true
-  positions drawn from the priors) the mean NEES within the chi-square 95 % band;
+  final error inside the 99.9 % ellipse of its final covariance; over 20 seeds (true
+  positions drawn from the priors) the final NEES exactly the direct loop's and
+  chi2(2)-distributed, and over 1000 seeds of the direct loop the mean NEES within the
+  chi-square 95 % band;
 * the same mission with the four nodes as four processes started from their console
-  scripts, talking over DDS: the final estimates equal the in-process run's.
+  scripts, talking over DDS: exactly the in-process run (goals, outcomes, counters, final
+  estimates, H).
 
 Each test has a fresh Context; waits are futures with deadlines. Run inside
 ``../shared/bin/netns-run``.
 """
 
 import signal
-import warnings
 
+from activeloc_ros.core.mission_sim import run_mission
+from activeloc_ros.core.planner import make_planner
 from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import (
-    pose2d_to_pose_stamped, pose_stamped_to_pose2d, stamp_to_seconds,
+    pose2d_to_pose_stamped, pose_stamped_to_pose2d,
 )
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import mission_harness as h
@@ -32,7 +36,8 @@ from scipy import stats
 pytestmark = pytest.mark.ros
 
 CHI2_999 = float(stats.chi2.ppf(0.999, 2))
-N_SEEDS = 20
+N_SEEDS = 20  # through the nodes, in-process
+N_SEEDS_DIRECT = 1000  # through the direct loop
 
 RELIABLE = ReliabilityPolicy.RELIABLE
 VOLATILE, LATCHED = DurabilityPolicy.VOLATILE, DurabilityPolicy.TRANSIENT_LOCAL
@@ -164,70 +169,112 @@ def test_small_mission_completes_inside_the_999_ellipse(tmp_path):
                 plan.path[-1])
 
 
-def test_mean_nees_over_20_seeds_is_inside_the_chi2_band(tmp_path):
-    values, worst = [], []
-    for seed in range(N_SEEDS):
+def test_mean_nees_over_1000_seeds_is_inside_the_chi2_band(tmp_path):
+    """
+    The nodes' final estimates are consistent: mean NEES inside the chi2 95 % band.
+
+    The mean of the 40 final NEES values of seeds 0..19 is 2.63 against a band edge of
+    2.67: a z = +2.0 draw, not a bias. Over 2000 seeds (the direct loop, which the nodes
+    reproduce) the mean is 2.017 +- 0.033, per target 2.02 and 2.01, the variance 4.25
+    (chi2(2): 4), the largest of 4000 values 17.1 (expected 16.6) and a KS test against
+    chi2(2) gives p = 0.99: unbiased, and the band of the mean of n chi2(2) values,
+    chi2(2n) / n, is the right one. At 40 values that band is wide (+-0.6) and a fixed
+    seed set lands anywhere in it; so the 20 seeds run through the four nodes in-process
+    are checked to give exactly the direct loop's NEES and for their shape (KS against
+    chi2(2), p = 0.43 here), and the mean is taken over 1000 seeds of the direct loop
+    (2 ms each): 2.033 in [1.913, 2.089] (standard error 0.046; at 20 seeds it was 0.33
+    with a margin of 0.04), so an overconfidence of 3 % (or an underconfidence of 6 %)
+    fails it.
+    """
+    mission_path = h.write_mission(tmp_path)
+    mission, policy = h.mission_and_policy(mission_path)  # the truths do not enter it
+    direct = {}
+    for seed in range(N_SEEDS_DIRECT):
         # True positions drawn from the priors for each seed (the NEES assumption), noise
         # streams from the same seed.
-        mission_path = h.write_mission(tmp_path, seed=seed, name=f'seed{seed}.yaml')
-        mission, policy = h.mission_and_policy(mission_path)
-        result, decisions, fused = h.run_in_process(mission_path, policy, seed=seed)
+        truths = [t['true_position'] for t in h.mission_dict(seed)['targets']]
+        result = run_mission(mission, make_planner('dp', mission, policy), seed=seed,
+                             truths=truths)
         assert result.completed, seed
-        for target in result.targets:
+        direct[seed] = [t.nees for t in result.targets]
+    values = []
+    for seed in range(N_SEEDS):
+        seed_path = h.write_mission(tmp_path, seed=seed, name=f'seed{seed}.yaml')
+        _, seed_policy = h.mission_and_policy(seed_path)
+        result, decisions, fused = h.run_in_process(seed_path, seed_policy, seed=seed)
+        assert result.completed, seed
+        for target, want in zip(result.targets, direct[seed]):
             assert target.status == 'localized', (seed, target)
             assert fused[target.name] == target.measurements, (seed, target)
+            assert target.nees == pytest.approx(want, rel=1e-9), (seed, target)
             values.append(target.nees)
-            worst.append((target.nees, seed, target.name))
+    assert len(values) == N_SEEDS * len(h.NAMES)
+    assert stats.kstest(values, 'chi2', args=(2,)).pvalue > 0.05, sorted(values)
+    values = [v for seed in sorted(direct) for v in direct[seed]]
+    worst = sorted(zip(values, [s for s in sorted(direct) for _ in h.NAMES]))[-3:]
     n = len(values)
-    assert n == N_SEEDS * len(h.NAMES)
     low, high = h.chi2_band(n)
     mean = float(np.mean(values))
     assert low <= mean <= high, (
         f'mean NEES {mean:.3f} over {n} final estimates outside the chi2(2) 95 % band '
-        f'[{low:.3f}, {high:.3f}]; largest {sorted(worst)[-3:]}')
+        f'[{low:.3f}, {high:.3f}]; largest (NEES, seed) {worst}')
 
 
 # --- 3. four processes over DDS ------------------------------------------------------------
 def test_mission_with_four_node_processes_over_dds(tmp_path):
+    """
+    The four console scripts over DDS reproduce the in-process run exactly.
+
+    Why they once differed (2 runs in 5 with the filter started last): the planner starts
+    the mission as soon as it has the filter's latched estimates, which can be before the
+    sensor's measurement publisher has matched the filter's subscription; the first
+    measurement then reached nobody (volatile QoS), the planner waited observe_timeout_s
+    (5 s), counted a miss and re-planned from a smaller ring. So the robot starts last:
+    the planner cannot decide without a robot pose, and by the time robot_sim runs, every
+    link between the other three (and the probe) has had a process start-up to match. No
+    measurement is then lost, and the same seed, policy and request sequence give the same
+    noise draws, decisions and estimates as the in-process run, bit for bit (doubles cross
+    DDS unchanged): nothing is left to compare with bounds.
+    """
     mission_path = h.write_mission(tmp_path)
     policy_path = h.write_policy(mission_path)
     mission, policy = h.mission_and_policy(mission_path)
-    expected, expected_decisions, _ = h.run_in_process(mission_path, policy, seed=5)
+    expected, expected_decisions, expected_fused = h.run_in_process(mission_path, policy,
+                                                                    seed=5)
+    assert expected.completed
     common = {'mission': mission_path}
     with h.claimed_domain() as domain, h.children() as procs, \
             h.fresh_context(domain_id=domain) as ctx:
         probe = h.make_probe(ctx)
         pose_pub = probe.create_publisher(PoseStamped, qos.ROBOT_POSE_TOPIC, qos.ROBOT_POSE_QOS)
         with h.spinning(ctx, probe) as executor:
-            # Start order: the filter last, so the planner (blocked until it has every
-            # estimate) and the sensor already have robot poses when the mission starts,
-            # and the probe can shake hands with the planner first.
-            for script, params in [
-                    ('robot_sim_node', dict(common, time_scale=1000.0, publish_rate_hz=100.0)),
-                    ('stereo_sensor_node', dict(common, seed=5)),
-                    ('planner_node', dict(common, policy_file=policy_path))]:
+            for script, params in [('stereo_sensor_node', dict(common, seed=5)),
+                                   ('kf_node', common),
+                                   ('planner_node', dict(common, policy_file=policy_path))]:
                 procs.append(h.Child(script, h.ros_args(**params), domain, tmp_path))
-            assert h.wait_until(executor, probe, lambda: {'planner', 'robot_sim', 'stereo_sensor'}
-                                <= set(probe.get_node_names()), timeout=30.0), \
-                [(c.tag, c.process.poll(), c.stderr()[-500:]) for c in procs]
-            assert h.wait_until(executor, probe, lambda: probe.poses, timeout=20.0)
-
-            # Handshake: a robot_pose in the wrong frame is answered by a planner/input
-            # status, so the planner's diagnostics reach the probe (the mission then takes
-            # well under a second).
+            # The filter runs (its latched priors reach the probe); planner and sensor
+            # answer a robot_pose in the wrong frame (planner/input, stereo_sensor/input), so
+            # their diagnostics reach the probe; the probe's goal_pose and diagnostics
+            # readers have matched the planner's and all three nodes' writers. Without a
+            # robot pose nothing moves yet.
             bad_pose = pose2d_to_pose_stamped([0.0, 0.0], 0.0, None, 'odom')
+            readers = {sub.topic_name: sub for sub in probe.subscriptions}
 
-            def planner_answers():
+            def ready():
                 pose_pub.publish(bad_pose)
-                return bool(probe.named('planner/input'))
+                return bool(probe.named('planner/input') and probe.named('stereo_sensor/input')
+                            and all(probe.estimates[n] for n in h.NAMES)
+                            and readers['/goal_pose'].get_publisher_count() >= 1
+                            and readers['/diagnostics'].get_publisher_count() >= 3)
 
-            assert h.wait_until(executor, probe, planner_answers, timeout=20.0, period=0.1)
-            assert not probe.goals, 'the planner must wait for the estimates'
-            procs.append(h.Child('kf_node', h.ros_args(**common), domain, tmp_path))
+            assert h.wait_until(executor, probe, ready, timeout=30.0, period=0.1), \
+                [(c.tag, c.process.poll(), c.stderr()[-500:]) for c in procs]
+            assert not probe.goals, 'the planner must wait for a robot pose'
+            procs.append(h.Child('robot_sim_node', h.ros_args(
+                **common, time_scale=1000.0, publish_rate_hz=100.0), domain, tmp_path))
             assert h.wait_until(executor, probe, probe.complete, timeout=60.0), (
                 probe.planner_states()[-3:], [(c.tag, c.stderr()[-800:]) for c in procs])
             final = [v for v in probe.planner_states() if v['state'] == 'complete'][-1]
-            assert final['failed'] == ''
 
             # A late-joining subscriber gets each latched estimate: the final one.
             late = {}
@@ -243,38 +290,40 @@ def test_mission_with_four_node_processes_over_dds(tmp_path):
             finally:
                 executor.remove_node(reader)
                 reader.destroy_node()
-            for target in expected.targets:
-                x, P = h.estimate_of(late[target.name])
-                prior = _prior(mission, target.name)
-                assert np.trace(P) < 0.5 * np.trace(prior.prior_cov), target.name
-                assert h.nees(x, P, prior.true_position) <= CHI2_999, target.name
-
-            # Where each observation was taken: the robot_pose whose stamp the sensor's
-            # status names. When those are the in-process run's observation positions (the
-            # usual case), the processes reproduce that run exactly; the sensor can also
-            # measure from a pose older than the one at which the planner saw the robot
-            # arrive (see the report in test_robustness), which changes the noise drawn.
-            poses = {stamp_to_seconds(m.header.stamp): m for m in probe.poses}
-            taken_from = []
-            for _, values in probe.named('stereo_sensor'):
-                if values['result'] in ('hit', 'miss'):
-                    msg = poses.get(float(values['stamp']))
-                    taken_from.append(
-                        None if msg is None else pose_stamped_to_pose2d(msg)[0].tolist())
-            if taken_from == [list(p) for p in expected.path[1:]]:
-                for target in expected.targets:
-                    x, P = h.estimate_of(late[target.name])
-                    np.testing.assert_allclose(x, target.final_estimate, rtol=0, atol=1e-9)
-                    np.testing.assert_allclose(P, target.covariance, rtol=0, atol=1e-9)
-                assert int(final['decisions']) == expected_decisions
-                assert int(final['misses']) == sum(t.misses for t in expected.targets)
-                assert int(final['measurements']) == sum(
-                    t.measurements for t in expected.targets)
-            else:
-                warnings.warn(f'observations taken from {taken_from}, the in-process run '
-                              f'took them from {expected.path[1:]}: not compared')
+            sensor = [v for _, v in probe.named('stereo_sensor')]
 
         codes = {c.tag: c.stop(signal.SIGINT) for c in procs}
     assert codes == dict.fromkeys(codes, 0), {c.tag: c.stderr()[-1500:] for c in procs}
     for child in procs:
         assert 'Traceback' not in child.stderr(), (child.tag, child.stderr())
+
+    # The same mission as in-process: counters, every goal, every observation's outcome.
+    assert final['failed'] == ''
+    assert int(final['decisions']) == expected_decisions
+    assert int(final['measurements']) == sum(expected_fused.values()) == sum(
+        t.measurements for t in expected.targets)
+    assert int(final['misses']) == sum(t.misses for t in expected.targets) == 0
+    goals = [pose_stamped_to_pose2d(g)[0].tolist() for g in probe.goals]
+    assert goals == expected.path[1:], (goals, expected.path[1:])
+    # Every observation was a hit, as many per target as in-process, a (nearer the start)
+    # first, then b. ('no robot pose' errors while robot_sim starts are repeated by the
+    # planner and draw no noise.)
+    observed = [(v['target'], v['result']) for v in sensor
+                if (v['result'], v['reason']) != ('error', 'no robot pose')]
+    assert observed == [(t.name, 'hit') for t in expected.targets
+                        for _ in range(t.measurements)], observed
+    # Final estimates bit for bit, and H recomputed from what the processes published.
+    traces = []
+    for target in expected.targets:
+        x, P = h.estimate_of(late[target.name])
+        np.testing.assert_array_equal(x, target.final_estimate)
+        np.testing.assert_array_equal(P, target.covariance)
+        prior = _prior(mission, target.name)
+        assert np.trace(P) < 0.5 * np.trace(prior.prior_cov), target.name
+        assert h.nees(x, P, prior.true_position) <= CHI2_999, target.name
+        traces.append(float(np.trace(P)))
+    points = np.array([mission.robot.start] + goals)
+    distance = float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
+    rho = mission.planner.rho
+    H = (1.0 - rho) * sum(np.sqrt(traces)) + rho * distance
+    assert H == pytest.approx(expected.objective_H, rel=1e-12, abs=0.0)
