@@ -2,10 +2,12 @@
 In-process tests of the kf node with ``measurement_model`` = pixel.
 
 The node recovers (u_L, u_R) from each triangulated measurement and the robot_pose with the
-measurement's stamp, and fuses them with the pixel-space estimator. Each test builds a fresh
-rclpy Context, the node, a probe node and one executor, waits on futures completed by
-callbacks with ``spin_until_future_complete`` (no sleeps) and tears down in nested
-try/finally. Run inside ``../shared/bin/netns-run``.
+measurement's stamp, and fuses them with the pixel-space estimator; its lock-out recovery
+restarts from the mission prior (checked against a scipy MAP of its own). Each test builds
+a fresh rclpy Context in a ROS domain claimed for it (``mission_harness.fresh_context``),
+the node, a probe node and one executor, waits on futures completed by callbacks with
+``spin_until_future_complete`` (no sleeps) and tears down in nested try/finally. Run
+inside ``../shared/bin/netns-run``.
 """
 
 import math
@@ -26,12 +28,11 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import mission_harness
 import numpy as np
 import pytest
-import rclpy
-from rclpy.context import Context
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from scipy.optimize import least_squares
 import yaml
 
 pytestmark = pytest.mark.ros
@@ -89,9 +90,7 @@ class Probe(Node):
 
 def _run(params, body):
     """Build a fresh context, the kf node and a probe on one executor; run body; tear down."""
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
+    with mission_harness.fresh_context() as ctx:  # a ROS domain claimed for this test
         kf = KalmanFilterNode(context=ctx, parameter_overrides=params)
         try:
             probe = Probe(ctx)
@@ -111,8 +110,6 @@ def _run(params, body):
                 probe.destroy_node()
         finally:
             kf.destroy_node()
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 def _measurement(seed=3):
@@ -198,9 +195,7 @@ def test_pixel_model_rejects_a_measurement_with_no_pose_near_its_stamp(mission_p
 
 
 def test_world_model_is_the_default_and_a_bad_model_is_refused(mission_path):
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
+    with mission_harness.fresh_context() as ctx:
         kf = KalmanFilterNode(context=ctx,
                               parameter_overrides=[Parameter('mission', value=mission_path)])
         try:
@@ -214,8 +209,6 @@ def test_world_model_is_the_default_and_a_bad_model_is_refused(mission_path):
             KalmanFilterNode(context=ctx, parameter_overrides=[
                 Parameter('mission', value=mission_path),
                 Parameter('measurement_model', value='banana')])
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 def test_measurement_behind_the_camera_of_its_pose_is_rejected(mission_path):
@@ -230,5 +223,111 @@ def test_measurement_behind_the_camera_of_its_pose_is_rejected(mission_path):
         values = status_values(probe.statuses[-1])
         assert (values['result'], values['category']) == ('rejected', 'pose'), values
         assert 'behind the camera' in values['reason']
+
+    _run(params, body)
+
+
+def _map_reference(x0, P0, measurements):
+    """
+    Return (x, P) of prior N(x0, P0) and pixel measurements, computed with scipy.
+
+    x minimises J(x) = 1/2 |L0^-1 (x - x0)|^2 + 1/2 sum |z - h(x)|^2 / sigma^2 (P0 = L0
+    L0^T, h(x) = project(world_to_camera(x, c, heading))), found by scipy's least_squares;
+    P is the inverse of J's Hessian at x by central differences of J (the Laplace
+    approximation, which the batch pixel filter uses). Independent of PixelStereoFilter.
+
+    :param measurements: (z (2,), centre (2,), heading) triples.
+    """
+    stereo = StereoModel(SensorConfig())
+    x0 = np.asarray(x0, dtype=float)
+    L0 = np.linalg.cholesky(np.asarray(P0, dtype=float))
+
+    def residuals(x):
+        r = [np.linalg.solve(L0, x - x0)]
+        for z, centre, heading in measurements:
+            r.append((z - stereo.project(world_to_camera(x, centre, heading))) / stereo.sigma)
+        return np.concatenate(r)
+
+    def cost(x):
+        r = residuals(x)
+        return 0.5 * float(r @ r)
+
+    x = least_squares(residuals, x0, xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+    eps = 1e-4
+    steps = eps * np.eye(2)
+    hessian = np.array([[(cost(x + steps[i] + steps[j]) - cost(x + steps[i] - steps[j])
+                          - cost(x - steps[i] + steps[j]) + cost(x - steps[i] - steps[j]))
+                         / (4.0 * eps ** 2) for j in range(2)] for i in range(2)])
+    return x, np.linalg.inv(0.5 * (hessian + hessian.T))
+
+
+def test_consecutive_gate_rejections_after_fusing_restart_from_the_initial_prior(
+        mission_path):
+    """
+    The lock-out recovery restarts from the mission prior, not from the current state.
+
+    Three measurements of the truth are fused first, so the current state (lateral sigma
+    1.7 cm) is far from the prior N(0, I). Then a point 0.6 m to the side, outside the
+    gate: rejected 4 times, and the 5th (max_consecutive_rejections) restarts the filter
+    from the prior and that measurement alone (kf node docstring; PixelStereoFilter).
+    """
+    params = [Parameter('mission', value=mission_path),
+              Parameter('measurement_model', value='pixel')]
+    stereo = StereoModel(SensorConfig())
+    truth = np.array(MISSION['targets'][0]['true_position'])
+    far = truth + [0.6, 0.0]
+    z_far = stereo.project(world_to_camera(far, CENTRE, HEADING))
+
+    def body(kf, probe, executor):
+        assert kf.get_parameter('max_consecutive_rejections').value == 5
+
+        def send(seconds, y, cov):
+            """Publish a pose and a measurement stamped `seconds`; return the kf status."""
+            count, poses = len(probe.statuses), kf.pose_count
+            probe.publish_pose(seconds)
+            assert probe.wait_until(executor, lambda: kf.pose_count > poses)
+            probe.publish_measurement(seconds, y, cov)
+            assert probe.wait_until(executor, lambda: len(probe.statuses) > count)
+            return status_values(probe.statuses[-1])
+
+        fused = []
+        for k, seed in enumerate((3, 4, 5)):
+            y, cov = _measurement(seed)
+            values = send(40.0 + k, y, cov)
+            assert (values['result'], values['category']) == ('fused', ''), values
+            fused.append((stereo.project(world_to_camera(y, CENTRE, HEADING)), CENTRE,
+                          HEADING))
+        x_cur, P_cur = kf.filters['t0'].x.copy(), kf.filters['t0'].P.copy()
+        # The state before the rejections is the posterior of the prior and those three.
+        ref_x, ref_P = _map_reference(PRIOR_MEAN, PRIOR_COV, fused)
+        np.testing.assert_allclose(x_cur, ref_x, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(P_cur, ref_P, rtol=1e-5, atol=1e-10)
+        assert np.sqrt(P_cur[0, 0]) < 0.02  # lateral (x) sigma: the far point is > 30 off
+        for k in range(4):
+            values = send(50.0 + k, far, 0.01 * np.eye(2))
+            assert (values['result'], values['category']) == ('rejected', 'gate'), values
+            np.testing.assert_array_equal(kf.filters['t0'].x, x_cur)
+        published = len(probe.estimates)
+        values = send(54.0, far, 0.01 * np.eye(2))
+        assert (values['result'], values['category']) == ('fused', 'reinitialised'), values
+        assert (values['fused'], values['rejected']) == ('4', '4')
+        assert 'prior' in values['reason'] and '5 consecutive' in values['reason']
+        filt = kf.filters['t0']
+        assert filt.n_reinitialised == 1 and filt.consecutive_rejections == 0
+        # The restart: the prior and the far measurement alone ...
+        restart_x, restart_P = _map_reference(PRIOR_MEAN, PRIOR_COV,
+                                              [(z_far, CENTRE, HEADING)])
+        np.testing.assert_allclose(filt.x, restart_x, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(filt.P, restart_P, rtol=1e-5, atol=1e-10)
+        # ... clearly not the current state updated by it (nor the old state kept).
+        from_current, _ = _map_reference(x_cur, P_cur, [(z_far, CENTRE, HEADING)])
+        assert np.linalg.norm(filt.x - from_current) > 0.1, (filt.x, from_current)
+        assert np.linalg.norm(filt.x - x_cur) > 0.1
+        # Published, stamped with that measurement.
+        assert probe.wait_until(executor, lambda: len(probe.estimates) == published + 1)
+        x, P = pose_cov_to_numpy(probe.estimates[-1])
+        np.testing.assert_array_equal(x, filt.x)
+        np.testing.assert_array_equal(P, filt.P)
+        assert probe.estimates[-1].header.stamp == seconds_to_stamp(54.0)
 
     _run(params, body)

@@ -1,7 +1,8 @@
 """
 In-process tests of the robot_sim, stereo_sensor and kf nodes.
 
-Each test builds a fresh rclpy Context, its nodes and one SingleThreadedExecutor on it, and
+Each test builds a fresh rclpy Context in a ROS domain claimed for it
+(``mission_harness.fresh_context``), its nodes and one SingleThreadedExecutor on it, and
 waits on futures completed by callbacks (subscriptions, or a probe timer re-checking a
 condition) with ``spin_until_future_complete``: no sleeps. Run inside
 ``../shared/bin/netns-run``.
@@ -26,8 +27,6 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import mission_harness
 import numpy as np
 import pytest
-import rclpy
-from rclpy.context import Context
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -64,12 +63,8 @@ def mission_path(tmp_path):
 
 @pytest.fixture
 def context():
-    ctx = Context()
-    rclpy.init(context=ctx)
-    try:
+    with mission_harness.fresh_context() as ctx:  # a ROS domain claimed for this test
         yield ctx
-    finally:
-        rclpy.try_shutdown(context=ctx)
 
 
 class Probe(Node):

@@ -15,12 +15,15 @@ ROS_DOMAIN_ID. Run inside ``../shared/bin/netns-run``.
 
 Findings that are documented here but not fixed:
 
-* Across processes the sensor measures from the latest robot_pose IT has received, which
-  can be older than the pose at which the planner saw the robot arrive (different topics
-  are not ordered). The measurement is still consistent (its covariance is computed at the
-  pose used), but it is not the planned one. test_mission_integration compares the
-  processes with the in-process run only when every observation came from the planned
-  pose.
+* Across processes nothing makes the planner wait until the sensor's measurement
+  publisher has matched the filter's subscription: it starts the mission once it has the
+  filter's latched estimates and a robot pose. A measurement published before that match
+  reaches nobody (volatile QoS); the planner then waits ``observe_timeout_s`` and counts a
+  miss (seen in 2 runs of 5 with the filter process started last).
+  test_mission_integration therefore starts robot_sim last, and then requires the
+  processes to reproduce the in-process run exactly. (The sensor takes each picture from
+  the first robot_pose after the request, so it no longer measures from an older pose
+  than the one the planner saw.)
 * Fast DDS reports no ``message_lost`` event when a KEEP_LAST history overwrites unread
   measurements, so in the unpaced flood the number dropped by the QoS depth is inferred
   (sent - handled), not observed.
@@ -38,13 +41,14 @@ from activeloc_ros.core.config import load_mission
 from activeloc_ros.core.policy_file import PolicyFileError
 from activeloc_ros.nodes import qos
 from activeloc_ros.nodes.conversions import (
-    pose2d_to_pose_stamped, pose_stamped_to_pose2d, seconds_to_stamp,
+    pose2d_to_pose_stamped, pose_stamped_to_pose2d, seconds_to_stamp, stamp_to_seconds,
+    status_values,
 )
 from activeloc_ros.nodes.kf_node import KalmanFilterNode
 from activeloc_ros.nodes.planner_node import PlannerNode
 from activeloc_ros.nodes.stereo_sensor_node import StereoSensorNode
 from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import mission_harness as h
 from nav_msgs.msg import Path
@@ -315,16 +319,18 @@ def _rss_mb():
 
 
 class TimedKf(KalmanFilterNode):
-    """The kf node with the wall time of every measurement callback recorded."""
+    """The kf node with the wall time and stamp (ns) of every measurement handled."""
 
     def __init__(self, **kwargs):
         self.seconds = []
+        self.stamps = []
         super().__init__(**kwargs)
 
     def _on_measurement(self, name, msg):
         tic = time.perf_counter()
         super()._on_measurement(name, msg)
         self.seconds.append(time.perf_counter() - tic)
+        self.stamps.append(msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec)
 
 
 N_FLOOD = 10_000
@@ -369,7 +375,18 @@ def test_flood_within_the_qos_depth_is_fused_whole_in_bounded_memory_and_time(mi
 
 
 def test_unpaced_flood_loses_only_to_the_qos_depth(mission_path):
-    """10,000 measurements as fast as one thread can publish them."""
+    """
+    10,000 measurements as fast as one thread can publish them.
+
+    Reliable KEEP_LAST(depth) on both ends: a sample is only ever dropped by being
+    replaced by a newer one in a full history, so the last `depth` sent are always handled
+    (nothing newer can replace them, and reliability repairs their delivery), and whatever
+    is handled is handled in order, each once. How many older ones survive depends on the
+    race between the publishing thread and the executor (it varies from run to run), so
+    it is not asserted; what the filter did with them is: its state is the batch fusion of
+    exactly the measurements it handled.
+    """
+    depth = qos.MEASUREMENT_QOS.depth
     with h.fresh_context() as ctx:
         kf = TimedKf(context=ctx, parameter_overrides=[Parameter('mission', value=mission_path)])
         bench_probe = h.make_probe(ctx, latched_goal=False)
@@ -399,22 +416,42 @@ def test_unpaced_flood_loses_only_to_the_qos_depth(mission_path):
             assert h.wait_until(executor, bench_probe, lambda: bench_probe.estimates['a'] and
                                 bench_probe.estimates['a'][-1].header.stamp == last_stamp)
             growth = _rss_mb() - rss_before
-            handled = len(kf.seconds)
             assert len(sent) == N_FLOOD
-            assert 1 <= handled <= N_FLOOD
+            index = {m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec: k
+                     for k, m in enumerate(msgs)}
+            assert len(index) == N_FLOOD
+            handled = [index[stamp] for stamp in kf.stamps]
+            # In order, each once, and the last `depth` sent all among them.
+            assert all(b > a for a, b in zip(handled, handled[1:])), 'out of order'
+            assert set(range(N_FLOOD - depth, N_FLOOD)) <= set(handled), handled[-depth:]
+            assert depth <= len(handled) <= N_FLOOD
             # Every measurement handled was fused (in order: no stale-stamp rejections);
             # the rest (sent - handled) were replaced in the depth-10 KEEP_LAST history.
-            assert kf.filters['a'].n_fused == handled
+            assert kf.filters['a'].n_fused == len(handled)
+            # The state is the information-form batch fusion of exactly those: with prior
+            # N(0, 4 I) and every Q = I, P = (P0^-1 + n I)^-1 and x = P (P0^-1 x0 + sum y).
+            P0_inv = np.linalg.inv(PRIOR_A[1])
+            ys = np.array([[msgs[k].pose.pose.position.x, msgs[k].pose.pose.position.y]
+                           for k in handled])
+            P = np.linalg.inv(P0_inv + len(handled) * np.eye(2))
+            x = P @ (P0_inv @ PRIOR_A[0] + ys.sum(axis=0))
+            np.testing.assert_allclose(kf.filters['a'].P, P, rtol=1e-9)
+            np.testing.assert_allclose(kf.filters['a'].x, x, rtol=0, atol=1e-9)
+            x_sent = np.linalg.inv(P0_inv + N_FLOOD * np.eye(2)) @ (
+                P0_inv @ PRIOR_A[0] + np.sum([[m.pose.pose.position.x, m.pose.pose.position.y]
+                                              for m in msgs], axis=0))
+            if len(handled) < N_FLOOD:  # then the fusion of everything sent is not it
+                assert not np.allclose(kf.filters['a'].x, x_sent, rtol=0, atol=1e-9)
             assert growth < 50.0, f'RSS grew by {growth:.1f} MB'
             # The kf's reported counters agree: its last status says `handled` fused and
             # none rejected.
             assert h.wait_until(executor, bench_probe, lambda: bench_probe.named('kf') and (
                 bench_probe.named('kf')[-1][1]['fused'],
-                bench_probe.named('kf')[-1][1]['rejected']) == (str(handled), '0'))
+                bench_probe.named('kf')[-1][1]['rejected']) == (str(len(handled)), '0'))
             # Still responsive afterwards.
             pub.publish(_measurement(stamp=_now_stamp(kf)))
             assert h.wait_until(executor, bench_probe,
-                                lambda: kf.filters['a'].n_fused == handled + 1)
+                                lambda: kf.filters['a'].n_fused == len(handled) + 1)
 
 
 # --- planner: policy files ------------------------------------------------------------------
@@ -951,6 +988,10 @@ def test_sensor_process_killed_and_restarted_mid_mission(tmp_path):
             h.fresh_context(domain_id=domain) as ctx:
         probe = h.make_probe(ctx)
         pose_pub = probe.create_publisher(PoseStamped, qos.ROBOT_POSE_TOPIC, qos.ROBOT_POSE_QOS)
+        sensor_statuses = []  # (stamp of the DiagnosticArray, status) of 'stereo_sensor'
+        probe.create_subscription(DiagnosticArray, qos.DIAGNOSTICS_TOPIC, lambda msg: (
+            sensor_statuses.extend((stamp_to_seconds(msg.header.stamp), s) for s in msg.status
+                                   if s.name == 'stereo_sensor')), qos.DIAGNOSTICS_QOS)
         with h.spinning(ctx, probe) as executor:
             # A slower robot (10 m/s simulated), so the mission lasts several seconds and
             # cannot end before the probe, starved for a moment on a loaded machine, sees
@@ -983,20 +1024,49 @@ def test_sensor_process_killed_and_restarted_mid_mission(tmp_path):
             assert not probe.complete(), 'the mission ended before the fault'
             sensor1.send(signal.SIGKILL)
             assert sensor1.process.wait(timeout=10.0) == -signal.SIGKILL
-            before = len(probe.named('stereo_sensor'))
+            # The statuses the killed sensor published are all stamped before this (one
+            # clock, the host's): any stamped after it are the restarted sensor's.
+            killed_at = probe.get_clock().now().nanoseconds * 1e-9
             restarted = h.Child('stereo_sensor_node', sensor_args, domain, tmp_path,
                                 tag='sensor2')
             procs.append(restarted)
             assert h.wait_until(executor, probe, probe.complete, timeout=90.0), (
                 probe.planner_states()[-3:], restarted.stderr()[-800:])
             final = [v for v in probe.planner_states() if v['state'] == 'complete'][-1]
-            # The restarted sensor served the rest of the mission.
-            assert len(probe.named('stereo_sensor')) > before
+            # The restarted sensor served the rest of the mission: measurements, not just
+            # any status. (Its first statuses can precede its match with the probe, so its
+            # observation count need not start at 1 here; it counts up, one process.)
+            second = [status_values(s) for stamp, s in sensor_statuses if stamp > killed_at]
+            observations = [int(v['observation']) for v in second]
+            assert observations == sorted(set(observations)), second
+            hits = [v for v in second if v['result'] == 'hit']
+            assert hits, ('the restarted sensor measured nothing', second[-3:])
+            for v in hits:
+                assert (v['reason'], v['detail']) == ('', 'noise_mode gaussian'), v
+            # Its other answers are outcomes this mission can have, never a refusal of a
+            # known target with a pose.
+            assert all((v['result'], v['reason']) in {('error', 'no robot pose'),
+                                                      ('miss', 'not visible')}
+                       for v in second if v['result'] != 'hit'), second
+            # ... and the filter fused what it measured: an estimate stamped with the pose
+            # of one of its hits (a measurement is stamped with the pose it was taken from).
+            estimated = {n: {stamp_to_seconds(m.header.stamp) for m in probe.estimates[n]}
+                         for n in h.NAMES}
+            assert [v for v in hits if float(v['stamp']) in estimated[v['target']]], (
+                hits, estimated)
+            # Every target not given up was fused at least once: its final (latched)
+            # estimate is tighter than its prior. (Not read from the kf's statuses: the
+            # filter starts last and the first of them can precede its match with the
+            # probe, which once left target a without any.)
             failed = set(filter(None, final['failed'].split(',')))
-            last_kf = {v['target']: v for _, v in probe.named('kf')}
-            for name in h.NAMES:
-                if name not in failed:
-                    assert name in last_kf and int(last_kf[name]['fused']) >= 1, name
+
+            def tighter(target):
+                P = h.estimate_of(probe.estimates[target['name']][-1])[1]
+                return np.trace(P) < np.trace(target['prior_cov'])
+
+            for target in h.SMALL_MISSION['targets']:
+                if target['name'] not in failed:
+                    assert h.wait_until(executor, probe, lambda: tighter(target)), target
         codes = {c.tag: c.stop(signal.SIGINT) for c in procs if c.tag != 'sensor1'}
     assert codes == dict.fromkeys(codes, 0), {c.tag: c.stderr()[-1500:] for c in procs}
     for child in procs:
@@ -1049,7 +1119,10 @@ def test_sim_stopped_while_it_solves_still_writes_an_incomplete_summary(tmp_path
 
     monkeypatch.setattr(offline, 'cached_policy', solve_then_get_signalled)
     before = signal.getsignal(signal.SIGTERM)
-    summary = sim.run_sim(mission_path, None, str(tmp_path / 'out'), progress=False)
+    with h.claimed_domain() as domain:
+        # run_sim reads the domain from the environment: one claimed for this test.
+        monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
+        summary = sim.run_sim(mission_path, None, str(tmp_path / 'out'), progress=False)
     assert summary['completed'] is False
     assert summary['interrupted_by'] == 'SIGTERM'
     assert summary['steps'] == 0
