@@ -6,8 +6,8 @@ measurement's stamp, and fuses them with the pixel-space estimator; its lock-out
 restarts from the mission prior (checked against a scipy MAP of its own). Each test builds
 a fresh rclpy Context in a ROS domain claimed for it (``mission_harness.fresh_context``),
 the node, a probe node and one executor, waits on futures completed by callbacks with
-``spin_until_future_complete`` (no sleeps) and tears down in nested try/finally. Run
-inside ``../shared/bin/netns-run``.
+``spin_until_future_complete`` (no sleeps) and tears down in nested try/finally. DDS
+stays on this host (``conftest.py``).
 """
 
 import math

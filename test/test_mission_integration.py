@@ -13,8 +13,8 @@ Integration tests of the four real nodes (issue 4, item 5).
   scripts, talking over DDS: exactly the in-process run (goals, outcomes, counters, final
   estimates, H).
 
-Each test has a fresh Context; waits are futures with deadlines. Run inside
-``../shared/bin/netns-run``.
+Each test has a fresh Context; waits are futures with deadlines. DDS stays on this host
+(``conftest.py``).
 """
 
 import signal

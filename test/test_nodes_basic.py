@@ -4,8 +4,8 @@ In-process tests of the robot_sim, stereo_sensor and kf nodes.
 Each test builds a fresh rclpy Context in a ROS domain claimed for it
 (``mission_harness.fresh_context``), its nodes and one SingleThreadedExecutor on it, and
 waits on futures completed by callbacks (subscriptions, or a probe timer re-checking a
-condition) with ``spin_until_future_complete``: no sleeps. Run inside
-``../shared/bin/netns-run``.
+condition) with ``spin_until_future_complete``: no sleeps. DDS stays on this host
+(``conftest.py``).
 """
 
 import math

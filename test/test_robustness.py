@@ -11,7 +11,8 @@ the sensor process killed and restarted mid-mission, late-joining subscribers.
 In every case the input is refused with a reason on ``diagnostics`` (or a clear error at
 start), nothing is lost or changed that should not be, and nothing crashes. Each test has
 a fresh Context; waits are futures with deadlines; child processes get their own
-ROS_DOMAIN_ID. Run inside ``../shared/bin/netns-run``.
+ROS_DOMAIN_ID. DDS stays on this host
+(``conftest.py``).
 
 Findings that are documented here but not fixed:
 
