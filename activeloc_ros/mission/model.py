@@ -49,6 +49,13 @@ class SensorConfig:
         """Focal length f = (W/2) / tan(FOV/2) in pixels."""
         return 0.5 * self.image_width_px / math.tan(0.5 * self.fov_rad)
 
+    # A tiny fov_deg passes '> 0' but underflows to 0 rad (5e-324), or leaves the focal
+    # length (W/2) / tan(FOV/2) beyond the largest double (1e-308).
+    SCHEMA_RULES = (('fov_rad', lambda v: '' if v['fov_rad'] > 0.0 and math.isfinite(
+        0.5 * v['image_width_px'] / math.tan(0.5 * v['fov_rad'])) else
+        'too small: the focal length (W/2) / tan(FOV/2) is not finite at W = '
+        f"{v['image_width_px']!r} px"),)
+
 
 @dataclass(frozen=True)
 class GridConfig:

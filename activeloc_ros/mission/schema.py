@@ -97,6 +97,13 @@ def build(cls, data: dict, ctx: Optional[Context] = None, path: str = '',
         values[f.name] = value
         if top:
             ctx.root[f.name] = value
+    # Rules between the fields of one section: (attribute, check(values) -> reason or '').
+    for name, rule in getattr(cls, 'SCHEMA_RULES', ()):
+        reason = rule(values)
+        if reason:
+            spec = dict(entries)
+            field = next(f for f in spec if f.name == name)
+            raise FieldError(join(path, yaml_key(field, spec[field])), reason)
     return cls(**values)
 
 

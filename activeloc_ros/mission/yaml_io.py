@@ -57,6 +57,13 @@ def _represent_float(dumper, value):
     return dumper.represent_scalar('tag:yaml.org,2002:float', text)
 
 
+def _represent_str(dumper, value):
+    # PyYAML writes U+0085 (NEL) raw inside a quoted scalar, and reading folds it into a
+    # space ('a\x85b' came back as 'a b'); the double-quoted style escapes it as \N.
+    style = '"' if '\x85' in value else None
+    return dumper.represent_scalar('tag:yaml.org,2002:str', value, style=style)
+
+
 def _represent_list(dumper, value):
     flow = not any(isinstance(v, dict) for v in value)
     return dumper.represent_sequence('tag:yaml.org,2002:seq', value, flow_style=flow)
@@ -68,6 +75,7 @@ for _cls in (_Loader, _Dumper):
                                list('-+0123456789.'))
 _Dumper.add_representer(float, _represent_float)
 _Dumper.add_representer(list, _represent_list)
+_Dumper.add_representer(str, _represent_str)
 
 
 def parse_yaml(text: str, source: str) -> Any:
