@@ -1,5 +1,5 @@
 """
-Shared helpers of the mission integration and robustness tests (not a test module).
+Shared helpers of the ROS test modules (not a test module).
 
 * a small two-target mission (rings 3, bearings 6, radius 12 m; the default stereo sensor
   sees 36 m, so every view is in range) whose true positions can be drawn per seed from
@@ -9,6 +9,8 @@ Shared helpers of the mission integration and robustness tests (not a test modul
   by a timer; ``spin_until_future_complete`` with a deadline, no sleeps);
 * child processes of the nodes' console scripts (``python -m`` when the scripts are not
   installed), stopped by signalling their group;
+* node inputs built field by field (a measurement may hold NaN), stamps of a node's clock,
+  and the error PlannerNode raises for a bad policy file;
 * ROS_DOMAIN_IDs claimed host-wide for the duration of a test
   (:func:`ros_isolation.claimed_domain`).
 
@@ -29,7 +31,7 @@ import time
 from activeloc_ros.direct_loop import mission_truths, summarize
 from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes import interface
-from activeloc_ros.nodes.conversions import pose_cov_to_numpy, status_values
+from activeloc_ros.nodes.conversions import pose_cov_to_numpy, seconds_to_stamp, status_values
 from activeloc_ros.solver.policy_file import save_policy
 from activeloc_ros.solver.precompute import precompute
 from diagnostic_msgs.msg import DiagnosticArray
@@ -56,6 +58,9 @@ SMALL_MISSION = {
     ],
 }
 NAMES = [t['name'] for t in SMALL_MISSION['targets']]
+PRIOR_A = (np.zeros(2), 4.0 * np.eye(2))  # the prior of target 'a'
+PLANNER_TOPICS = ('/goal_pose', '/observe_target', '/planner/path', '/planner/markers',
+                  '/diagnostics')
 
 NODE_MODULES = {
     'planner_node': 'activeloc_ros.nodes.planner_node',
@@ -280,6 +285,49 @@ def estimate_of(msg):
     return pose_cov_to_numpy(msg)
 
 
+def measurement(x=(0.5, -0.5), cov=(1.0, 0.0, 0.0, 1.0), frame='map', stamp=None):
+    """Build a measurement field by field, so non-finite values can be written."""
+    msg = PoseWithCovarianceStamped()
+    msg.header.frame_id = frame
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.pose.pose.position.x, msg.pose.pose.position.y = float(x[0]), float(x[1])
+    msg.pose.pose.orientation.w = 1.0
+    covariance = [0.0] * 36
+    covariance[0], covariance[1], covariance[6], covariance[7] = (float(c) for c in cov)
+    msg.pose.covariance = covariance
+    return msg
+
+
+def now_stamp(node, offset=0.0):
+    """Return the stamp of `node`'s clock now, plus `offset` seconds."""
+    return seconds_to_stamp(node.get_clock().now().nanoseconds * 1e-9 + offset)
+
+
+def planner_error(mission_path, policy_path):
+    """Return the message of the error PlannerNode raises for this policy file."""
+    from activeloc_ros.nodes.planner_node import PlannerNode
+    from activeloc_ros.solver.policy_file import PolicyFileError
+    import pytest
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    with fresh_context() as ctx:
+        probe = Node('graph_probe', context=ctx)
+        try:
+            with pytest.raises(PolicyFileError) as info:
+                PlannerNode(context=ctx, parameter_overrides=[
+                    Parameter('mission', value=mission_path),
+                    Parameter('policy_file', value=policy_path)])
+            with spinning(ctx, probe) as executor:
+                spin_for(executor, probe, 0.2)
+                assert 'planner' not in probe.get_node_names()
+                for topic in PLANNER_TOPICS:
+                    assert not probe.get_publishers_info_by_topic(topic), topic
+        finally:
+            probe.destroy_node()
+    return str(info.value)
+
+
 # --- child processes --------------------------------------------------------------------
 def command(script):
     """
@@ -388,8 +436,9 @@ def chi2_band(n_values, dof=2, level=0.95):
     return low / n_values, high / n_values
 
 
-__all__ = ['Child', 'NAMES', 'NODE_NAMES', 'REPO_ROOT', 'SMALL_MISSION', 'TIMEOUT',
-           'build_nodes', 'chi2_band', 'children', 'claimed_domain', 'command', 'estimate_of',
-           'fresh_context', 'make_probe', 'mission_and_policy', 'mission_dict',
-           'mission_result', 'nees', 'ros_args', 'run_in_process', 'spin_for', 'spinning',
+__all__ = ['Child', 'NAMES', 'NODE_NAMES', 'PLANNER_TOPICS', 'PRIOR_A', 'REPO_ROOT',
+           'SMALL_MISSION', 'TIMEOUT', 'build_nodes', 'chi2_band', 'children', 'claimed_domain',
+           'command', 'estimate_of', 'fresh_context', 'make_probe', 'measurement',
+           'mission_and_policy', 'mission_dict', 'mission_result', 'nees', 'now_stamp',
+           'planner_error', 'ros_args', 'run_in_process', 'spin_for', 'spinning',
            'wait_until', 'write_mission', 'write_policy']

@@ -1,0 +1,60 @@
+"""
+``activeloc sim`` (``in_process.py``): refusals and signals around the in-process run.
+
+Every kind of bad policy file (conftest ``bad_policy``) makes ``activeloc sim --policy``
+exit 2 with the planner node's own message and write no summary; a SIGTERM that arrives
+while the policy is being solved still writes an incomplete summary and restores the
+caller's handler. The first runs the console script as a child process in a ROS domain of
+its own, the second calls ``run_sim`` with the solve replaced; DDS stays on this host
+(``conftest.py``). SIGINT / SIGTERM mid-mission: ``test_node_signals.py``.
+"""
+
+import json
+import os
+import signal
+
+import mission_harness as h
+import pytest
+
+pytestmark = pytest.mark.ros
+
+
+def test_activeloc_sim_refuses_bad_policy_file(tmp_path, bad_policy):
+    mission_path, policy_path, words = bad_policy
+    message = h.planner_error(mission_path, policy_path)
+    out = tmp_path / 'out'
+    with h.claimed_domain() as domain, h.children() as procs:
+        child = h.Child('activeloc', ['sim', mission_path, '--policy', policy_path, '--out',
+                                      str(out), '--quiet'], domain, tmp_path)
+        procs.append(child)
+        code = child.process.wait(timeout=60.0)
+    stderr = child.stderr()
+    assert code == 2, (code, stderr)
+    assert f'error: {message}\n' in stderr, (message, stderr)
+    assert words in stderr
+    assert 'Traceback' not in stderr
+    assert not (out / 'summary.json').exists()
+
+
+@pytest.mark.ros
+def test_sim_stopped_while_it_solves_still_writes_an_incomplete_summary(tmp_path, monkeypatch):
+    from activeloc_ros import in_process, offline
+    mission_path = h.write_mission(tmp_path)
+
+    def solve_then_get_signalled(mission, log=print):
+        os.kill(os.getpid(), signal.SIGTERM)  # arrives while the policy is being solved
+        raise AssertionError('the signal should have stopped the solve')
+
+    monkeypatch.setattr(offline, 'cached_policy', solve_then_get_signalled)
+    before = signal.getsignal(signal.SIGTERM)
+    with h.claimed_domain() as domain:
+        # run_sim reads the domain from the environment: one claimed for this test.
+        monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
+        summary = in_process.run_sim(mission_path, None, str(tmp_path / 'out'), progress=False)
+    assert summary['completed'] is False
+    assert summary['interrupted_by'] == 'SIGTERM'
+    assert summary['steps'] == 0
+    written = json.loads((tmp_path / 'out' / 'summary.json').read_text())
+    assert written['completed'] is False and written['done_reason'] == 'interrupted by SIGTERM'
+    assert [t['status'] for t in written['targets']] == ['unobserved'] * len(h.NAMES)
+    assert signal.getsignal(signal.SIGTERM) is before  # the caller's handler is back
