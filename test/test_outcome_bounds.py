@@ -10,16 +10,11 @@ were measured on other seeds than these (README, "Online execution"); each one-l
 mutation of CONTRIBUTING.md breaks at least one of them.
 """
 
-import pathlib
-
 from activeloc_ros.core.mission_sim import draw_truths, run_mission
 from activeloc_ros.core.planner import DPPlanner
-from activeloc_ros.core.policy_file import save_policy
-from activeloc_ros.core.precompute import precompute
 import numpy as np
 from policy_reference import OnlineRule, predicted_plan
 import pytest
-from test_policy_conformance import _missions
 
 SEEDS = range(100, 108)
 
@@ -37,22 +32,9 @@ BOUNDS = {
 }
 
 
-@pytest.fixture(scope='module')
-def solved(tmp_path_factory):
-    """{name: (mission, policy, OnlineRule of its saved file)}."""
-    folder = tmp_path_factory.mktemp('bounds')
-    out = {}
-    for name, mission in _missions().items():
-        policy = precompute(mission)
-        path = pathlib.Path(folder) / f'{name}.npz'
-        save_policy(policy, path)
-        out[name] = (mission, policy, OnlineRule(path, mission))
-    return out
-
-
-def test_the_value_at_start_is_the_return_of_the_policys_plan(solved):
-    for name, (_, policy, rule) in solved.items():
-        plan = predicted_plan(rule)
+def test_the_value_at_start_is_the_return_of_the_policys_plan(policy_families):
+    for name, (mission, policy, path) in policy_families.items():
+        plan = predicted_plan(OnlineRule(path, mission))
         assert plan['value'] == pytest.approx(float(policy.arrays['value_at_start']),
                                               rel=1e-9), name
         assert plan['observations'] >= 1, name
@@ -60,9 +42,9 @@ def test_the_value_at_start_is_the_return_of_the_policys_plan(solved):
 
 @pytest.mark.parametrize('name, noise', sorted(BOUNDS),
                          ids=[f'{n}-{m}' for n, m in sorted(BOUNDS)])
-def test_closed_loop_outcome_is_within_the_policys_prediction(solved, name, noise):
-    mission, policy, rule = solved[name]
-    plan = predicted_plan(rule)
+def test_closed_loop_outcome_is_within_the_policys_prediction(policy_families, name, noise):
+    mission, policy, path = policy_families[name]
+    plan = predicted_plan(OnlineRule(path, mission))
     (low, high), pictures = BOUNDS[name, noise]
     ratios, taken = [], []
     for seed in SEEDS:

@@ -8,53 +8,13 @@ noise modes; several mission families (one target, a 4-target lattice, hex10, tw
 with different priors).
 """
 
-import pathlib
-
-from activeloc_ros.core.config import load_mission, mission_from_dict
+from activeloc_ros.core.config import load_mission
 from activeloc_ros.core.covspace import CovarianceSet
 from activeloc_ros.core.mission_sim import draw_truths, run_mission
 from activeloc_ros.core.planner import DPPlanner
-from activeloc_ros.core.policy_file import save_policy
-from activeloc_ros.core.precompute import precompute
-from activeloc_ros.core.scenarios import make_hex_mission
 import numpy as np
 from policy_reference import conformance, OnlineRule, Recorder, ReferenceProjection
 import pytest
-
-TWO_PRIORS = {
-    'name': 'two_priors',
-    'grid': {'radius_m': 20.0, 'rings': 4, 'bearings': 8},
-    'covariance_space': {'n_lambda': 8, 'n_alpha': 4, 'n_theta': 6},
-    'planner': {'rho': 0.01, 'gamma_local': 0.9, 'gamma_global': 0.999},
-    'robot': {'start': [-30.0, 5.0]},
-    'targets': [
-        {'name': 'a', 'prior_mean': [0.0, 0.0], 'prior_cov': [[16.0, 0.0], [0.0, 16.0]]},
-        {'name': 'b', 'prior_mean': [50.0, 10.0], 'prior_cov': [[30.0, 12.0], [12.0, 9.0]]},
-    ],
-}
-
-
-def _missions():
-    return {
-        'paper_single': load_mission('paper_single'),
-        'hex4': make_hex_mission(4),
-        'hex10': load_mission('hex10'),
-        'two_priors': mission_from_dict(TWO_PRIORS, 'two_priors'),
-    }
-
-
-@pytest.fixture(scope='module')
-def solved(tmp_path_factory):
-    """{name: (mission, policy, policy file path)}."""
-    folder = tmp_path_factory.mktemp('conformance')
-    out = {}
-    for name, mission in _missions().items():
-        policy = precompute(mission)
-        path = pathlib.Path(folder) / f'{name}.npz'
-        save_policy(policy, path)
-        out[name] = (mission, policy, path)
-    return out
-
 
 CASES = [('paper_single', 'gaussian', 'world', range(6)),
          ('paper_single', 'pixel', 'pixel', range(6)),
@@ -68,9 +28,9 @@ CASES = [('paper_single', 'gaussian', 'world', range(6)),
 
 @pytest.mark.parametrize('name, noise, estimator, seeds', CASES,
                          ids=[f'{c[0]}-{c[1]}' for c in CASES])
-def test_every_localization_decision_is_the_policys_answer(solved, name, noise, estimator,
-                                                           seeds):
-    mission, policy, path = solved[name]
+def test_every_localization_decision_is_the_policys_answer(policy_families, name, noise,
+                                                           estimator, seeds):
+    mission, policy, path = policy_families[name]
     checked, decisions = 0, 0
     for seed in seeds:
         planner = Recorder(DPPlanner(policy))
@@ -87,8 +47,8 @@ def test_every_localization_decision_is_the_policys_answer(solved, name, noise, 
     assert checked >= 0.4 * decisions and checked >= 4 * len(seeds)
 
 
-def test_the_entry_covariance_is_pi_of_the_prior(solved):
-    for name, (mission, policy, path) in solved.items():
+def test_the_entry_covariance_is_pi_of_the_prior(policy_families):
+    for name, (mission, policy, path) in policy_families.items():
         rule = OnlineRule(path, mission)
         a = rule.a
         for i, target in enumerate(mission.targets):

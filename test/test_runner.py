@@ -42,22 +42,27 @@ def _start(folder, code, domain):
                             start_new_session=True, preexec_fn=h._restore_sigint)
 
 
-@pytest.mark.ros
-@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
-def test_a_hanging_teardown_ends_within_the_grace_period(tmp_path, signum):
+def _signal_and_wait(folder, code, signum):
+    """Start `code`, signal it once it spins; return (exit code, seconds to exit, stderr)."""
     with h.claimed_domain() as domain:
-        proc = _start(tmp_path, HANGING_NODE, domain)
+        proc = _start(folder, code, domain)
         try:
             assert proc.stdout.readline().strip() == 'spinning', proc.stderr.read()
             sent = time.monotonic()
             h.os.killpg(proc.pid, signum)
-            code = proc.wait(timeout=10.0)
+            exit_code = proc.wait(timeout=10.0)
             took = time.monotonic() - sent
         finally:
             if proc.poll() is None:
                 h.os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait()
-        err = proc.stderr.read()
+        return exit_code, took, proc.stderr.read()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize('signum', [signal.SIGINT, signal.SIGTERM])
+def test_a_hanging_teardown_ends_within_the_grace_period(tmp_path, signum):
+    code, took, err = _signal_and_wait(tmp_path, HANGING_NODE, signum)
     assert code == 0, err
     assert 1.0 <= took < 5.0, f'{took:.2f} s'
     assert 'shutdown did not finish within 1.0 s of the signal' in err
@@ -68,16 +73,7 @@ def test_a_hanging_teardown_ends_within_the_grace_period(tmp_path, signum):
 def test_a_normal_stop_prints_no_watchdog_warning(tmp_path):
     code = HANGING_NODE.replace('time.sleep(60)  # a teardown that never ends',
                                 'super().destroy_node()')
-    with h.claimed_domain() as domain:
-        proc = _start(tmp_path, code, domain)
-        try:
-            assert proc.stdout.readline().strip() == 'spinning', proc.stderr.read()
-            h.os.killpg(proc.pid, signal.SIGINT)
-            exit_code = proc.wait(timeout=10.0)
-        finally:
-            if proc.poll() is None:
-                h.os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait()
-        err = proc.stderr.read()
+    exit_code, took, err = _signal_and_wait(tmp_path, code, signal.SIGINT)
     assert exit_code == 0, err
+    assert took < 1.0, f'{took:.2f} s'
     assert 'shutdown did not finish' not in err and 'Traceback' not in err, err
