@@ -5,7 +5,7 @@ Imports only the policy-file loader and numpy, and re-derives from the README's 
 the DP planner must do in the localization phase:
 
 * Pi by enumerating C: every member's (lambda, alpha, theta) is decoded from its index
-  (DESIGN section 2: index 1 + (l N_A + a) N_T + t), checked against the matrix in the
+  (the layout of the set: index 1 + (l N_A + a) N_T + t), checked against the matrix in the
   file, and the member nearest the live covariance is found by a lexicographic minimum
   over all members (nearest lambda in L u {0}, then alpha, then theta in T u {pi});
 * the local action at (nearest view of the robot to the grid re-centred on the live

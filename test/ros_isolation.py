@@ -3,7 +3,7 @@ Keep every ROS process of the test session on this host, and out of other sessio
 
 Imported by ``conftest.py`` before any test module (so before rclpy creates a participant)
 and by the mission harness. :func:`isolate_environment` sets, unless the environment already
-chose them (DESIGN section 5):
+chose them:
 
 * ``FASTDDS_BUILTIN_TRANSPORTS=SHM``: Fast DDS over shared memory only, no UDP/TCP socket;
 * ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``: discovery never leaves the host, even for a

@@ -1,5 +1,5 @@
 """
-Tests of the covariance set C and its projection against DESIGN section 2.
+Tests of the covariance set C and its projection against its definition (paper eqs. 6-10).
 
 L, A, T and beta are recomputed here from their definitions; the projection is compared
 with a brute force built on numpy.linalg.eigh and plain nearest-value loops.
@@ -29,7 +29,7 @@ def problem(paper):
 
 
 def _grids(cfg: CovSpaceConfig, beta: float):
-    """Return L, A, T from DESIGN section 2, with plain Python loops."""
+    """Return L, A, T from paper eqs. 7-9, with plain Python loops."""
     n_l, n_a, n_t = cfg.n_lambda, cfg.n_alpha, cfg.n_theta
     lams = [beta * math.exp(cfg.kappa_lambda * (j - n_l) / n_l) for j in range(1, n_l + 1)]
     alps = [math.exp(cfg.kappa_alpha * (j - n_a) / n_a) for j in range(1, n_a + 1)]
@@ -54,7 +54,7 @@ def _nearest(value, grid):
 
 
 def _brute_project(cov, cfg, lams, alps, ths):
-    """Projection Pi by eigh and per-feature nearest values (DESIGN eq. 10)."""
+    """Projection Pi by eigh and per-feature nearest values (paper eq. 10)."""
     w, v = np.linalg.eigh(0.5 * (cov + cov.T))
     lam1, lam2 = float(w[1]), float(w[0])
     major = v[:, 1]

@@ -87,7 +87,7 @@ class Reference:
                    for k in range(1, g.rings + 1) for b in range(g.bearings)]
         entry = [(g.rings - 1) * g.bearings + b for b in range(g.bearings)]
         centres = [tuple(map(float, t.prior_mean)) for t in mission.targets]
-        # trace of R diag(lambda, alpha lambda) R^T = lambda (1 + alpha), from DESIGN
+        # trace of R diag(lambda, alpha lambda) R^T = lambda (1 + alpha), from the model
         cfg = mission.cov_space
         beta = float(policy.arrays['local_beta'][0])
         traces = [0.0]

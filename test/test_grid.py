@@ -1,4 +1,4 @@
-"""Tests of the polar view grid against DESIGN section 2, with the layout written out in loops."""
+"""Tests of the polar view grid against its definition, with the layout written out in loops."""
 
 import math
 

@@ -1,9 +1,10 @@
 """
 Tests of the local DP and its trajectories against a plain-Python value iteration.
 
-The reference rebuilds the problem from DESIGN section 2 without the package's numerics:
-on-axis stereo covariances rotated by hand, the covariance set from its definition, the KF
-fusion with numpy.linalg.inv and the projection by numpy.linalg.eigh and nearest-value loops.
+The reference rebuilds the problem from the model (README, "How it works") without the
+package's numerics: on-axis stereo covariances rotated by hand, the covariance set from its
+definition, the KF fusion with numpy.linalg.inv and the projection by numpy.linalg.eigh and
+nearest-value loops.
 """
 
 import math
@@ -33,7 +34,7 @@ def _nearest(value, grid):
 
 
 class Reference:
-    """The local problem rebuilt from DESIGN section 2 with plain Python and numpy.linalg."""
+    """The local problem rebuilt from the README's model with plain Python and numpy.linalg."""
 
     def __init__(self, sensor: SensorConfig, grid: GridConfig, cfg: CovSpaceConfig,
                  rho: float, gamma: float):

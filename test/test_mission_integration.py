@@ -1,7 +1,7 @@
 """
 Integration tests of the four real nodes (issue 4, item 5).
 
-* every DESIGN.md section 4 topic, with all four nodes running, seen through the rclpy
+* every topic of the README's interface table, with all four nodes running, seen through the rclpy
   graph API (the calls ``ros2 topic info -v`` makes) with its type, reliability and
   durability;
 * the small two-target mission to completion in-process (four nodes, one executor), every
@@ -45,7 +45,7 @@ POSE = 'geometry_msgs/msg/PoseStamped'
 POSE_COV = 'geometry_msgs/msg/PoseWithCovarianceStamped'
 DIAG = 'diagnostic_msgs/msg/DiagnosticArray'
 
-# DESIGN.md section 4: topic, endpoint kind, node, type, reliability, durability.
+# The README's interface table: topic, endpoint kind, node, type, reliability, durability.
 DESIGN_TOPICS = [
     ('/robot_pose', 'pub', 'robot_sim', POSE, RELIABLE, VOLATILE),
     ('/robot_pose', 'sub', 'planner', POSE, RELIABLE, VOLATILE),

@@ -229,7 +229,7 @@ def test_unreachable_first_target_does_not_stop_the_mission():
 
 @pytest.mark.parametrize('seed', range(10))
 def test_no_retry_from_the_same_pose_after_a_miss(tiny, seed):
-    """DESIGN: a missed measurement must not be retried from the same place."""
+    """The design: a missed measurement must not be retried from the same place."""
     mission, policy = tiny
     truths = draw_truths(mission, 100 + seed, max_sigma=2.5)
     result, _, rec = _run(mission, policy, seed, truths=truths)

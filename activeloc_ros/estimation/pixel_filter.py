@@ -1,5 +1,5 @@
 """
-Pixel-space estimator for a static 2-D target seen by a stereo rig (DESIGN section 2).
+Pixel-space estimator for a static 2-D target seen by a stereo rig (README, 'How it works').
 
 State: the target's world position x (2,) with covariance P (2, 2). Observation: the pixel
 columns z = (u_L, u_R) (2,) with independent N(0, sigma^2) noise on each. Model, from the

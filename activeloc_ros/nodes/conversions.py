@@ -1,7 +1,7 @@
 """
 Convert between ROS messages and numpy: the only module that does.
 
-Conventions (DESIGN.md section 4):
+Conventions (README, 'ROS 2 interface'):
 
 * Planar poses live in the x-y plane of the message frame (``map``); the heading (yaw) is a
   rotation about +z, stored as the quaternion (0, 0, sin(yaw/2), cos(yaw/2)). Reading a

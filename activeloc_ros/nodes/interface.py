@@ -1,5 +1,5 @@
 """
-The ROS interface of the package in one module (DESIGN.md section 4).
+The ROS interface of the package in one module (README, 'ROS 2 interface').
 
 Everything two nodes (or a node and a test) must spell the same way lives here: topic names
 and QoS profiles, the frame, node names, diagnostic status names and the closed sets of
@@ -62,7 +62,8 @@ MEASUREMENT_QOS = reliable(10)
 ESTIMATE_QOS = latched()
 PLANNER_PATH_QOS = latched()
 PLANNER_MARKERS_QOS = latched()
-# 'default' in DESIGN.md: the rmw default profile (reliable, volatile, keep last 10).
+# 'default' in the README's interface table: the rmw default profile (reliable, volatile,
+# keep last 10).
 DIAGNOSTICS_QOS = reliable(10)
 
 

@@ -1,5 +1,5 @@
 """
-Discrete covariance set C_i and the projection Pi (paper eqs. 6-10, DESIGN section 2).
+Discrete covariance set C_i and the projection Pi (paper eqs. 6-10, README 'How it works').
 
 L = {beta exp(kappa_L (j - N_L) / N_L)}, A = {exp(kappa_A (j - N_A) / N_A)},
 T = {pi (j - 1) / N_T}, j = 1..N. Index 0 is the zero matrix; index

@@ -1,5 +1,5 @@
 """
-Global dynamic program over (v, i, j, k) (paper eqs. 13-18, DESIGN section 2).
+Global dynamic program over (v, i, j, k) (paper eqs. 13-18, README 'How it works').
 
 Layout: values and policies (2^M, M, E, K + 1) indexed [v, i, j, k], where bit i of v is 1
 while target i is open. Actions: 0 = null (stay), i + 1 = u_i (continue when i is the

@@ -1,5 +1,5 @@
 """
-Polar view grid W_i around a target estimate (DESIGN section 2).
+Polar view grid W_i around a target estimate (README, 'How it works').
 
 Rings r_k = k R / N_r (k = 1..N_r), bearings phi_a = 2 pi a / N_phi (a = 0..N_phi-1),
 view index (k-1) N_phi + a; at every view the rig faces the grid centre. The boundary

@@ -1,5 +1,5 @@
 """
-Local dynamic program of one target (paper eqs. 2-4, DESIGN section 2).
+Local dynamic program of one target (paper eqs. 2-4, README 'How it works').
 
 State (view p, covariance index c); action: move to view a and observe. Layouts used
 throughout: values and policies (V, C) indexed [view, covariance]; the covariance
