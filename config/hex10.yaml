@@ -1,9 +1,9 @@
-# Ten targets on a hexagonal lattice with 100 m spacing (DESIGN.md section 3; the paper's
+# Ten targets on a hexagonal lattice with 100 m spacing (the paper's
 # Fig. 3). Rows: y = 0: x = 0, 100, 200, 300; y = +-86.602540 (50*sqrt(3)): x = 50, 150, 250.
 # Targets are listed in the order of activeloc_ros.mission.scenarios.hex_lattice (by distance
 # from (150, 0), then angle), so that make_hex_mission(10, seed=0) reproduces this file
 # exactly (same sha256); benchmarks over M use that function.
-# Reference: activeloc_ros/mission/config.py and docs/config_schema.md.
+# Reference: activeloc_ros/mission/model.py (the schema) and docs/config_schema.md.
 name: hex10
 
 sensor:

@@ -1,6 +1,6 @@
-# Single-target case of the paper (Freundlich, Mordohai, Zavlanos; see DESIGN.md section 3).
+# Single-target case of the paper (Freundlich, Mordohai, Zavlanos).
 # The outer ring R = 36 m is at the sensing limit: f*b/R ~= 1 px = min_disparity_px.
-# Reference: activeloc_ros/mission/config.py and docs/config_schema.md.
+# Reference: activeloc_ros/mission/model.py (the schema) and docs/config_schema.md.
 name: paper_single
 
 sensor:
