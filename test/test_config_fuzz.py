@@ -1,5 +1,5 @@
 """
-Mission YAML fuzzing (issue 6): a malformed mission is a MissionError, never a traceback.
+Mission YAML fuzzing: a malformed mission is a MissionError, never a traceback.
 
 Six hypothesis generators feed the loader: arbitrary text, YAML-ish token soup, random
 nested structures (as mappings and as dumped YAML), valid missions with random mutations,

@@ -1,5 +1,5 @@
 """
-Integration tests of the four real nodes (issue 4, item 5).
+Integration tests of the four real nodes.
 
 * every topic of the README's interface table, with all four nodes running, seen through the rclpy
   graph API (the calls ``ros2 topic info -v`` makes) with its type, reliability and

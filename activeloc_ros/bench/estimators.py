@@ -135,7 +135,7 @@ def markdown(report: dict) -> str:
 
 def verdict(report: dict) -> List[str]:
     """
-    Check issue 7's targets for every pixel-space estimator (nothing is asserted).
+    Check the README's consistency targets for every pixel-space estimator (nothing is asserted).
 
     At most 2 % of final estimates beyond the 99.9 % ellipse, median NEES within 20 % of the
     chi-square(2) median, and no lost target.
