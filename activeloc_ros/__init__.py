@@ -14,19 +14,43 @@ imports rclpy)::
 Everything else in the package is internal and may change between releases.
 """
 
-from activeloc_ros.direct_loop import draw_truths, MissionResult, run_mission, TargetResult
-from activeloc_ros.mission.config import load_mission, MissionError
-from activeloc_ros.mission.model import Mission
-from activeloc_ros.offline import cached_policy
-from activeloc_ros.planners.base import Action, Planner
-from activeloc_ros.planners.registry import make_planner, PLANNERS
-from activeloc_ros.solver.policy import Policy
-from activeloc_ros.solver.policy_file import load_policy, PolicyFileError, save_policy
-from activeloc_ros.solver.precompute import precompute
+import importlib
 
 __version__ = '0.1.0'
 
-__all__ = ['Action', 'Mission', 'MissionError', 'MissionResult', 'PLANNERS', 'Planner',
-           'Policy', 'PolicyFileError', 'TargetResult', 'cached_policy', 'draw_truths',
-           'load_mission', 'load_policy', 'make_planner', 'precompute', 'run_mission',
-           'save_policy']
+# name -> module. Loaded on first use (PEP 562), so that a node process, which imports a
+# submodule and so runs this file first, does not pay for the whole API at start-up.
+_EXPORTS = {
+    'Action': 'activeloc_ros.planners.base',
+    'Mission': 'activeloc_ros.mission.model',
+    'MissionError': 'activeloc_ros.mission.config',
+    'MissionResult': 'activeloc_ros.direct_loop',
+    'PLANNERS': 'activeloc_ros.planners.registry',
+    'Planner': 'activeloc_ros.planners.base',
+    'Policy': 'activeloc_ros.solver.policy',
+    'PolicyFileError': 'activeloc_ros.solver.policy_file',
+    'TargetResult': 'activeloc_ros.direct_loop',
+    'cached_policy': 'activeloc_ros.offline',
+    'draw_truths': 'activeloc_ros.direct_loop',
+    'load_mission': 'activeloc_ros.mission.config',
+    'load_policy': 'activeloc_ros.solver.policy_file',
+    'make_planner': 'activeloc_ros.planners.registry',
+    'precompute': 'activeloc_ros.solver.precompute',
+    'run_mission': 'activeloc_ros.direct_loop',
+    'save_policy': 'activeloc_ros.solver.policy_file',
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name):
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_EXPORTS))

@@ -59,3 +59,11 @@ def test_the_readme_example_runs(tmp_path, monkeypatch):
     again = al.run_mission(mission, planner, seed=1, truths=al.draw_truths(mission, seed=1))
     assert again.objective_H == result.objective_H
     np.testing.assert_array_equal(again.path, result.path)
+
+
+def test_every_export_resolves_to_its_module():
+    # The exports load lazily: each name must exist where the table says.
+    import importlib
+    for name in al.__all__:
+        module = importlib.import_module(al._EXPORTS[name])
+        assert getattr(al, name) is getattr(module, name), name

@@ -9,13 +9,13 @@ exact arithmetic, and then symmetrised and checked for positive definiteness.
 """
 
 from dataclasses import dataclass
+import math
 from typing import Optional
 
 from activeloc_ros.mission.spd import (
     is_positive_definite, NotPositiveDefiniteError, NotSymmetricError, symmetrized_spd,
 )
 import numpy as np
-from scipy import stats
 
 
 class FilterInputError(ValueError):
@@ -95,6 +95,10 @@ def chi2_gate(probability: float, dof: int = 2) -> float:
     """Return the chi-square threshold that a true Mahalanobis distance^2 stays below."""
     if not 0.0 < probability < 1.0:
         raise ValueError(f'gate probability must be in (0, 1), got {probability}')
+    if dof == 2:
+        return -2.0 * math.log1p(-probability)  # P(d^2 > x) = exp(-x / 2) for 2 dof
+    # scipy.stats takes ~0.4 s to import: only the nodes' rare other dof pay for it.
+    from scipy import stats
     return float(stats.chi2.ppf(probability, dof))
 
 
