@@ -196,13 +196,20 @@ def _register_bench(subparsers):
         description='Run every planner on the same seeds (same true targets, same noise '
                     'streams) through the direct mission loop and report mean and 95 % CI '
                     'of H, final errors, distance, measurements, planning time and failed '
-                    'targets, as JSON and a markdown table.')
+                    'targets, as JSON and a markdown table headed by the truth mode and '
+                    'layout.')
     _add_mission_argument(planners)
     planners.add_argument('--seeds', type=int, default=30, help='seeds 0..N-1 (default: 30)')
     planners.add_argument('--noise', choices=('gaussian', 'pixel', 'both'), default='both',
                           help='noise mode(s) (default: both)')
     planners.add_argument('--planners', default='dp,greedy,nearest,random',
                           help='comma-separated planners (default: all)')
+    _add_truths_argument(planners)
+    planners.add_argument('--layout', type=_layout_type, default='preset',
+                          metavar='preset|random:M',
+                          help='preset: the mission itself; random:M: on seed s a random '
+                               'layout of M targets (random_layout_mission(M, seed=s)) with '
+                               'the mission as its base and its own policy (default: preset)')
     planners.add_argument('-o', '--out', default='bench', metavar='DIR',
                           help='output folder for planners.json/.md (default: bench)')
     planners.set_defaults(func=_cmd_bench_planners)
@@ -219,6 +226,7 @@ def _register_bench(subparsers):
                             help='noise mode (default: pixel)')
     estimators.add_argument('--seeds', type=int, default=200,
                             help='seeds 0..N-1 (default: 200)')
+    _add_truths_argument(estimators)
     estimators.add_argument('--out', default='bench/estimators', metavar='DIR',
                             help='output folder (default: bench/estimators)')
     estimators.set_defaults(func=_cmd_bench_estimators)
@@ -231,6 +239,33 @@ def _register_bench(subparsers):
     figures.add_argument('--seeds', type=int, default=20,
                          help='seeds per rho in the Fig. 2 sweep (default: 20)')
     figures.set_defaults(func=_cmd_bench_figures)
+
+
+def _add_truths_argument(parser: argparse.ArgumentParser):
+    parser.add_argument('--truths', type=_truths_type, default='full',
+                        metavar='full|truncated|offset:K',
+                        help='true targets: full (drawn from the whole prior, the default), '
+                             "truncated (within 1.5 sigma, as the presets' were) or "
+                             'offset:K (exactly K sigma from the prior mean)')
+
+
+def _truths_type(text: str) -> str:
+    """Return the canonical truth mode of `text`; an argparse error if it is not one."""
+    from activeloc_ros.mission.scenarios import parse_truths
+    try:
+        return str(parse_truths(text))
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _layout_type(text: str) -> str:
+    """Return `text` if it is a layout (preset or random:M); an argparse error if not."""
+    from activeloc_ros.mission.layouts import parse_layout
+    try:
+        parse_layout(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
 
 
 def _parse_range(text: str):
@@ -261,14 +296,14 @@ def _cmd_bench_planners(args) -> int:
     if not kinds or unknown:
         raise MissionError('--planners', '', f'unknown planner(s) {unknown or kinds}')
     return planners.main(args.mission, _positive_seeds(args.seeds), args.noise, kinds,
-                         Path(args.out))
+                         Path(args.out), truths=args.truths, layout=args.layout)
 
 
 def _cmd_bench_estimators(args) -> int:
     from pathlib import Path
     from activeloc_ros.bench import estimators
     return estimators.main(args.mission, _positive_seeds(args.seeds), args.noise,
-                           Path(args.out))
+                           Path(args.out), truths=args.truths)
 
 
 def _cmd_bench_figures(args) -> int:

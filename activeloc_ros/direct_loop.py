@@ -11,13 +11,13 @@ planner does elsewhere; truths are the mission's or drawn by the caller.
 from dataclasses import dataclass, field
 import math
 import time
-from typing import Callable, List, Optional
+from typing import Callable, List, Optional, Union
 
 from activeloc_ros.estimation.kalman import chi2_gate, FilterInputError
 from activeloc_ros.estimation.pixel_filter import make_target_filter
 from activeloc_ros.estimation.stereo import StereoModel
 from activeloc_ros.mission.model import Mission
-from activeloc_ros.mission.scenarios import draw_true_positions
+from activeloc_ros.mission.scenarios import draw_true_positions, TruthMode
 from activeloc_ros.planners.base import CLOSED, FAILED, OPEN, Planner
 import numpy as np
 
@@ -32,10 +32,18 @@ def dropout_stream(seed: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), 1 << 30])
 
 
-def draw_truths(mission: Mission, seed: int, max_sigma: float = 1.5) -> np.ndarray:
-    """Truths (M, 2) drawn from the priors within `max_sigma`, as the presets' were."""
+def draw_truths(mission: Mission, seed: int, max_sigma: float = 1.5, *,
+                mode: Union[str, TruthMode] = 'truncated') -> np.ndarray:
+    """
+    Return truths (M, 2) drawn from the mission's priors in the truth `mode`.
+
+    The default, ``truncated``, draws within `max_sigma` as the presets' were; ``full``
+    draws from the whole prior and ``offset:K`` exactly K sigma from the mean (see
+    :func:`activeloc_ros.mission.scenarios.draw_true_positions`).
+    """
     return draw_true_positions([t.prior_mean for t in mission.targets],
-                               [t.prior_cov for t in mission.targets], seed, max_sigma)
+                               [t.prior_cov for t in mission.targets], seed, max_sigma,
+                               mode=mode)
 
 
 def mission_truths(mission: Mission) -> np.ndarray:

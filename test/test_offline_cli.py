@@ -118,3 +118,77 @@ def test_bench_planners_harness_on_a_small_mission(tmp_path, monkeypatch):
         assert {k: first[k] for k in deterministic} == {k: second[k] for k in deterministic}
     table = bench_planners.markdown(report)
     assert table.count('\n') == 3 and '| gaussian | dp |' in table
+
+
+@pytest.mark.parametrize('command', [['bench', 'planners'], ['bench', 'estimators']])
+@pytest.mark.parametrize('flag, value, message', [
+    ('--truths', 'bogus', "argument --truths: unknown truth mode 'bogus'"),
+    ('--truths', 'offset:-1', "argument --truths: truth mode 'offset:-1': K must be"),
+    ('--layout', 'random:0', "argument --layout: layout 'random:0': M must be"),
+])
+def test_bench_rejects_a_bad_truth_mode_or_layout(command, flag, value, message, capsys):
+    if flag == '--layout' and command[1] == 'estimators':
+        message = 'unrecognized arguments: --layout'
+    with pytest.raises(SystemExit) as exc:
+        cli.build_parser().parse_args(command + [flag, value])
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_bench_truths_and_layout_default_to_full_and_preset():
+    parser = cli.build_parser()
+    args = parser.parse_args(['bench', 'planners'])
+    assert (args.truths, args.layout) == ('full', 'preset')
+    assert parser.parse_args(['bench', 'estimators']).truths == 'full'
+    args = parser.parse_args(['bench', 'planners', '--truths', 'offset:2.0', '--layout',
+                              'random:6'])
+    assert (args.truths, args.layout) == ('offset:2', 'random:6')
+
+
+def test_bench_planners_on_random_layouts_says_what_it_measured(tmp_path, monkeypatch, capsys):
+    path = tmp_path / 'small.yaml'
+    path.write_text(_small_mission().canonical_yaml)
+    monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path / 'cache'))
+    out = tmp_path / 'out'
+    assert cli.main(['bench', 'planners', str(path), '--seeds', '2', '--noise', 'gaussian',
+                     '--planners', 'dp,nearest', '--truths', 'offset:1', '--layout',
+                     'random:2', '-o', str(out)]) == 0
+    report = json.loads((out / 'planners.json').read_text())
+    assert (report['truths'], report['layout'], report['mission']) == ('offset:1', 'random:2',
+                                                                       'small')
+    assert [x['mission'] for x in report['layouts']] == ['random2_seed0', 'random2_seed1']
+    assert [(r['planner'], len(r['runs'])) for r in report['results']] == [('dp', 2),
+                                                                           ('nearest', 2)]
+    header = 'small, layout random:2, 2 seeds, truths offset:1, rho = 0.005'
+    assert (out / 'planners.md').read_text().startswith(header + '\n\n| noise | planner |')
+    assert capsys.readouterr().out.startswith(header + '\n')
+    # One policy per layout, solved once and cached.
+    assert len(list((tmp_path / 'cache' / 'activeloc_ros').glob('random2_seed*.npz'))) == 2
+
+
+def test_bench_planners_truth_modes_change_the_truths_not_the_mission(tmp_path, monkeypatch):
+    path = tmp_path / 'small.yaml'
+    mission = _small_mission()
+    path.write_text(mission.canonical_yaml)
+    monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path / 'cache'))
+    runs = {mode: bench_planners.run(str(path), seeds=1, noises=['gaussian'],
+                                     planners=['nearest'], progress=False, truths=mode)
+            for mode in ('truncated', 'offset:3')}
+    assert {r['truths'] for r in runs.values()} == {'truncated', 'offset:3'}
+    assert {r['mission_sha256'] for r in runs.values()} == {mission.sha256}
+    assert 'layouts' not in runs['truncated'] and runs['truncated']['layout'] == 'preset'
+    errors = {mode: r['results'][0]['runs'][0]['sum_rmse_m'] for mode, r in runs.items()}
+    assert errors['truncated'] != errors['offset:3']
+
+
+def test_bench_estimators_report_names_its_truth_mode(tmp_path, monkeypatch):
+    from activeloc_ros.bench import estimators as bench_estimators
+    path = tmp_path / 'small.yaml'
+    path.write_text(_small_mission().canonical_yaml)
+    monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path / 'cache'))
+    report = bench_estimators.run(str(path), seeds=2, noise='gaussian', estimators=['world'],
+                                  progress=False, truths='offset:0')
+    assert report['truths'] == 'offset:0'
+    assert report['results'][0]['summary']['targets'] == 4
+    with pytest.raises(ValueError, match="'offset:x'"):
+        bench_estimators.run(str(path), seeds=1, truths='offset:x', progress=False)

@@ -21,8 +21,10 @@ SIGNATURES = {
     'make_planner': ['kind', 'mission', 'policy', 'seed', 'views_per_target', 'max_misses'],
     'run_mission': ['mission', 'planner', 'seed', 'noise', 'truths', 'max_steps',
                     'gate_probability', 'dropout', 'on_step', 'estimator'],
-    'draw_truths': ['mission', 'seed', 'max_sigma'],
+    'draw_truths': ['mission', 'seed', 'max_sigma', 'mode'],
 }
+# Parameters added after the first release are keyword-only, so positional calls keep working.
+KEYWORD_ONLY = {'draw_truths': ['mode']}
 TYPES = ('Action', 'Mission', 'MissionError', 'MissionResult', 'Planner', 'Policy',
          'PolicyFileError', 'TargetResult')
 
@@ -33,6 +35,10 @@ def test_the_public_names_and_their_signatures():
         assert list(inspect.signature(getattr(al, name)).parameters) == params, name
     for name in TYPES:
         assert inspect.isclass(getattr(al, name)), name
+    for name, params in KEYWORD_ONLY.items():
+        signature = inspect.signature(getattr(al, name)).parameters
+        assert [p for p in params if signature[p].kind == inspect.Parameter.KEYWORD_ONLY] \
+            == params, name
 
 
 def test_importing_the_api_does_not_import_ros():

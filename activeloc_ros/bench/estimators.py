@@ -3,12 +3,13 @@
 
 Every estimator runs the whole mission loop (the DP policy reads the filter's own covariance,
 so each estimator gets the views its own estimates lead to) on the same seeds: the same true
-targets (``draw_truths(mission, seed)``), the same DP policy (``cached_policy``) and the same
-noise streams. Reported per estimator, over the final estimates of every target of every
-seed: the NEES e^T P^-1 e (e = estimate - truth; chi-square(2) for a consistent filter:
-median 1.386, mean 2), the mean with its chi-square 95 % band (n targets: n * mean NEES ~
-chi2(2n)), the fractions beyond the 95 % and 99.9 % ellipses, lost targets (error > 1 m),
-the final error, measurements and misses per target.
+targets (``draw_truths(mission, seed, mode=truths)``; by default ``full``, from the whole
+prior), the same DP policy (``cached_policy``) and the same noise streams. Reported per
+estimator, over the final estimates of every target of every seed: the NEES e^T P^-1 e
+(e = estimate - truth; chi-square(2) for a consistent filter: median 1.386, mean 2), the
+mean with its chi-square 95 % band (n targets: n * mean NEES ~ chi2(2n)), the fractions
+beyond the 95 % and 99.9 % ellipses, lost targets (error > 1 m), the final error,
+measurements and misses per target.
 """
 
 import json
@@ -20,6 +21,7 @@ from typing import List, Optional, Sequence
 from activeloc_ros.direct_loop import draw_truths, run_mission
 from activeloc_ros.estimation.pixel_filter import ESTIMATORS
 from activeloc_ros.mission.config import load_mission
+from activeloc_ros.mission.scenarios import parse_truths
 from activeloc_ros.offline import cached_policy
 from activeloc_ros.planners.registry import make_planner
 from activeloc_ros.plotting import pyplot
@@ -55,7 +57,8 @@ def summarize(rows: Sequence[dict]) -> dict:
     Reduce per-target rows (keys nees, error_m, measurements, misses, status) to the summary.
 
     'measured' statistics leave out targets without a fused measurement, whose NEES is that
-    of the prior (below 2.25: truths are drawn within 1.5 sigma). The band of the mean
+    of the prior (chi2(2) with full truths, below 2.25 with truncated ones, K^2 with
+    offset:K). The band of the mean
     NEES: n * mean ~ chi2(2n) for n independent chi2(2) values, so its central 95 %
     interval is [chi2.ppf(0.025, 2n), chi2.ppf(0.975, 2n)] / n.
     """
@@ -87,17 +90,24 @@ def summarize(rows: Sequence[dict]) -> dict:
 
 def run(mission_arg, seeds: int, noise: str = 'pixel',
         estimators: Sequence[str] = DEFAULT_ESTIMATORS,
-        gate_probability: Optional[float] = 0.999, progress: bool = True) -> dict:
-    """Run every estimator in closed loop over seeds 0..seeds-1; return the JSON report."""
+        gate_probability: Optional[float] = 0.999, progress: bool = True, *,
+        truths: str = 'full') -> dict:
+    """
+    Run every estimator in closed loop over seeds 0..seeds-1; return the JSON report.
+
+    :param truths: truth mode (``full``, ``truncated`` or ``offset:K``).
+    """
     for est in estimators:
         if est not in ESTIMATORS:
             raise ValueError(f'unknown estimator {est!r}; choose from {tuple(ESTIMATORS)}')
+    mode = str(parse_truths(truths))
     mission = load_mission(mission_arg)
     policy = cached_policy(mission, log=lambda m: print(m, file=sys.stderr))
-    truths = [draw_truths(mission, s) for s in range(seeds)]
+    drawn = [draw_truths(mission, s, mode=mode) for s in range(seeds)]
     report = {'mission': mission.name, 'mission_sha256': mission.sha256, 'seeds': seeds,
-              'noise': noise, 'planner': 'dp', 'gate_probability': gate_probability,
-              'lost_error_m': LOST_ERROR_M, 'results': []}
+              'noise': noise, 'truths': mode, 'planner': 'dp',
+              'gate_probability': gate_probability, 'lost_error_m': LOST_ERROR_M,
+              'results': []}
     bar = None
     if progress:
         from tqdm import tqdm
@@ -107,7 +117,7 @@ def run(mission_arg, seeds: int, noise: str = 'pixel',
         rows = []
         for seed in range(seeds):
             result = run_mission(mission, make_planner('dp', mission, policy), seed=seed,
-                                 noise=noise, truths=truths[seed],
+                                 noise=noise, truths=drawn[seed],
                                  gate_probability=gate_probability, estimator=est)
             rows.extend({'seed': seed, 'target': t.name, 'nees': t.nees, 'error_m': t.error_m,
                          'measurements': t.measurements, 'misses': t.misses,
@@ -178,7 +188,8 @@ def plot_nees(report: dict, out_png) -> None:
     ax.set_xlabel('NEES of the final estimate (log scale)')
     ax.set_ylabel('fraction of targets')
     ax.set_title(f"{report['mission']}: {report['seeds']} seeds, {report['noise']} noise, "
-                 f'DP policy, closed loop per estimator', fontsize=9)
+                 f"truths {report['truths']}, DP policy, closed loop per estimator",
+                 fontsize=9)
     ax.grid(True, lw=0.3)
     ax.legend(loc='upper left', fontsize=7)
     fig.tight_layout()
@@ -188,13 +199,14 @@ def plot_nees(report: dict, out_png) -> None:
 
 def main(mission_arg, seeds: int, noise: str, out: Path,
          estimators: Sequence[str] = DEFAULT_ESTIMATORS,
-         gate_probability: Optional[float] = 0.999) -> int:
+         gate_probability: Optional[float] = 0.999, *, truths: str = 'full') -> int:
     """Run the comparison; print the table; write JSON, markdown and the NEES plot to `out`."""
-    report = run(mission_arg, seeds, noise, estimators, gate_probability)
+    report = run(mission_arg, seeds, noise, estimators, gate_probability, truths=truths)
     table = markdown(report)
     verdicts = verdict(report)
     gate = 'off' if gate_probability is None else f'{gate_probability:g}'
-    header = (f"{report['mission']}, {seeds} seeds, {noise} noise, DP policy, gate {gate}; "
+    header = (f"{report['mission']}, {seeds} seeds, {noise} noise, truths "
+              f"{report['truths']}, DP policy, gate {gate}; "
               f'NEES chi2(2) median {CHI2_MEDIAN_2DOF:.3f}, mean 2')
     stem = f"estimators_{report['mission']}_{noise}"
     out.mkdir(parents=True, exist_ok=True)

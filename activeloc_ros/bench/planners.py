@@ -3,22 +3,29 @@
 
 Each noise mode runs with the estimator made for it (gaussian: the world-frame KF; pixel:
 the pixel-space filter), as `activeloc sim` does. Same seeds means the same true targets
-(drawn from the priors within 1.5 sigma, as the presets' were) and the same noise streams
-(one generator per target, so a target's n-th measurement draws the same noise whichever
-planner asked for it). The direct loop runs the same cycle as the nodes (a test checks it
-gives the same result for a seed).
+(``draw_truths(mission, seed, mode=truths)``: by default from the whole prior, ``full``;
+``truncated`` within 1.5 sigma as the presets' were; ``offset:K`` exactly K sigma away) and
+the same noise streams (one generator per target, so a target's n-th measurement draws the
+same noise whichever planner asked for it). With ``layout='random:M'`` seed s runs on its
+own mission, ``random_layout_mission(M, seed=s, base=mission)``, with its own policy. The
+direct loop runs the same cycle as the nodes (a test checks it gives the same result for a
+seed).
 """
 
 import json
 import math
 from pathlib import Path
 import sys
-from typing import Dict, List, Sequence
+from typing import Dict, Iterator, List, Optional, Sequence, Tuple
 
 from activeloc_ros.direct_loop import draw_truths, run_mission
 from activeloc_ros.mission.config import load_mission
+from activeloc_ros.mission.layouts import parse_layout, random_layout_mission
+from activeloc_ros.mission.model import Mission
+from activeloc_ros.mission.scenarios import parse_truths
 from activeloc_ros.offline import cached_policy
 from activeloc_ros.planners.registry import make_planner, PLANNERS
+from activeloc_ros.solver.policy import Policy
 import numpy as np
 from scipy import stats
 
@@ -57,44 +64,86 @@ def mean_ci(values: Sequence[float], level: float = 0.95):
     return float(x.mean()), float(half)
 
 
+def _log(message: str) -> None:
+    print(message, file=sys.stderr)
+
+
+def seed_missions(base: Mission, layout: str, seeds: int, truths: str, need_policy: bool
+                  ) -> Iterator[Tuple[int, Mission, Optional[Policy], np.ndarray]]:
+    """
+    Yield (seed, mission, policy or None, truths) for seeds 0..seeds-1.
+
+    ``layout='preset'``: `base` on every seed, solved once; ``'random:M'``: seed s on
+    ``random_layout_mission(M, seed=s, base=base)``, each solved (or read from the policy
+    cache) on its own.
+    """
+    m = parse_layout(layout)
+    policy = cached_policy(base, log=_log) if need_policy and m is None else None
+    for seed in range(seeds):
+        mission = base if m is None else random_layout_mission(m, seed, base=base)
+        if need_policy and m is not None:
+            policy = cached_policy(mission, log=_log)
+        yield seed, mission, policy, draw_truths(mission, seed, mode=truths)
+
+
 def run(mission_arg, seeds: int, noises: List[str], planners: List[str],
-        progress: bool = True) -> dict:
-    """Run every planner x noise mode over seeds 0..seeds-1; return the JSON report."""
-    mission = load_mission(mission_arg)
-    policy = cached_policy(mission, log=lambda m: print(m, file=sys.stderr)) \
-        if 'dp' in planners else None
-    truths = [draw_truths(mission, s) for s in range(seeds)]
-    report = {'mission': mission.name, 'mission_sha256': mission.sha256, 'seeds': seeds,
-              'rho': mission.planner.rho, 'results': []}
+        progress: bool = True, *, truths: str = 'full', layout: str = 'preset') -> dict:
+    """
+    Run every planner x noise mode over seeds 0..seeds-1; return the JSON report.
+
+    :param truths: truth mode (``full``, ``truncated`` or ``offset:K``).
+    :param layout: ``preset`` (the mission itself) or ``random:M`` (a random layout per
+        seed, with the mission as its base).
+    :return: the report; it names its ``truths`` and ``layout``, and with a random layout
+        lists every seed's mission (name, sha256) under ``layouts``.
+    """
+    truths = str(parse_truths(truths))
+    parse_layout(layout)
+    base = load_mission(mission_arg)
+    report = {'mission': base.name, 'mission_sha256': base.sha256, 'seeds': seeds,
+              'rho': base.planner.rho, 'truths': truths, 'layout': layout, 'results': []}
+    if layout != 'preset':
+        report['layouts'] = []
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=seeds * len(noises) * len(planners), desc='missions',
                    file=sys.stderr, leave=False, delay=1.0)
-    for noise in noises:
-        for kind in planners:
-            runs = []
-            for seed in range(seeds):
+    runs = {(noise, kind): [] for noise in noises for kind in planners}
+    for seed, mission, policy, truth in seed_missions(base, layout, seeds, truths,
+                                                      'dp' in planners):
+        if layout != 'preset':
+            report['layouts'].append({'seed': seed, 'mission': mission.name,
+                                      'mission_sha256': mission.sha256})
+        for noise in noises:
+            for kind in planners:
                 planner = make_planner(kind, mission, policy, seed=seed)
                 # Each noise mode with the estimator made for it, as activeloc sim does.
-                result = run_mission(mission, planner, seed=seed, noise=noise,
-                                     truths=truths[seed],
+                result = run_mission(mission, planner, seed=seed, noise=noise, truths=truth,
                                      estimator='pixel' if noise == 'pixel' else 'world')
-                runs.append(run_metrics(result))
+                runs[noise, kind].append(run_metrics(result))
                 if bar is not None:
                     bar.update(1)
-            summary = {}
-            for key, _, _ in METRICS:
-                mean, half = mean_ci([r[key] for r in runs])
-                summary[key] = {'mean': mean, 'ci95': half}
-            pooled = np.concatenate([r.pop('decision_seconds') for r in runs])
-            summary['decision_p99_ms'] = 1e3 * float(np.percentile(pooled, 99))
-            report['results'].append({
-                'planner': kind, 'noise': noise, 'summary': summary, 'runs': runs,
-                'estimator': 'pixel' if noise == 'pixel' else 'world'})
+    for (noise, kind), rows in runs.items():
+        summary = {}
+        for key, _, _ in METRICS:
+            mean, half = mean_ci([r[key] for r in rows])
+            summary[key] = {'mean': mean, 'ci95': half}
+        pooled = np.concatenate([r.pop('decision_seconds') for r in rows])
+        summary['decision_p99_ms'] = 1e3 * float(np.percentile(pooled, 99))
+        report['results'].append({
+            'planner': kind, 'noise': noise, 'summary': summary, 'runs': rows,
+            'estimator': 'pixel' if noise == 'pixel' else 'world'})
     if bar is not None:
         bar.close()
     return report
+
+
+def header(report: dict) -> str:
+    """Return the line that says what a report measured: mission, layout, seeds, truths."""
+    layout = '' if report['layout'] == 'preset' else f", layout {report['layout']}"
+    return (f"{report['mission']}{layout}, {report['seeds']} seeds, truths "
+            f"{report['truths']}, rho = {report['rho']:g}")
 
 
 def markdown(report: dict) -> str:
@@ -132,20 +181,20 @@ def verdict(report: dict, noise: str = 'gaussian') -> str:
     return '\n'.join(lines)
 
 
-def main(mission_arg, seeds: int, noise: str, planners: List[str], out: Path) -> int:
+def main(mission_arg, seeds: int, noise: str, planners: List[str], out: Path, *,
+         truths: str = 'full', layout: str = 'preset') -> int:
     """Run the comparison, print the table and write JSON + markdown to `out`."""
     for p in planners:
         if p not in PLANNERS:
             raise ValueError(f'unknown planner {p!r}; choose from {PLANNERS}')
     noises = ['gaussian', 'pixel'] if noise == 'both' else [noise]
-    report = run(mission_arg, seeds, noises, planners)
+    report = run(mission_arg, seeds, noises, planners, truths=truths, layout=layout)
     table = markdown(report)
     verdicts = '\n'.join(verdict(report, n) for n in noises)
     out.mkdir(parents=True, exist_ok=True)
     (out / 'planners.json').write_text(json.dumps(report, indent=1) + '\n')
-    (out / 'planners.md').write_text(
-        f"{report['mission']}, {seeds} seeds, rho = {report['rho']:g}\n\n{table}\n\n"
-        f'{verdicts}\n')
+    (out / 'planners.md').write_text(f'{header(report)}\n\n{table}\n\n{verdicts}\n')
+    print(header(report))
     print(table)
     print(verdicts)
     print(f'wrote {out}/planners.json and {out}/planners.md', file=sys.stderr)

@@ -3,11 +3,15 @@ Generated missions: hexagonal target lattices and seeded true positions.
 
 ``make_hex_mission(10, seed=0)`` reproduces the ``hex10`` preset exactly (same sha256), so
 benchmarks over M use the same geometry and draws as the preset at M = 10.
+
+True positions are drawn in one of three modes (:func:`parse_truths` reads the benchmarks'
+``--truths`` text): ``full`` from the whole prior, ``truncated`` within 1.5 sigma (how the
+presets' were made) and ``offset:K`` exactly K sigma from the mean.
 """
 
 import dataclasses
 import math
-from typing import Optional
+from typing import NamedTuple, Optional, Union
 
 from activeloc_ros.mission.config import load_mission, mission_from_dict, mission_to_dict
 from activeloc_ros.mission.model import Mission
@@ -55,28 +59,104 @@ def hex_lattice(m: int, spacing: float = 100.0) -> np.ndarray:
     return result
 
 
-def draw_true_positions(means, covs, seed: int, max_sigma: float = 1.5) -> np.ndarray:
-    """
-    Draw one true position per prior, each within `max_sigma` (Mahalanobis) of its mean.
+#: The truth modes, as :func:`parse_truths` names them.
+TRUTH_MODES = ('full', 'truncated', 'offset')
 
-    For target i in order: z ~ N(0, I_2) from ``np.random.default_rng(seed)``, redrawn while
-    |z| > max_sigma; x_i = mean_i + L_i z with L_i the Cholesky factor of cov_i; rounded to
-    DECIMALS decimals. The presets' literal true positions were made this way.
+#: Mahalanobis radius of the ``truncated`` mode (the presets' draws).
+TRUNCATED_SIGMA = 1.5
+
+
+class TruthMode(NamedTuple):
+    """A parsed truth mode: `kind` in TRUTH_MODES; `k` the offset in sigma (offset only)."""
+
+    kind: str
+    k: Optional[float] = None
+
+    def __str__(self) -> str:
+        """Return the mode as :func:`parse_truths` reads it ('full', 'offset:2', ...)."""
+        if self.kind != 'offset':
+            return self.kind
+        short = f'{self.k:g}'
+        return f'offset:{short if float(short) == self.k else repr(self.k)}'
+
+
+def parse_truths(text: Union[str, TruthMode]) -> TruthMode:
+    """
+    Parse a truth mode: ``'full'``, ``'truncated'`` or ``'offset:K'`` (K finite, >= 0).
+
+    A :class:`TruthMode` is checked and returned as it is.
+
+    :raises ValueError: naming the text, for anything else.
+    """
+    if isinstance(text, TruthMode):
+        kind, k = text.kind, text.k
+        if kind in ('full', 'truncated') and k is None:
+            return text
+        if kind == 'offset' and _valid_offset(k):
+            return TruthMode('offset', float(k))
+        raise ValueError(f'not a truth mode: {text!r}')
+    if text in ('full', 'truncated'):
+        return TruthMode(text)
+    if isinstance(text, str) and text.startswith('offset:'):
+        try:
+            k = float(text[len('offset:'):])
+        except ValueError:
+            k = None
+        if _valid_offset(k):
+            return TruthMode('offset', k)
+        raise ValueError(f'truth mode {text!r}: K must be a finite number >= 0 '
+                         f'(e.g. offset:2)')
+    raise ValueError(f'unknown truth mode {text!r}; choose full, truncated or offset:K')
+
+
+def _valid_offset(k) -> bool:
+    return isinstance(k, (int, float)) and not isinstance(k, bool) and math.isfinite(k) \
+        and k >= 0
+
+
+def draw_true_positions(means, covs, seed: int, max_sigma: float = TRUNCATED_SIGMA, *,
+                        mode: Union[str, TruthMode] = 'truncated') -> np.ndarray:
+    """
+    Draw one true position per prior N(mean_i, cov_i), in the truth `mode`.
+
+    All modes use ``rng = np.random.default_rng(seed)``, target by target in order, with
+    L_i the Cholesky factor of cov_i, and round to DECIMALS decimals:
+
+    - ``truncated``: z ~ N(0, I_2) from rng, redrawn while |z| > max_sigma;
+      x_i = mean_i + L_i z. The presets' literal true positions were made this way.
+    - ``full``: the same with no redraw (z from the whole prior; max_sigma must be left at
+      its default), i.e. the draws of ``truncated`` with ``max_sigma = inf``.
+    - ``offset:K``: a ~ U[0, 2 pi) from rng; x_i = mean_i + K L_i [cos a, sin a], exactly
+      K (Mahalanobis) from the mean, up to the rounding.
 
     :param means: (M, 2) prior means.
     :param covs: (M, 2, 2) prior covariances (symmetric positive definite).
+    :param max_sigma: the radius of ``truncated`` (> 0).
+    :param mode: a truth mode, as text or parsed by :func:`parse_truths`.
     :return: (M, 2) true positions.
+    :raises ValueError: on a bad mode, or max_sigma set with another mode than truncated.
     """
+    parsed = parse_truths(mode)
+    if parsed.kind != 'truncated' and max_sigma != TRUNCATED_SIGMA:
+        raise ValueError(f'max_sigma={max_sigma!r} applies only to mode truncated, '
+                         f'not {str(parsed)!r}')
+    if not max_sigma > 0:
+        raise ValueError(f'max_sigma must be > 0, got {max_sigma!r}')
     means = np.asarray(means, dtype=float).reshape(-1, 2)
     covs = np.asarray(covs, dtype=float).reshape(-1, 2, 2)
     if len(covs) != len(means):
         raise ValueError(f'got {len(means)} means but {len(covs)} covariances')
+    limit = math.inf if parsed.kind == 'full' else max_sigma
     rng = np.random.default_rng(seed)
     out = np.empty_like(means)
     for i, (mean, cov) in enumerate(zip(means, covs)):
-        z = rng.standard_normal(2)
-        while np.hypot(z[0], z[1]) > max_sigma:
+        if parsed.kind == 'offset':
+            a = rng.uniform(0.0, 2.0 * math.pi)
+            z = parsed.k * np.array([math.cos(a), math.sin(a)])
+        else:
             z = rng.standard_normal(2)
+            while np.hypot(z[0], z[1]) > limit:
+                z = rng.standard_normal(2)
         out[i] = mean + np.linalg.cholesky(cov) @ z
     return np.round(out, DECIMALS) + 0.0
 
