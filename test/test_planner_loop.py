@@ -235,3 +235,24 @@ def test_no_retry_from_the_same_pose_after_a_miss(tiny, seed):
     result, _, rec = _run(mission, policy, seed, truths=truths)
     assert result.completed
     _no_blind_retry(mission, rec, truths)
+
+
+def test_planned_path_lists_the_remaining_views_of_the_trajectory(tiny):
+    mission, policy = tiny
+    planner = DPPlanner(policy)
+    estimates = [(np.array(t.prior_mean, dtype=float) + [1.5, -2.0], np.array(t.prior_cov))
+                 for t in mission.targets]
+    assert planner.planned_path(estimates) == []
+    planner.next_action(np.array(mission.robot.start), estimates)
+    i, j = planner.current
+    views = policy.arrays['views'][policy.arrays['target_local'][i]]
+    trajectory = policy.arrays['trajectory_view'][i, j]
+    for step in range(len(trajectory)):
+        planner.step = step
+        expected = []
+        for k in range(step, len(trajectory)):
+            if k == step or trajectory[k] != trajectory[k - 1]:
+                expected.append(estimates[i][0] + views[trajectory[k]])
+        path = planner.planned_path(estimates)
+        assert len(path) == len(expected)
+        np.testing.assert_allclose(np.array(path), np.array(expected), atol=1e-12)
