@@ -12,7 +12,7 @@ import math
 from activeloc_ros.estimation.stereo import StereoModel
 from activeloc_ros.mission.config import mission_from_dict
 from activeloc_ros.planners.base import CLOSED, FAILED, OPEN, Planner
-from activeloc_ros.planners.baselines import GreedyPlanner, NearestFirstPlanner, RandomPlanner
+from activeloc_ros.planners.baselines import GreedyPlanner, NearestFirstPlanner
 from activeloc_ros.planners.registry import make_planner, PLANNERS
 from activeloc_ros.solver.covspace import CovarianceSet
 import numpy as np

@@ -21,7 +21,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 
 # ament_flake8 lints the current directory and already skips directories whose name starts
 # with '.' or '_' (.venv, .ci, .git, __pycache__); build products are excluded by name.
-EXCLUDES = ['build', 'install', 'log', 'venv']
+EXCLUDES = ['build', 'install', 'log', 'venv', 'mutants']  # mutants: mutmut's working copy
 
 
 @pytest.mark.flake8

@@ -21,7 +21,7 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 
 # ament_pep257 skips directories whose name starts with '.' or '_' (.venv, .ci, .git);
 # build products are excluded by path (resolved against the repository root).
-EXCLUDES = ['build', 'install', 'log', 'venv']
+EXCLUDES = ['build', 'install', 'log', 'venv', 'mutants']  # mutants: mutmut's working copy
 
 
 @pytest.mark.linter

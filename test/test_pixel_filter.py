@@ -21,7 +21,8 @@ from activeloc_ros.mission.model import SensorConfig
 import numpy as np
 import pytest
 
-SENSOR = SensorConfig()  # f = 731 px, b = 0.05 m, sigma = 1 px, d_min = 1 px
+SENSOR = SensorConfig(pixel_sigma_px=1.25)  # f = 731 px, b = 0.05 m, d_min = 1 px; sigma != 1
+# so that a wrong power or product of sigma shows
 STEREO = StereoModel(SENSOR)
 
 
@@ -136,7 +137,7 @@ def test_pixels_from_a_simulated_point_round_trip():
         if meas is None:
             continue
         # The simulator's draw, replayed: u = project(true point) + N(0, sigma^2).
-        drawn = STEREO.project(cam) + np.random.default_rng(seed).normal(0.0, 1.0, 2)
+        drawn = STEREO.project(cam) + np.random.default_rng(seed).normal(0.0, SENSOR.pixel_sigma_px, 2)
         worst = max(worst, float(np.max(np.abs(
             pixels_from_point(STEREO, meas[0], centre, heading) - drawn))))
         n += 1
@@ -255,3 +256,61 @@ def test_consecutive_gate_rejections_restart_from_the_prior():
     reference.update_pixels(z, centre, heading)
     np.testing.assert_allclose(filt.x, reference.x, rtol=0, atol=1e-12)
     np.testing.assert_allclose(filt.P, reference.P, rtol=1e-12)
+
+
+def _pixel_m2(x, P, z, centre, heading):
+    """nu^T S^-1 nu with nu = z - h(x), S = H P H^T + sigma^2 I, H by central differences."""
+    def h(p):
+        return STEREO.project(world_to_camera(p, centre, heading))
+    H = np.stack([(h(x + e) - h(x - e)) / 2e-6 for e in 1e-6 * np.eye(2)], axis=1)
+    nu = z - h(x)
+    S = H @ P @ H.T + SENSOR.pixel_sigma_px ** 2 * np.eye(2)
+    return float(nu @ np.linalg.solve(S, nu))
+
+
+def test_every_restart_counts_and_reports_its_innovation():
+    centre, heading = np.array([0.0, -6.0]), math.pi / 2
+    filt = PixelStereoFilter([0.0, 0.0], np.diag([1e-4, 1e-4]), SENSOR, gate=chi2_gate(0.999),
+                             max_rejections=2)
+    for n, side in enumerate((0.5, -0.5), start=1):
+        z = STEREO.project(world_to_camera([side, 0.0], centre, heading))
+        expected = _pixel_m2(filt.x, filt.P, z, centre, heading)
+        rejected = filt.update_pixels(z, centre, heading)
+        assert not rejected.accepted
+        assert rejected.mahalanobis2 == pytest.approx(expected, rel=1e-5)
+        x_before, P_before = filt.x.copy(), filt.P.copy()
+        restarted = filt.update_pixels(z, centre, heading)
+        assert restarted.accepted and restarted.reinitialised
+        assert restarted.mahalanobis2 == pytest.approx(
+            _pixel_m2(x_before, P_before, z, centre, heading), rel=1e-5)
+        assert filt.n_reinitialised == n
+
+
+def test_a_restart_that_cannot_work_is_refused_and_keeps_the_state():
+    # The initial prior lies behind the camera of the view that triggers the restart.
+    filt = PixelStereoFilter([0.0, 0.0], np.diag([100.0, 100.0]), SENSOR, gate=chi2_gate(0.999),
+                             max_rejections=2)
+    truth = np.array([10.0, 0.0])
+    for c in ([10.0, -6.0], [14.0, -5.0], [6.0, -5.0]):
+        c = np.array(c)
+        heading = math.atan2(truth[1] - c[1], truth[0] - c[0])
+        assert filt.update_pixels(STEREO.project(world_to_camera(truth, c, heading)), c,
+                                  heading).accepted
+    centre, heading = np.array([5.0, 0.0]), 0.0  # (0, 0) is 5 m behind this camera
+    z = STEREO.project(world_to_camera([10.0, 1.5], centre, heading))
+    assert not filt.update_pixels(z, centre, heading).accepted
+    x_before, P_before = filt.x.copy(), filt.P.copy()
+    result = filt.update_pixels(z, centre, heading)
+    assert not result.accepted and not result.reinitialised
+    assert 'restart after 2 consecutive gate rejections failed' in result.reason
+    assert result.mahalanobis2 == pytest.approx(
+        _pixel_m2(x_before, P_before, z, centre, heading), rel=1e-5)
+    np.testing.assert_array_equal(filt.x, x_before)
+    np.testing.assert_array_equal(filt.P, P_before)
+    assert filt.n_reinitialised == 0
+
+
+def test_make_target_filter_passes_the_gate_on():
+    for estimator in ('world', 'pixel', 'pixel_iekf'):
+        assert make_target_filter(estimator, [0.0, 0.0], np.eye(2), SENSOR, 9.2).gate == 9.2
+        assert make_target_filter(estimator, [0.0, 0.0], np.eye(2), SENSOR).gate is None

@@ -23,7 +23,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-SENSOR = SensorConfig()  # f = 731 px, b = 0.05 m, sigma = 1 px, d_min = 1 px
+SENSOR = SensorConfig(pixel_sigma_px=0.6)  # f = 731 px, b = 0.05 m, d_min = 1 px; sigma != 1
+# so that a wrong power or product of sigma shows
 STEREO = StereoModel(SENSOR)
 F, B, SIGMA = SENSOR.focal_px, SENSOR.baseline_m, SENSOR.pixel_sigma_px
 
