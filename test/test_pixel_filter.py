@@ -137,7 +137,8 @@ def test_pixels_from_a_simulated_point_round_trip():
         if meas is None:
             continue
         # The simulator's draw, replayed: u = project(true point) + N(0, sigma^2).
-        drawn = STEREO.project(cam) + np.random.default_rng(seed).normal(0.0, SENSOR.pixel_sigma_px, 2)
+        noise = np.random.default_rng(seed).normal(0.0, SENSOR.pixel_sigma_px, 2)
+        drawn = STEREO.project(cam) + noise
         worst = max(worst, float(np.max(np.abs(
             pixels_from_point(STEREO, meas[0], centre, heading) - drawn))))
         n += 1
