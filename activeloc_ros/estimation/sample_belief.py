@@ -1,0 +1,426 @@
+"""
+Sample belief of one target that is not yet tight: misses are measurements.
+
+A Gaussian cannot hold what a miss says ("the target is probably not where this view would
+have seen it"), so until its belief is tight a target is N weighted samples x_i (N, 2) with
+normalised weights w_i (N,) of the exact posterior
+
+    pi(x) = N(x; x0, P0) prod_misses (1 - p_d(x)) prod_detections 1[visible(x)] l(y | x)
+
+with p_d from :func:`~activeloc_ros.estimation.detection.detection_probability` and l the
+measurement density (gaussian: N(y; x, Q); pixel: N(z; h(x), sigma^2 I), z the pixels of y).
+The belief keeps its observations, so pi can be evaluated at any point (``log_target``, in
+O(N) per observation).
+
+* ``miss``: w_i <- w_i (1 - p_d(x_i)), normalised. The normaliser is the probability the
+  belief gave that miss; its log accumulates in ``log_evidence``.
+* ``detect``: a Gaussian-sum proposal. Each sample is the centre of a kernel N(mu_i, h^2 C)
+  (C the weighted sample covariance) updated by its own Kalman step (pixel: an iterated EKF
+  on the pixels) and weighted by its predictive likelihood; N samples x_j are drawn from
+  that posterior mixture q and weighted by pi(x_j) / q(x_j). Weighting the old samples by
+  the exact likelihood degenerates: at close range it is far narrower than their spacing.
+  The importance weights make the result exact in the limit, whatever the linearisation
+  error of the kernels (measured on a 3 m pixel-mode fix: the EKF alone gives 19 times the
+  lateral variance, the iterated EKF alone -14 % on the variances) and whatever a kernel
+  puts where the target cannot be (outside the view, or where a miss would have seen it).
+  Evaluating q costs O(N K) for the K kernels that carry weight.
+* Regularisation (resample-move, Gilks & Berzuini 2001): when the effective sample size
+  drops below N / 2 the samples are resampled (systematic) and moved by MOVE_STEPS
+  Metropolis steps with proposal N(x, h^2 C), which leave pi invariant. Jittering instead
+  (a regularised particle filter) smooths the sharp edge a miss leaves: measured against a
+  grid, about +8 % on a posterior variance after three misses and a detection.
+
+Kernels are shrunk towards the weighted mean m, mu_i = a x_i + (1 - a) m with
+a = sqrt(1 - h^2) (Liu & West 2001), so the kernel mixture has the samples' mean and
+covariance exactly (a^2 C + h^2 C = C). The bandwidth is Silverman's for d = 2,
+h = bandwidth (4 / (N (d + 2)))^(1 / (d + 4)) = bandwidth N^(-1/6).
+
+Every random draw comes from the belief's own Generator in a fixed order (construction: N x 2
+normals; a detection: one uniform, N x 2 normals; a resample-move: one uniform, then per step
+N x 2 normals and N uniforms), so the same seed and inputs give bit-identical beliefs in the
+kf node and in the direct loop.
+"""
+
+import math
+from typing import List, Optional, Tuple
+
+from activeloc_ros.estimation.detection import (
+    check_dropout, check_mode, detection_probability,
+)
+from activeloc_ros.estimation.gaussian_sum import (
+    chol2, gaussian_logpdf, kalman_components, logsumexp, mixture_logpdf, systematic_resample,
+    weighted_moments,
+)
+from activeloc_ros.estimation.kalman import check_cov, check_vector, chi2_gate
+from activeloc_ros.estimation.pixel_filter import MIN_DEPTH_M, pixels_from_point
+from activeloc_ros.estimation.stereo import rotation, StereoModel, world_to_camera
+import numpy as np
+
+DEFAULT_N_SAMPLES = 1000
+"""
+Samples per belief: the knee of accuracy against time (measured, prior 3 m x 2 m, three
+misses then one detection at 12 m or 3 m, 12 seeds, against a grid; rms error of the
+posterior standard deviations / of the mean in posterior standard deviations; time of the
+four updates; detectable_mass over 1200 views):
+
+======  ==================  ==================  ===========  ===================
+N       sd error gauss/pix  mean error g/p      updates g/p  detectable_mass g/p
+======  ==================  ==================  ===========  ===================
+500     3.3 % / 4.3 %       0.04 / 0.03 sd      3 / 6 ms     8 / 13 ms
+1000    2.3 % / 2.4 %       0.02 / 0.02 sd      9 / 15 ms    14 / 29 ms
+2000    1.8 % / 2.0 %       0.02 / 0.02 sd      36 / 45 ms   26 / 60 ms
+======  ==================  ==================  ===========  ===================
+
+(2 cores, both busy with another job; the detection's proposal density is O(N^2).)
+"""
+
+TIGHT_TRACE_M2 = 4.0
+"""A belief with tr(cov) below this (m^2), and no distant minor mode, is tight."""
+
+TIGHT_PROBABILITY = 0.999
+"""is_tight: the chi-square ellipse (2 dof) of the moments that must hold ..."""
+TIGHT_INSIDE = 0.99
+"""... at least this much of the weight (a Gaussian would put 0.999 inside)."""
+
+IEKF_ITERATIONS = 8
+"""Gauss-Newton steps of each kernel's pixel update (the importance weights correct the rest)."""
+
+MOVE_STEPS = 2
+"""Metropolis steps after each resampling."""
+
+VIEW_CHUNK = 32
+"""detectable_mass evaluates this many views at a time (C x N arrays stay in cache)."""
+
+Detection = Tuple[np.ndarray, Optional[np.ndarray], np.ndarray, float]  # (y or z, Q, c, h)
+
+
+class SampleBelief:
+    """
+    Weighted-sample belief of one static 2-D target (see the module docstring).
+
+    :param x0: prior mean (2,).
+    :param P0: prior covariance (2, 2), symmetric positive definite.
+    :param sensor: the stereo rig (SensorConfig or StereoModel).
+    :param mode: noise mode of the measurements, 'gaussian' or 'pixel'.
+    :param n_samples: N, at least 10.
+    :param seed: seed of the belief's own numpy Generator (None: not reproducible).
+    :param dropout: probability in [0, 1] that a measurable target yields nothing.
+    :param tight_trace: is_tight's bound on tr(cov) (m^2).
+    :param bandwidth: factor on Silverman's bandwidth N^(-1/6); h must stay below 1.
+    """
+
+    def __init__(self, x0, P0, sensor, mode: str = 'gaussian',
+                 n_samples: int = DEFAULT_N_SAMPLES, seed: int = 0, dropout: float = 0.0,
+                 tight_trace: float = TIGHT_TRACE_M2, bandwidth: float = 1.0):
+        self._x0 = check_vector('prior mean', x0)
+        self._P0 = check_cov('prior covariance', P0)
+        self.stereo = sensor if isinstance(sensor, StereoModel) else StereoModel(sensor)
+        self.mode = check_mode(mode)
+        self.dropout = check_dropout(dropout)
+        if isinstance(n_samples, bool) or not isinstance(n_samples, (int, np.integer)) or \
+                n_samples < 10:
+            raise ValueError(f'n_samples must be an integer >= 10, got {n_samples!r}')
+        tight_trace, bandwidth = _number('tight_trace', tight_trace), \
+            _number('bandwidth', bandwidth)
+        if not (math.isfinite(tight_trace) and tight_trace > 0.0):
+            raise ValueError(f'tight_trace must be positive and finite, got {tight_trace!r}')
+        self.n = int(n_samples)
+        self.h = bandwidth * self.n ** (-1.0 / 6.0)  # h = (4 / (N (d + 2)))^(1 / (d + 4))
+        if not 0.0 < self.h < 1.0:
+            raise ValueError(f'bandwidth must give 0 < h = bandwidth N^(-1/6) < 1, got '
+                             f'bandwidth {bandwidth!r} (h = {self.h!r})')
+        self.tight_trace = float(tight_trace)
+        self._rng = np.random.default_rng(seed)
+        L0 = np.linalg.cholesky(self._P0)
+        self._x = self._x0 + self._rng.standard_normal((self.n, 2)) @ L0.T  # x ~ N(x0, P0)
+        self._w = np.full(self.n, 1.0 / self.n)
+        self._misses: List[Tuple[np.ndarray, float]] = []
+        self._detections: List[Detection] = []
+        self._log_z = 0.0  # log of the integral of pi (estimated)
+        self.log_evidence = 0.0
+        """log P(every miss so far): the sum of the log of each miss's probability."""
+        self.component_ess = math.nan
+        """ESS of the last detection's component weights: how many kernels carry it."""
+        self.n_resampled = 0
+        """Resample-moves so far."""
+        self.acceptance = math.nan
+        """Metropolis acceptance rate of the last resample-move."""
+
+    # --- state ---------------------------------------------------------------------------
+    @property
+    def samples(self) -> np.ndarray:
+        """Return a copy of the samples x_i (N, 2)."""
+        return self._x.copy()
+
+    @property
+    def weights(self) -> np.ndarray:
+        """Return a copy of the normalised weights w_i (N,)."""
+        return self._w.copy()
+
+    @property
+    def ess(self) -> float:
+        """Return the effective sample size 1 / sum w_i^2."""
+        return 1.0 / float(self._w @ self._w)
+
+    @property
+    def mean(self) -> np.ndarray:
+        """Return the weighted average of the samples (2,)."""
+        return self._w @ self._x
+
+    @property
+    def cov(self) -> np.ndarray:
+        """
+        Return the weighted sample covariance C (2, 2) (unbiased, N / (N - 1) if uniform).
+
+        The samples are weighted and moved to represent pi itself, so no kernel spread is
+        added: the kernel mixture that detect builds has exactly this covariance.
+        """
+        return weighted_moments(self._x, self._w)[1]
+
+    @property
+    def searched_out(self) -> bool:
+        """Return True once a miss was impossible under the belief (log_evidence = -inf)."""
+        return self.log_evidence == -math.inf
+
+    def is_tight(self) -> bool:
+        """
+        Return True if the belief can be handed over to a Gaussian filter.
+
+        Requires tr(cov) < tight_trace and at least TIGHT_INSIDE (99 %) of the weight
+        inside the TIGHT_PROBABILITY (99.9 %) chi-square ellipse of (mean, cov). The ellipse
+        test rejects a distant minor mode, which a Gaussian of these moments would be
+        over-confident about (and a filter's gate would then reject). A balanced two-lobe
+        belief passes: its moments cover both lobes, so handing it over is honest.
+        """
+        m, C = weighted_moments(self._x, self._w)
+        if not float(np.trace(C)) < self.tight_trace:
+            return False
+        try:
+            d = np.linalg.solve(np.linalg.cholesky(C), (self._x - m).T)  # L^-1 (x - m)
+        except np.linalg.LinAlgError:
+            return False
+        inside = np.sum(d * d, axis=0) <= chi2_gate(TIGHT_PROBABILITY)  # d^2 <= chi2
+        return float(self._w @ inside) >= TIGHT_INSIDE
+
+    def detectable_mass(self, centres, headings) -> np.ndarray:
+        """
+        Return sum_i w_i p_d(x_i | view) (C,) for views centres (C, 2), headings (C,).
+
+        The probability that each view measures the target (VIEW_CHUNK views at a time).
+        """
+        centres = np.asarray(centres, dtype=float)
+        headings = np.asarray(headings, dtype=float)
+        if centres.ndim != 2 or centres.shape[1] != 2 or headings.shape != centres.shape[:1]:
+            raise ValueError(f'centres (C, 2) and headings (C,) expected, got shapes '
+                             f'{centres.shape} and {headings.shape}')
+        out = np.empty(len(centres))
+        for i in range(0, len(centres), VIEW_CHUNK):
+            p_d = detection_probability(self.stereo, self._x, centres[i:i + VIEW_CHUNK],
+                                        headings[i:i + VIEW_CHUNK], self.mode, self.dropout)
+            out[i:i + VIEW_CHUNK] = p_d @ self._w  # sum_i w_i p_d(x_i)
+        return out
+
+    def log_target(self, x) -> np.ndarray:
+        """Return log pi (M,) (module docstring, unnormalised) at points x (M, 2)."""
+        x = np.asarray(x, dtype=float)
+        out = gaussian_logpdf(x, self._x0, self._P0)
+        with np.errstate(divide='ignore'):
+            for centre, heading in self._misses:
+                out = out + np.log1p(-detection_probability(
+                    self.stereo, x, centre, heading, self.mode, self.dropout))  # 1 - p_d
+        for detection in self._detections:
+            out = out + self._log_likelihood(x, *detection)
+        return out
+
+    # --- updates -------------------------------------------------------------------------
+    def miss(self, centre, heading) -> float:
+        """
+        Fuse an observation from (centre (2,), heading) that measured nothing.
+
+        w_i <- w_i (1 - p_d(x_i)), normalised; log_evidence += log sum_i w_i (1 - p_d(x_i)).
+        If that sum is 0 (every sample was surely detectable: the miss is impossible under
+        the belief) the miss is not fused, the weights are kept and log_evidence becomes
+        -inf (``searched_out``). Resample-moves when the ESS drops below N / 2.
+
+        :return: the probability sum_i w_i (1 - p_d(x_i)) that the belief gave this miss.
+        """
+        centre, heading = _check_pose(centre, heading)
+        p_d = detection_probability(self.stereo, self._x, centre, heading, self.mode,
+                                    self.dropout)
+        w = self._w * (1.0 - p_d)  # w (1 - p_d)
+        total = float(np.sum(w))
+        if not total > 0.0:
+            self.log_evidence = -math.inf
+            return 0.0
+        self._w = w / total
+        self.log_evidence += math.log(total)
+        self._log_z += math.log(total)
+        self._misses.append((centre, heading))
+        self._resample_move()
+        return total
+
+    def detect(self, y, Q, centre, heading) -> float:
+        """
+        Fuse a measurement y (2,) with reported covariance Q (2, 2) from (centre, heading).
+
+        gaussian: y ~ N(x, Q). pixel: z = pixels_from_point(y) ~ N(h(x), sigma^2 I); Q is
+        checked but unused. See the module docstring for the update; resample-moves when
+        the ESS is below N / 2.
+
+        Raises ValueError (FilterInputError for malformed inputs), leaving the belief and
+        its Generator unchanged, for a malformed or non-finite y, Q or pose, for y behind
+        the camera, and when the measurement is impossible under the belief: every
+        component likelihood is 0 (underflow is handled in log space), or pi is 0 at every
+        proposed sample (none visible from the pose, or all where a miss would have seen).
+
+        :return: log p(y | earlier observations), the importance-sampling estimate with the
+            density l(y | x) 1[visible(x)] (pixel: the density of z in pixel space).
+        """
+        y = check_vector('measurement', y).copy()  # kept in the history: no aliasing
+        Q = check_cov('measurement covariance', Q).copy()
+        centre, heading = _check_pose(centre, heading)
+        m, C = weighted_moments(self._x, self._w)
+        a = math.sqrt(1.0 - self.h ** 2)
+        mu = a * self._x + (1.0 - a) * m  # Liu-West kernel means
+        Sk = self.h ** 2 * C  # kernel covariance h^2 C
+        if self.mode == 'gaussian':
+            detection = (y, Q, centre, heading)
+            log_pdf, means, covs = kalman_components(mu, Sk, y, Q)
+        else:
+            if not world_to_camera(y, centre, heading)[1] > MIN_DEPTH_M:
+                raise ValueError(f'measurement {y.tolist()} is behind the camera of its '
+                                 f'rig pose')
+            z = pixels_from_point(self.stereo, y, centre, heading)
+            detection = (z, None, centre, heading)
+            log_pdf, means, covs = self._pixel_components(z, mu, Sk, centre, heading)
+        with np.errstate(divide='ignore'):
+            log_post = np.log(self._w) + log_pdf  # log w_i N(y; mu_i, S_i)
+        log_norm = logsumexp(log_post)
+        if not math.isfinite(log_norm):
+            raise ValueError(f'measurement {y.tolist()} is impossible under the belief '
+                             f'(every component likelihood is 0)')
+        log_post -= log_norm
+        post = np.exp(log_post)
+        state = self._rng.bit_generator.state
+        idx = systematic_resample(post, self.n, self._rng)
+        L = chol2(covs)
+        eps = self._rng.standard_normal((self.n, 2))
+        x_new = means[idx] + np.einsum('...ij,...j->...i', L[idx] if L.ndim == 3 else L, eps)
+        keep = log_post > -50.0  # components below e^-50 of the total change q by < 1e-20
+        keep[idx] = True  # ... unless one was drawn
+        log_q = mixture_logpdf(x_new, means[keep], covs[keep] if covs.ndim == 3 else covs,
+                               log_post[keep])
+        with np.errstate(invalid='ignore'):
+            log_iw = self.log_target(x_new) + self._log_likelihood(x_new, *detection) - log_q
+        log_iw[np.isnan(log_iw)] = -math.inf
+        top = float(np.max(log_iw))
+        if not math.isfinite(top):
+            self._rng.bit_generator.state = state
+            raise ValueError(f'measurement {y.tolist()} is impossible under the belief '
+                             f'(the posterior is 0 at every proposed sample)')
+        iw = np.exp(log_iw - top)  # pi(x_j) / q(x_j)
+        log_z = top + math.log(float(np.mean(iw)))  # integral of pi = E_q[pi / q]
+        log_lik = log_z - self._log_z
+        self._x, self._w = x_new, iw / float(np.sum(iw))
+        self._log_z = log_z
+        self._detections.append(detection)
+        self.component_ess = 1.0 / float(post @ post)
+        self._resample_move()
+        return log_lik
+
+    # --- internals -----------------------------------------------------------------------
+    def _log_likelihood(self, x, meas, Q, centre, heading) -> np.ndarray:
+        """Return log [l(meas | x) 1[visible(x)]] (M,) of one detection at points x (M, 2)."""
+        visible = detection_probability(self.stereo, x, centre, heading, 'gaussian') > 0.0
+        if Q is not None:
+            out = gaussian_logpdf(x, meas, Q)  # N(y; x, Q)
+        else:
+            cam = world_to_camera(x, centre, heading)
+            cam[:, 1] = np.where(visible, cam[:, 1], 1.0)
+            r = meas - self.stereo.project(cam)  # z - h(x)
+            s2 = self.stereo.sigma ** 2
+            out = -0.5 * np.sum(r * r, axis=1) / s2 - math.log(2.0 * math.pi * s2)
+        return np.where(visible, out, -math.inf)
+
+    def _linearise(self, z, x, centre, heading):
+        """
+        Return (y_eq (N, 2), R (N, 2, 2), log|det H| (N,)) of z linearised at x (N, 2).
+
+        Linearised at x, z = h(x) + v, v ~ N(0, sigma^2 I), is the world-frame measurement
+        y_eq = x + H^-1 (z - h(x)) with covariance R = sigma^2 H^-1 H^-T, and
+        N(z; h(x) + H (mu - x), H S H^T + sigma^2 I) = N(y_eq; mu, S + R) / |det H|.
+        Behind the camera (Z <= MIN_DEPTH_M) y_eq is nan.
+        """
+        cam = world_to_camera(x, centre, heading)
+        front = cam[:, 1] > MIN_DEPTH_M
+        Z = np.where(front, cam[:, 1], 1.0)
+        uv = self.stereo.project(np.stack([cam[:, 0], Z], -1))  # u = f (X +- b/2) / Z
+        f = self.stereo.f
+        d = uv[:, 0] - uv[:, 1]
+        # J_cam = (1/Z) [[f, -u_L], [f, -u_R]], J_cam^-1 = Z / (f d) [[-u_R, u_L], [-f, f]]
+        j_inv = np.empty((len(x), 2, 2))
+        j_inv[:, 0, 0], j_inv[:, 0, 1] = -uv[:, 1], uv[:, 0]
+        j_inv[:, 1, 0], j_inv[:, 1, 1] = -f, f
+        j_inv *= (Z / (f * d))[:, None, None]
+        h_inv = rotation(heading) @ j_inv  # H = J_cam R^T  =>  H^-1 = R J_cam^-1
+        y_eq = x + np.einsum('nij,nj->ni', h_inv, z - uv)  # x + H^-1 (z - h(x))
+        y_eq[~front] = np.nan
+        R = self.stereo.sigma ** 2 * h_inv @ np.swapaxes(h_inv, -1, -2)  # s^2 H^-1 H^-T
+        log_jac = np.log(np.where(front, f * d / Z ** 2, 1.0))  # |det H| = f d / Z^2
+        return y_eq, R, log_jac
+
+    def _pixel_components(self, z, mu, Sk, centre, heading):
+        """
+        Iterated-EKF update of the kernels N(mu_i, Sk) by pixels z (2,).
+
+        Gauss-Newton: x <- mu + K (z - h(x) - H (mu - x)) with H at x, from x = mu, for
+        IEKF_ITERATIONS steps (a step that leaves the front of the camera is not taken).
+        Returns (log N(z; h(x) + H (mu - x), S) (N,), means (N, 2), covariances (N, 2, 2)),
+        linearised at the last x; kernels behind the camera get log weight -inf.
+        """
+        x = mu
+        for _ in range(IEKF_ITERATIONS):
+            y_eq, R, _ = self._linearise(z, x, centre, heading)
+            _, x_next, _ = kalman_components(mu, Sk, y_eq, R)
+            ok = np.all(np.isfinite(x_next), axis=1) & \
+                (world_to_camera(x_next, centre, heading)[:, 1] > MIN_DEPTH_M)
+            x = np.where(ok[:, None], x_next, x)
+        y_eq, R, log_jac = self._linearise(z, x, centre, heading)
+        log_pdf, means, covs = kalman_components(mu, Sk, y_eq, R)
+        return log_pdf - log_jac, means, covs
+
+    def _resample_move(self) -> None:
+        """Resample and move by Metropolis steps (module docstring) if the ESS < N / 2."""
+        if self.ess >= 0.5 * self.n:
+            return
+        # proposal N(x, h^2 C); from the unweighted spread if a few samples carry it all
+        _, C = weighted_moments(self._x, self._w if self.ess >= 10.0 else
+                                np.full(self.n, 1.0 / self.n))
+        L = self.h * chol2(C)
+        x = self._x[systematic_resample(self._w, self.n, self._rng)]
+        log_t = self.log_target(x)
+        accepted = 0
+        for _ in range(MOVE_STEPS):
+            proposal = x + self._rng.standard_normal((self.n, 2)) @ L.T
+            log_p = self.log_target(proposal)
+            with np.errstate(divide='ignore', invalid='ignore'):
+                accept = np.log(self._rng.random(self.n)) < log_p - log_t  # u < pi' / pi
+            x[accept], log_t[accept] = proposal[accept], log_p[accept]
+            accepted += int(np.sum(accept))
+        self._x, self._w = x, np.full(self.n, 1.0 / self.n)
+        self.n_resampled += 1
+        self.acceptance = accepted / (MOVE_STEPS * self.n)
+
+
+def _check_pose(centre, heading):
+    """Return (a copy of centre (2,), heading) as finite floats, or raise FilterInputError."""
+    return check_vector('rig centre', centre).copy(), \
+        float(check_vector('heading', [heading], 1)[0])
+
+
+def _number(name: str, value) -> float:
+    """Return value as a float or raise ValueError naming it."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f'{name} must be a number, got {value!r}') from None
