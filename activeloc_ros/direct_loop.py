@@ -14,11 +14,12 @@ import time
 from typing import Callable, List, Optional, Union
 
 from activeloc_ros.estimation.kalman import chi2_gate, FilterInputError
-from activeloc_ros.estimation.pixel_filter import make_target_filter
 from activeloc_ros.estimation.stereo import StereoModel
+from activeloc_ros.estimation.target_belief import belief_seed, TargetBelief
 from activeloc_ros.mission.model import Mission
 from activeloc_ros.mission.scenarios import draw_true_positions, TruthMode
 from activeloc_ros.planners.base import CLOSED, FAILED, OPEN, Planner
+from activeloc_ros.planners.search import SearchPlanner
 import numpy as np
 
 
@@ -66,6 +67,7 @@ class TargetResult:
     measurements: int
     misses: int
     status: str
+    reason: str = ''
 
 
 @dataclass
@@ -107,7 +109,8 @@ def summarize(mission: Mission, planner: Planner, filters, truths, path, distanc
             covariance=kf.P.tolist(), error_m=float(np.linalg.norm(err)),
             nees=float(err @ np.linalg.solve(kf.P, err)), trace=float(np.trace(kf.P)),
             measurements=planner.targets[i].measurements, misses=planner.targets[i].misses,
-            status=target_status(planner.targets[i], planner.targets[i].measurements)))
+            status=target_status(planner.targets[i], planner.targets[i].measurements),
+            reason=planner.targets[i].reason))
     objective = (1.0 - rho) * sum(math.sqrt(r.trace) for r in results) + rho * distance
     return MissionResult(
         planner=planner.name, noise=noise, seed=int(seed), targets=results,
@@ -125,7 +128,10 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
     Run one mission to completion with the direct loop.
 
     Mirrors the nodes' defaults: the kf node's 99.9 % chi-square gate, and the sensor's
-    draw order (one dropout number per observation, then the target's noise stream).
+    draw order (one dropout number per observation, then the target's noise stream). Each
+    target's belief is a :class:`~activeloc_ros.estimation.target_belief.TargetBelief`: a
+    sample set fed every miss and detection until it is tight, then the estimator's filter;
+    the planner gets the sample sets and, unless it has one, a search planner.
 
     :param truths: (M, 2) true target positions; default: the mission's.
     :param gate_probability: chi-square gate of the filters, or None to fuse everything.
@@ -140,16 +146,20 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
     rngs = noise_streams(seed, mission.n_targets)
     drop_rng = dropout_stream(seed)
     gate = None if gate_probability is None else chi2_gate(gate_probability)
-    filters = [make_target_filter(estimator, t.prior_mean, t.prior_cov, mission.sensor, gate)
-               for t in mission.targets]
+    filters = [TargetBelief(t.prior_mean, t.prior_cov, mission.sensor, noise, estimator, gate,
+                            seed=belief_seed(seed, i), dropout=dropout)
+               for i, t in enumerate(mission.targets)]
+    if planner.search is None:
+        planner.search = SearchPlanner(mission, noise, dropout)
     position = np.array(mission.robot.start, dtype=float)
     path = [position.copy()]
     distance, steps, latencies = 0.0, 0, []
     completed = False
     for _ in range(max_steps):
         estimates = [(kf.x, kf.P) for kf in filters]
+        clouds = [kf.cloud() for kf in filters]
         tic = time.perf_counter()
-        action = planner.next_action(position, estimates)
+        action = planner.next_action(position, estimates, clouds)
         latencies.append(time.perf_counter() - tic)
         if action is None:
             completed = True
@@ -163,13 +173,11 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
         meas = None if dropped and stereo.visible(truths[i], position, action.heading) else \
             stereo.simulate(truths[i], position, action.heading, rngs[i], mode=noise)
         fused = False
-        if meas is not None:
+        if meas is None:
+            filters[i].miss(position, action.heading)  # a miss is a measurement too
+        else:
             try:
-                if estimator == 'world':
-                    fused = filters[i].update(*meas).accepted
-                else:
-                    fused = filters[i].update_point(meas[0], position,
-                                                    action.heading).accepted
+                fused = filters[i].detect(meas[0], meas[1], position, action.heading).accepted
             except FilterInputError:
                 fused = False
         planner.report(fused)

@@ -30,7 +30,7 @@ planner:
   gamma_local: 0.9
   gamma_global: 0.9999
   rho_sweep: []
-  max_misses: 15
+  max_misses: 60
 
 robot:
   start: [-50.0, 0.0]                  # 50 m outside the lattice on the -x side

@@ -27,7 +27,7 @@ planner:
   gamma_local: 0.9
   gamma_global: 0.9999
   rho_sweep: [5.0e-2, 5.0e-3, 5.0e-4]
-  max_misses: 15
+  max_misses: 60
 
 robot:
   start: [36.0, 0.0]                   # outer ring, bearing 0

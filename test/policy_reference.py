@@ -11,8 +11,9 @@ the DP planner must do in the localization phase:
 * the local action at (nearest view of the robot to the grid re-centred on the live
   estimate, Pi of the live covariance);
 * the global action at the matched step: the step of the current trajectory whose
-  predicted covariance is nearest (Frobenius) the live one; k never goes back, and after
-  STUCK_LIMIT measurements at one step it moves on by one;
+  predicted covariance is nearest the live one (affine-invariant metric); k never goes
+  back, after STUCK_LIMIT measurements at one step it moves on by one, and it waits while
+  the target's belief is still a sample set;
 * the start rule, and the entry view nearest the robot at a switch.
 
 :class:`Recorder` wraps any planner and records what it was given and what it did, so a
@@ -23,6 +24,7 @@ import math
 
 from activeloc_ros.solver.policy_file import load_policy
 import numpy as np
+import scipy.linalg
 
 STUCK_LIMIT = 10  # README, "Online execution": pictures at one step before k moves on
 
@@ -132,10 +134,25 @@ class OnlineRule:
         return int(np.argmin([math.dist(p, position) for p in pts]))
 
     def matched_step(self, i, j, P) -> int:
-        """Return the step whose predicted covariance is nearest (Frobenius) P."""
+        """
+        Return the step whose predicted covariance is nearest P.
+
+        Nearest in the affine-invariant metric, sum ln^2 of the generalized eigenvalues of
+        (P_k, P); the zero member only when Pi(P) is the zero member (then the first such
+        step).
+        """
         g = self.a['target_local'][i]
-        pred = self.a['covariances'][g][self.a['trajectory_cov'][i, j]]
-        err = [np.sum((Pk - np.asarray(P)) ** 2) for Pk in pred]
+        members = self.a['trajectory_cov'][i, j]
+        pred = self.a['covariances'][g][members]
+        if self.project[g](P) == 0 and 0 in members:
+            return int(list(members).index(0))
+        err = []
+        for Pk in pred:
+            if not np.any(Pk):
+                err.append(math.inf)
+                continue
+            mu = scipy.linalg.eigh(Pk, np.asarray(P, dtype=float), eigvals_only=True)
+            err.append(float(np.sum(np.log(mu) ** 2)))
         return int(np.argmin(err))
 
     def best_switch(self, v, position, estimates, exclude) -> tuple:
@@ -151,10 +168,13 @@ class OnlineRule:
         return best
 
     # --- one decision --------------------------------------------------------------------
-    def expected(self, position, estimates, last_target, last_fused):
+    def expected(self, position, estimates, last_target, last_fused, searching=None,
+                 failed=()):
         """
         Advance k as the planner must and return its expected action.
 
+        :param searching: per target, True while its belief is a sample set (k waits).
+        :param failed: targets the planner had given up by this decision.
         :return: None (mission complete), or (target, goal (2,)), or 'failed' when the
             current target was given up (the switch then follows the failure rule, which
             is not part of the localization phase).
@@ -166,8 +186,12 @@ class OnlineRule:
             j2, _ = self.entry(i2, estimates[i2][0], position)
             return self.local(i2, int(self.a['entry_views'][j2]), estimates[i2])
         i, j = self.current
-        if self.consecutive_misses[i] >= self.max_misses:
+        if self.consecutive_misses[i] >= self.max_misses or i in failed:
             return 'failed'
+        if searching is not None and searching[i]:
+            # README, "Online execution": while the belief is not tight, k does not advance
+            self.stuck = 0
+            return self._act(i, j, self.k, position, estimates)
         k = max(self.matched_step(i, j, estimates[i][1]), self.k)
         measured = last_target == i and last_fused
         if measured and k == self.k:
@@ -177,6 +201,9 @@ class OnlineRule:
         elif k != self.k:
             self.stuck = 0
         self.k = k
+        return self._act(i, j, k, position, estimates)
+
+    def _act(self, i, j, k, position, estimates):
         u = int(self.a['global_policy'][self.v, i, j, k])
         if u == 0:
             return None
@@ -279,12 +306,22 @@ class Recorder:
     def __getattr__(self, name):
         return getattr(self._planner, name)
 
-    def next_action(self, robot_position, estimates):
+    def __setattr__(self, name, value):
+        # The loop sets planner.search: it belongs to the wrapped planner.
+        if name.startswith('_') or name == 'steps':
+            object.__setattr__(self, name, value)
+        else:
+            setattr(self._planner, name, value)
+
+    def next_action(self, robot_position, estimates, beliefs=None):
         """Record the inputs and the action of one decision."""
         copied = [(np.array(x, dtype=float), np.array(P, dtype=float)) for x, P in estimates]
-        action = self._planner.next_action(robot_position, estimates)
+        action = self._planner.next_action(robot_position, estimates, beliefs)
+        searching = [b is not None for b in beliefs] if beliefs is not None else None
+        failed = {i for i, t in enumerate(self._planner.targets) if t.status == 'failed'}
         self.steps.append({'position': np.array(robot_position, dtype=float),
-                           'estimates': copied, 'action': action, 'fused': None})
+                           'estimates': copied, 'action': action, 'fused': None,
+                           'searching': searching, 'failed': failed})
         return action
 
     def report(self, measured):
@@ -308,7 +345,7 @@ def conformance(rule: OnlineRule, steps) -> dict:
     for n, step in enumerate(steps):
         action = step['action']
         expected = rule.expected(step['position'], step['estimates'], last_target,
-                                 last_fused)
+                                 last_fused, step['searching'], step['failed'])
         target = None if action is None else action.target
         in_phase = last_fused and expected != 'failed' and not (
             expected is not None and rule.outstanding_miss[expected[0]])

@@ -14,6 +14,7 @@ from activeloc_ros.mission.config import mission_from_dict
 from activeloc_ros.planners.base import CLOSED, FAILED, OPEN, Planner
 from activeloc_ros.planners.baselines import GreedyPlanner, NearestFirstPlanner
 from activeloc_ros.planners.registry import make_planner, PLANNERS
+from activeloc_ros.planners.search import SearchPlanner
 from activeloc_ros.solver.covspace import CovarianceSet
 import numpy as np
 from policy_reference import ReferenceProjection
@@ -81,7 +82,7 @@ class Reference:
         pos, heading = self.pose(x, v)
         return sum(bool(self.stereo.visible(p, pos, heading)) for p in pts) / 9.0
 
-    def greedy(self, position, estimates, open_targets, miss_radius=None):
+    def greedy(self, position, estimates, open_targets):
         """Return (target, view) of the best positive greedy value, or None."""
         best, choice = 0.0, None
         for i in open_targets:
@@ -93,12 +94,9 @@ class Reference:
                                      - self.traces[self.project(fused)]))
                 s = self.seen(x, P, v)
                 pos, _ = self.pose(x, v)
-                allowed = miss_radius is None or miss_radius[i] is None \
-                    or self.radii[v] < miss_radius[i] - 1e-9
                 values.append((1.0 - self.rho) * s * gain
-                              - self.rho * np.linalg.norm(pos - position)
-                              if allowed else -math.inf)
-                full.append(allowed and s >= 1.0)
+                              - self.rho * np.linalg.norm(pos - position))
+                full.append(s >= 1.0)
             if any(full):
                 values = [val if f else -math.inf for val, f in zip(values, full)]
             v = int(np.argmax(values))
@@ -179,20 +177,46 @@ def test_greedy_skips_targets_no_longer_open(mission, ref):
     assert planner.next_action(position, estimates) is None
 
 
-def test_greedy_after_a_miss_keeps_inside_the_missed_radius(mission, ref):
+@pytest.mark.parametrize('kind', ['greedy', 'nearest', 'random'])
+def test_a_miss_of_a_searched_target_takes_the_search_view(mission, kind):
     rng = np.random.default_rng(11)
     estimates = [random_estimate(rng, t.prior_mean) for t in mission.targets]
     position = np.array([-20.0, 5.0])
-    planner = GreedyPlanner(mission)
-    first = planner.next_action(position, estimates)
+    planner = make_planner(kind, mission)
+    planner.search = SearchPlanner(mission, 'gaussian')
+    samples = [rng.multivariate_normal(x, P, 300) for x, P in estimates]
+    beliefs = [(s_, np.ones(300)) for s_ in samples]
+    first = planner.next_action(position, estimates, beliefs)
     planner.report(False)
-    radius = [None, None]
-    radius[first.target] = first.radius
-    second = planner.next_action(position, estimates)
-    expected = ref.greedy(position, estimates, [0, 1], radius)
-    assert (second.target, second.view) == expected
-    if second.target == first.target:
-        assert second.radius < first.radius
+    second = planner.next_action(position, estimates, beliefs)
+    view = planner.search.decide(first.target, samples[first.target], np.ones(300), position)
+    assert second.target == first.target and second.note.startswith('search')
+    np.testing.assert_array_equal(second.position, view.position)
+    assert second.heading == view.heading
+    # a measurement, or a belief handed over to its filter, leaves the search phase
+    planner.report(True)
+    assert not planner.next_action(position, estimates, beliefs).note.startswith('search')
+    planner.report(False)
+    beliefs[planner.last.target] = None
+    assert not planner.next_action(position, estimates, beliefs).note.startswith('search')
+
+
+def test_a_searched_out_target_fails_with_its_reason(mission):
+    planner = make_planner('greedy', mission)
+    planner.search = SearchPlanner(mission, 'gaussian')
+    estimates = [(np.asarray(t.prior_mean, dtype=float), np.asarray(t.prior_cov))
+                 for t in mission.targets]
+    # spread over a 2 km disc: a view sees at most ~800 m^2 of it, far below GIVE_UP_MASS
+    rng = np.random.default_rng(0)
+    r, a = 2000.0 * np.sqrt(rng.uniform(size=2000)), rng.uniform(0, 2 * np.pi, 2000)
+    thin = np.stack([r * np.cos(a), r * np.sin(a)], 1)
+    far = [(thin, np.ones(2000)), (thin + 100.0, np.ones(2000))]
+    first = planner.next_action(np.zeros(2), estimates, far)
+    planner.report(False)
+    nxt = planner.next_action(np.zeros(2), estimates, far)
+    log = planner.targets[first.target]
+    assert log.status == FAILED and log.reason.startswith('searched out')
+    assert nxt is None or nxt.target != first.target
 
 
 def test_nearest_first_plans_the_cheapest_ring_from_the_entry_bearing(mission, ref):
@@ -280,13 +304,13 @@ def test_misses_fail_a_target_after_max_misses_in_a_row():
     planner.report(True)  # a measurement resets the run of misses
     log = planner.targets[target]
     assert (log.misses, log.consecutive_misses, log.measurements) == (2, 0, 1)
-    assert log.miss_radius is None
     for n in range(3):
         assert log.status == OPEN
         planner.next_action(position, estimates)
         planner.last.target = target
         planner.report(False)
     assert log.status == FAILED and log.misses == 5 and log.consecutive_misses == 3
+    assert log.reason == '3 misses in a row'
     with pytest.raises(ValueError, match='max_misses must be >= 1, got 0'):
         Planner(2, max_misses=0)
 

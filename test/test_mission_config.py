@@ -155,7 +155,7 @@ def test_minimal_file_gets_every_default_explicit(write_yaml, minimal_mission, t
     assert set(data) == {'name', 'sensor', 'grid', 'covariance_space', 'planner', 'robot',
                          'targets'}
     assert data['planner'] == {'rho': 5e-4, 'gamma_local': 0.9, 'gamma_global': 0.9999,
-                               'rho_sweep': [], 'max_misses': 15}
+                               'rho_sweep': [], 'max_misses': 60}
     assert data['robot']['start'] == [36.0, 0.0]
     assert data['targets'][0]['true_position'] is None
     assert m.targets[0].true_position is None

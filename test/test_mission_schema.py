@@ -26,11 +26,13 @@ import pytest
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DOCS = REPO / 'docs' / 'config_schema.md'
 
-# What the code before the schema refactor computed (commit 6ccb983); a changed canonical text
-# would orphan every policy file made since.
+# What the code before the schema refactor computed (commit 6ccb983), with one deliberate
+# change since: max_misses 15 -> 60 when misses became measurements (the search gives a
+# target up, max_misses is only a safety bound). A changed canonical text orphans every
+# policy file made before it.
 PRESET_SHA256 = {
-    'hex10': 'b358c73fc917edbe985222b41e3642d47d2e3de066b84d4b34b9573472a8a969',
-    'paper_single': '5fa476ae49baf5b2b6ae8908418a46c5730ae84ecb3e2678d6a8c7f4fda26a91',
+    'hex10': '713e3a0a91f87a7018c42a0a59f7a168ca25f01ad227edfa79d2a8f4d128c204',
+    'paper_single': '829501ee4040897ded136b48443bfca75e82265e365845dfe0fb69ffc781e7ff',
 }
 
 PINNED_INPUT = """\
@@ -157,7 +159,7 @@ def test_schema_doc_update_rewrites_only_the_table(tmp_path, capsys):
 # ---------------------------------------------------------------------------------------------
 # one edit to the model is the whole change
 
-DUMMY_ANCHOR = "doc='consecutive misses before a target is marked failed')\n"
+DUMMY_ANCHOR = "'(the search gives a target up earlier, once it is searched out)')\n"
 DUMMY_FIELD = "    dummy_gain: float = fields.number(2.5, low=0, low_open=True, doc='a dummy')\n"
 
 DUMMY_PROBE = r"""

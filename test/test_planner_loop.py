@@ -189,14 +189,16 @@ def test_unreachable_target_fails_and_mission_ends(max_misses):
     a, b = result.targets
     assert b.status == 'failed'
     assert b.measurements == 0
-    assert b.misses == max_misses
+    assert 1 <= b.misses <= max_misses
+    # given up when searched out, or at the safety bound
+    assert b.reason.startswith('searched out') or (
+        b.reason == f'{max_misses} misses in a row' and b.misses == max_misses), b.reason
     tries = [s for s in rec.steps if s[0] == 1]
-    assert len(tries) == max_misses and not any(s[3] for s in tries)
+    assert len(tries) == b.misses and not any(s[3] for s in tries)
     stereo = StereoModel(mission.sensor)
     assert not any(stereo.visible(truths[1], s[1], s[2]) for s in tries)
-    # b's estimate is untouched: still its prior
-    np.testing.assert_array_equal(b.final_estimate, mission.targets[1].prior_mean)
-    np.testing.assert_array_equal(b.covariance, mission.targets[1].prior_cov)
+    # the misses were measurements: b's belief left the prior mean's neighbourhood
+    assert np.linalg.norm(np.subtract(b.final_estimate, mission.targets[1].prior_mean)) > 1.0
     # the other target is still localized, and the books balance
     assert a.status == 'localized' and a.measurements >= 1
     assert result.steps == len(rec.steps) == a.measurements + a.misses + b.misses

@@ -42,9 +42,10 @@ def test_every_localization_decision_is_the_policys_answer(policy_families, name
         checked += report['checked']
         decisions += len(planner.steps)
     print(f'{name} {noise}: {checked} of {decisions} decisions checked')
-    # The check has teeth only if most decisions are in the localization phase (pixel
-    # noise misses about half of the outer-ring pictures on paper_single).
-    assert checked >= 0.4 * decisions and checked >= 4 * len(seeds)
+    # The check has teeth only if a good share of the decisions is in the localization
+    # phase. Every decision after a miss is outside it (search views included), and pixel
+    # noise misses about half of the outer-ring pictures: hex10 pixel checks about a third.
+    assert checked >= 0.3 * decisions and checked >= 4 * len(seeds)
 
 
 def test_the_entry_covariance_is_pi_of_the_prior(policy_families):

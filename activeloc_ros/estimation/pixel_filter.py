@@ -257,6 +257,19 @@ class PixelStereoFilter:
                             f'{self.max_rejections} consecutive gate rejections',
                             reinitialised=True)
 
+    def rebase(self, x, P) -> None:
+        """
+        Replace the state by N(x, P), which becomes the prior of the batch.
+
+        For an update the pixel cost cannot hold (a miss's moment match): the history is
+        folded into the new prior. The lock-out recovery still restarts from the initial
+        prior.
+        """
+        self.x = check_vector('rebased mean', x)
+        self.P = check_cov('rebased covariance', P)
+        self._x0, self._P0 = self.x.copy(), self.P.copy()
+        self._history = []
+
     def _fold_oldest(self) -> None:
         """Fold the oldest batch measurement into the prior, linearised at the estimate x."""
         z, centre, heading = self._history[0]

@@ -97,7 +97,8 @@ class PlannerConfig:
     rho_sweep: Tuple[float, ...] = fields.number_list(
         (), item=fields.Number(low=0, high=1), doc='rho values the benchmarks sweep (Fig. 1)')
     max_misses: int = fields.integer(
-        15, **_COUNT, doc='consecutive misses before a target is marked failed')
+        60, **_COUNT, doc='safety bound: consecutive misses before a target is marked failed '
+        '(the search gives a target up earlier, once it is searched out)')
 
 
 def _start_on_first_ring(mission: dict) -> np.ndarray:

@@ -2,8 +2,9 @@
 The interface every planner implements, and the per-target bookkeeping they share.
 
 A planner is asked for the next action (where to go, which target to observe) given the
-robot position and the live estimates, and is told whether that observation produced a
-measurement. It never touches ROS: the planner node converts messages and publishes.
+robot position, the live estimates and the sample beliefs of the targets not yet tight, and
+is told whether that observation produced a measurement. It never touches ROS: the planner
+node converts messages and publishes.
 """
 
 from dataclasses import dataclass
@@ -31,26 +32,34 @@ class Action:
 
 @dataclass
 class TargetLog:
-    """Per-target counters kept by every planner."""
+    """Per-target counters kept by every planner; `reason` says why a target failed."""
 
     status: str = OPEN
     measurements: int = 0
     misses: int = 0
     consecutive_misses: int = 0
-    miss_radius: Optional[float] = None
+    reason: str = ''
+
+
+Belief = Optional[Tuple[np.ndarray, np.ndarray]]  # (samples (N, 2), weights (N,)) or None
 
 
 class Planner:
     """
     Interface of every planner (the DP planner and the baselines).
 
-    Call `next_action(robot_position, estimates)`; execute the action; call
+    Call `next_action(robot_position, estimates, beliefs)`; execute the action; call
     `report(measured)`; repeat until `next_action` returns None (mission complete).
+
+    The search phase is the same for every planner: while a target's belief is a sample set
+    (``beliefs[i]`` not None) and its last picture missed, the next view is the search
+    planner's (``search``: detection mass against travel), and a target whose belief is
+    searched out fails. Otherwise `_decide` acts on the estimates (the belief's moments).
     """
 
     name = 'planner'
 
-    def __init__(self, n_targets: int, max_misses: int = 5):
+    def __init__(self, n_targets: int, max_misses: int = 60):
         if max_misses < 1:
             raise ValueError(f'max_misses must be >= 1, got {max_misses}')
         self.max_misses = int(max_misses)
@@ -59,17 +68,57 @@ class Planner:
         self.last_measured = False
         self.done = False
         self.done_reason = ''
+        self.search = None  # a planners.search.SearchPlanner, set by whoever runs the mission
+        self.beliefs: List[Belief] = [None] * n_targets
 
-    def next_action(self, robot_position, estimates: Sequence[Estimate]) -> Optional[Action]:
-        """Return the next action, or None when the mission is complete."""
+    def next_action(self, robot_position, estimates: Sequence[Estimate],
+                    beliefs: Optional[Sequence[Belief]] = None) -> Optional[Action]:
+        """
+        Return the next action, or None when the mission is complete.
+
+        :param estimates: per target (x (2,), P (2, 2)).
+        :param beliefs: per target the sample belief (samples (N, 2), weights (N,)) while it
+            is not tight, or None once a filter holds it; None: no target is searched.
+        """
         if self.done:
             return None
-        action = self._decide(np.asarray(robot_position, dtype=float), estimates)
+        position = np.asarray(robot_position, dtype=float)
+        self.beliefs = list(beliefs) if beliefs is not None else [None] * len(self.targets)
+        action = self._search_step(position, estimates)
+        if action is None:
+            action = self._decide(position, estimates)
         if action is None:
             self.done = True
             self.done_reason = self.done_reason or 'policy stops'
         self.last = action
         return action
+
+    def searching(self, target: int) -> bool:
+        """Return True while target's belief is a sample set (not yet tight)."""
+        return self.beliefs[target] is not None
+
+    def _search_step(self, position, estimates) -> Optional[Action]:
+        """Return the search view after a miss of a target still searched, or None."""
+        last = self.last
+        if last is None or self.last_measured or self.search is None:
+            return None
+        i = last.target
+        if self.targets[i].status != OPEN or not self.searching(i):
+            return None
+        samples, weights = self.beliefs[i]
+        view = self.search.decide(i, samples, weights, position)
+        if view is None:
+            self.fail(i, 'searched out: no view within reach would detect it')
+            return None
+        return Action(target=i, position=view.position, heading=view.heading,
+                      note=f'search (detection mass {view.mass:.2f})')
+
+    def fail(self, target: int, reason: str) -> None:
+        """Give target up, saying why."""
+        log = self.targets[target]
+        if log.status == OPEN:
+            log.status = FAILED
+            log.reason = reason
 
     def _decide(self, robot_position, estimates) -> Optional[Action]:
         raise NotImplementedError
@@ -83,40 +132,15 @@ class Planner:
         if measured:
             log.measurements += 1
             log.consecutive_misses = 0
-            log.miss_radius = None
             return
         log.misses += 1
         log.consecutive_misses += 1
-        if math.isfinite(self.last.radius):
-            # Exclude views at or beyond the closest radius that missed so far.
-            log.miss_radius = min(self.last.radius, log.miss_radius or math.inf)
-        if log.consecutive_misses >= self.max_misses and log.status != FAILED:
-            log.status = FAILED
+        if log.consecutive_misses >= self.max_misses:
+            self.fail(self.last.target, f'{self.max_misses} misses in a row')
 
     def planned_path(self, estimates: Sequence[Estimate]) -> List[np.ndarray]:
         """Return the positions the planner expects to visit next (for display)."""
         return [] if self.last is None else [self.last.position]
-
-    def allowed_views(self, target: int, radii: np.ndarray) -> np.ndarray:
-        """
-        Return the views (V,) of `target` that the miss rule still allows.
-
-        Views at or beyond the radius of a miss are excluded until a measurement arrives;
-        when that leaves nothing, the innermost ring stays allowed, except the view that
-        just missed (with no measurement the estimate, and so that view's pose, is
-        unchanged and would miss again).
-        """
-        log = self.targets[target]
-        if log.miss_radius is None:
-            return np.ones(radii.shape, dtype=bool)
-        allowed = radii < log.miss_radius - 1e-9
-        if not allowed.any():
-            allowed = radii <= radii.min() + 1e-9
-            last = self.last
-            if last is not None and last.target == target and log.consecutive_misses \
-                    and 0 <= last.view < allowed.size and allowed.sum() > 1:
-                allowed[last.view] = False
-        return allowed
 
     def grid_positions(self, target: int, centre) -> np.ndarray:
         """Return the world positions (V, 2) of target's views around `centre`."""

@@ -16,8 +16,9 @@ Baseline planners behind the same interface as the DP planner.
 * ``random``: targets in random order, a fixed number of uniformly random views each.
 
 All three use the same view grids as the DP planner (centred on the live estimate, facing
-it) and the same miss rules: a miss excludes views at or beyond its radius for that target
-until a measurement arrives, and `max_misses` consecutive misses mark the target failed.
+it) and the same search phase (:class:`~activeloc_ros.planners.base.Planner`): after a miss
+of a target whose belief is still a sample set, the search planner picks the view; a
+target fails when it is searched out, or after `max_misses` misses in a row.
 """
 
 import math
@@ -33,7 +34,7 @@ import numpy as np
 
 
 class _GridPlanner(Planner):
-    """Shared plumbing: per-target grids, view covariances and the miss exclusion."""
+    """Shared plumbing: per-target grids and view covariances."""
 
     def __init__(self, mission: Mission, max_misses: Optional[int] = None):
         super().__init__(mission.n_targets, max_misses or mission.planner.max_misses)
@@ -86,10 +87,6 @@ class _GridPlanner(Planner):
         """Return the world positions (V, 2) of target's views around `centre`."""
         return np.asarray(centre) + self.grids[target].offsets
 
-    def allowed(self, i: int) -> np.ndarray:
-        """Return the views (V,) of target i not excluded by a miss."""
-        return self.allowed_views(i, self.grids[i].radii)
-
     def action(self, i: int, view: int, estimates, note: str = '') -> Action:
         """Return the action that observes target i from `view` of its live grid."""
         x = np.asarray(estimates[i][0])
@@ -113,11 +110,9 @@ class GreedyPlanner(_GridPlanner):
             x, P = estimates[i]
             fused = fuse_cov(np.asarray(P)[None], self.view_cov[i])  # (P^-1 + Q^-1)^-1
             seen = self.visibility(i, x, P)
-            allowed = self.allowed(i)
             # Views that see the whole 2-sigma ellipse, when there are any: a myopic step
             # towards a partly visible target mostly buys a miss.
-            if np.any(allowed & (seen >= 1.0)):
-                allowed &= seen >= 1.0
+            allowed = seen >= 1.0 if np.any(seen >= 1.0) else np.ones(seen.shape, bool)
             gain = seen * self.projected_gain(i, P, fused)
             dist = np.linalg.norm(np.asarray(x) + self.grids[i].offsets - position, axis=1)
             value = (1.0 - self.rho) * gain - self.rho * dist
@@ -185,16 +180,7 @@ class NearestFirstPlanner(_GridPlanner):
         return self._next_view(position, estimates)
 
     def _next_view(self, position, estimates) -> Optional[Action]:
-        i = self.current
-        allowed = self.allowed(i)
-        while self.queue and not allowed[self.queue[0]]:
-            # Excluded by a miss: move the planned view inwards to the nearest allowed one.
-            v = self.queue.pop(0)
-            grid = self.grids[i]
-            d = np.where(allowed, np.linalg.norm(grid.offsets - grid.offsets[v], axis=1),
-                         np.inf)
-            self.queue.insert(0, int(np.argmin(d)))
-        return self.action(i, self.queue[0], estimates, 'nearest-first ring view')
+        return self.action(self.current, self.queue[0], estimates, 'nearest-first ring view')
 
     def report(self, measured: bool) -> None:
         """Advance along the ring plan after a measurement."""

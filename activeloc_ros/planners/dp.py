@@ -5,6 +5,8 @@ It re-centres the current target's grid on the live estimate, maps the robot to 
 view and the live covariance through Pi, and takes the local policy's action from that real
 state; the global policy, read at the step of the current trajectory whose predicted
 covariance best matches the live one, decides when to switch (README, "Online execution").
+While the current target's belief is a sample set the step waits; after a miss of such a
+target the search phase of :class:`~activeloc_ros.planners.base.Planner` takes over.
 """
 
 from dataclasses import dataclass
@@ -20,19 +22,32 @@ import numpy as np
 STUCK_LIMIT = 10  # measurements at one global step before the DP planner moves k on
 
 
+def nearest_covariance(candidates, P) -> int:
+    """
+    Return the index of the candidate (K, 2, 2) nearest P (2, 2).
+
+    Nearest in the affine-invariant metric, first index on ties; zero candidates are never
+    nearest.
+    """
+    M = np.linalg.solve(np.asarray(P, dtype=float)[None], candidates)  # P^-1 P_k
+    t = M[:, 0, 0] + M[:, 1, 1]
+    d = M[:, 0, 0] * M[:, 1, 1] - M[:, 0, 1] * M[:, 1, 0]
+    root = np.sqrt(np.maximum(t * t - 4.0 * d, 0.0))
+    with np.errstate(divide='ignore', invalid='ignore'):
+        mu = np.stack([0.5 * (t + root), 0.5 * (t - root)], -1)  # eigenvalues of P^-1 P_k
+        dist = np.sum(np.log(mu) ** 2, axis=-1)  # d^2 = sum ln^2 mu
+    dist = np.where(np.isfinite(dist) & (d > 0.0), dist, np.inf)
+    return int(np.argmin(dist))
+
+
 @dataclass
 class _Local:
     """Read-only per-local-problem tables derived from the policy arrays."""
 
     views: np.ndarray
     radii: np.ndarray
-    dist: np.ndarray
     covariances: np.ndarray
-    traces: np.ndarray
-    value: np.ndarray
     policy: np.ndarray
-    next_cov: np.ndarray
-    cov_reward: np.ndarray
     covset: CovarianceSet
 
 
@@ -44,24 +59,15 @@ class DPPlanner(Planner):
     def __init__(self, policy: Policy, max_misses: Optional[int] = None):
         mission = policy.mission
         super().__init__(mission.n_targets, max_misses or mission.planner.max_misses)
-        self.policy = policy
         self.rho = mission.planner.rho
-        self.gamma_local = mission.planner.gamma_local
         self.gamma_global = mission.planner.gamma_global
         a = policy.arrays
         self.locals: List[_Local] = []
         for g in range(a['views'].shape[0]):
             views = a['views'][g]
-            covs = a['covariances'][g]
-            traces = covs[:, 0, 0] + covs[:, 1, 1]
-            nxt = a['local_next_cov'][g].astype(np.int64)
-            gain = np.sqrt(np.maximum(0.0, traces[:, None] - traces[nxt]))
             self.locals.append(_Local(
                 views=views, radii=np.linalg.norm(views, axis=1),
-                dist=np.linalg.norm(views[:, None] - views[None], axis=-1),
-                covariances=covs, traces=traces, value=a['local_value'][g],
-                policy=a['local_policy'][g], next_cov=nxt,
-                cov_reward=(1.0 - self.rho) * gain,
+                covariances=a['covariances'][g], policy=a['local_policy'][g],
                 covset=CovarianceSet(mission.cov_space, float(a['local_beta'][g]))))
         self.target_local = a['target_local']
         self.entry_views = a['entry_views']
@@ -74,7 +80,6 @@ class DPPlanner(Planner):
         self.current: Optional[Tuple[int, int]] = None  # (target i, entry j)
         self.step = 0
         self.horizon = policy.horizon
-        self.last_measured = False
         self.stuck = 0
 
     # --- helpers -----------------------------------------------------------------
@@ -98,32 +103,29 @@ class DPPlanner(Planner):
         return best
 
     def matched_step(self, target: int, entry: int, cov) -> int:
-        """Return the step k whose predicted covariance is nearest (Frobenius) the live one."""
+        """
+        Return the step k whose predicted covariance is nearest the live one.
+
+        Nearest in the affine-invariant metric of covariances, d(P, P_k)^2 = sum ln^2 mu
+        over the eigenvalues mu of P^-1 P_k: it compares shapes and scales relatively, as
+        the log-spaced set C does, where a Frobenius distance lets a 0.3 m^2 covariance
+        match a 0.005 m^2 one before a 0.9 m^2 one. The zero member (localization
+        complete) is nearest exactly when Pi maps the live covariance to it.
+        """
         loc = self.locals[self.target_local[target]]
-        pred = loc.covariances[self.traj_cov[target, entry]]
-        err = np.sum((pred - np.asarray(cov)[None]) ** 2, axis=(1, 2))
-        return int(np.argmin(err))
+        members = self.traj_cov[target, entry]
+        if int(loc.covset.project(np.asarray(cov, dtype=float))) == 0 and np.any(members == 0):
+            return int(np.argmax(members == 0))
+        return nearest_covariance(loc.covariances[members], cov)
 
     def _local_action(self, target: int, view: int, estimates) -> Action:
         loc = self.locals[self.target_local[target]]
         x, cov = estimates[target]
         c = int(loc.covset.project(np.asarray(cov, dtype=float)))
         a = int(loc.policy[view, c])
-        log = self.targets[target]
-        note = 'policy'
-        if log.miss_radius is not None:
-            allowed = self.allowed_views(target, loc.radii)
-            if not allowed[a]:
-                # Q(p, c, a) = R(c, a) - rho D(p, a) + gamma V(a, next(c, a))
-                q = (loc.cov_reward[c] - self.rho * loc.dist[view]
-                     + self.gamma_local * loc.value[np.arange(loc.views.shape[0]),
-                                                    loc.next_cov[c]])
-                q = np.where(allowed, q, -np.inf)
-                a = int(np.argmax(q))
-                note = 'best remaining view after a miss'
         goal = np.asarray(x) + loc.views[a]
         return Action(target=target, position=goal, heading=facing(goal, x), view=a,
-                      radius=float(loc.radii[a]), note=note)
+                      radius=float(loc.radii[a]), note='policy')
 
     def grid_positions(self, target: int, centre) -> np.ndarray:
         """Return the world positions (V, 2) of target's views around `centre`."""
@@ -165,19 +167,12 @@ class DPPlanner(Planner):
                 self.done_reason = f'target {i} failed and nothing else is worth a visit'
                 return None
             return self._switch_to(i2, position, estimates, clear=i)
-        # The step whose predicted covariance matches the live one, never backwards. The
-        # live covariance can sit between two predicted cells with the policy saying
-        # continue there (seen once in 30 hex10 pixel-noise runs: ~1000 pictures of one
-        # target), so after STUCK_LIMIT measurements at one step k moves on by one.
-        k = max(self.matched_step(i, j, estimates[i][1]), self.step)
-        measured = self.last is not None and self.last.target == i and self.last_measured
-        if measured and k == self.step:
-            self.stuck += 1
-            if self.stuck >= STUCK_LIMIT:
-                k, self.stuck = min(k + 1, self.horizon), 0
-        elif k != self.step:
+        if self.searching(i):
+            # Pictures of a sample belief are not the fused pictures the trajectory
+            # predicts: the step waits until the belief is tight.
             self.stuck = 0
-        self.step = k
+        else:
+            self._match_step(i, j, estimates[i][1])
         u = int(self.global_policy[self.v, i, j, self.step])
         if u == 0:
             self.done_reason = 'global policy: null action (mission complete)'
@@ -186,6 +181,21 @@ class DPPlanner(Planner):
             view = self.nearest_view(i, estimates[i][0], position)
             return self._local_action(i, view, estimates)
         return self._switch_to(u - 1, position, estimates, clear=i)
+
+    def _match_step(self, i: int, j: int, cov) -> None:
+        # The step whose predicted covariance matches the live one, never backwards. The
+        # live covariance can sit between two predicted cells with the policy saying
+        # continue there (seen once in 30 hex10 pixel-noise runs: ~1000 pictures of one
+        # target), so after STUCK_LIMIT measurements at one step k moves on by one.
+        k = max(self.matched_step(i, j, cov), self.step)
+        measured = self.last is not None and self.last.target == i and self.last_measured
+        if measured and k == self.step:
+            self.stuck += 1
+            if self.stuck >= STUCK_LIMIT:
+                k, self.stuck = min(k + 1, self.horizon), 0
+        elif k != self.step:
+            self.stuck = 0
+        self.step = k
 
     def planned_path(self, estimates: Sequence[Estimate]) -> List[np.ndarray]:
         """Predicted remaining views of the current target, on its live centre."""

@@ -1,0 +1,232 @@
+"""
+One target's belief in both of its forms: a sample set until it is tight, then a filter.
+
+Misses are measurements (README, "Misses are information"). A target starts as a
+:class:`~activeloc_ros.estimation.sample_belief.SampleBelief` of its prior (unless the prior
+is already tight); misses and detections update the samples. Once the samples are tight
+(``SampleBelief.is_tight``) they are handed over to the Gaussian filter the mission runs
+(world KF or pixel filter, :func:`~activeloc_ros.estimation.pixel_filter.make_target_filter`)
+started from the samples' mean and covariance. After hand-over a miss is still fused: the
+filter's Gaussian N(x, P) times (1 - p_d), moment-matched on a Gauss-Hermite rule
+(GH_POINTS^2 nodes). If that miss was nearly impossible under the filter (probability below
+MISS_CONTRADICTION: the filter is over-confident), P is inflated by REINIT_INFLATION instead,
+the same recovery the filters use after a run of gate rejections.
+
+The kf node and the direct loop both hold one of these per target, so that a mission in
+one process and over DDS stay identical.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Optional, Tuple
+
+from activeloc_ros.estimation.detection import check_dropout, check_mode, detection_probability
+from activeloc_ros.estimation.kalman import (
+    check_cov, check_vector, FilterInputError, REINIT_INFLATION, StaticTargetKF,
+)
+from activeloc_ros.estimation.pixel_filter import make_target_filter, PixelStereoFilter
+from activeloc_ros.estimation.sample_belief import (
+    DEFAULT_N_SAMPLES, SampleBelief, TIGHT_TRACE_M2,
+)
+from activeloc_ros.estimation.stereo import StereoModel
+import numpy as np
+
+SEARCH, FILTER = 'search', 'filter'
+FUSED, REJECTED, NEGATIVE = 'fused', 'rejected', 'negative'
+
+GH_POINTS = 12
+"""Gauss-Hermite nodes per axis of a miss's moment match after hand-over."""
+
+MISS_CONTRADICTION = 1e-3
+"""A miss less likely than this under the filter's Gaussian inflates P instead."""
+
+
+@dataclass
+class BeliefUpdate:
+    """
+    Outcome of one observation.
+
+    result: FUSED (a detection was fused), REJECTED (it was not: gate, posterior, or
+    impossible under the belief) or NEGATIVE (a miss was fused); handed_over: the samples
+    became tight and the filter took over; reinitialised: a recovery reset the state.
+    """
+
+    result: str
+    reason: str = ''
+    mahalanobis2: float = math.nan
+    handed_over: bool = False
+    reinitialised: bool = False
+
+    @property
+    def accepted(self) -> bool:
+        """Return True unless the observation was rejected."""
+        return self.result != REJECTED
+
+
+def belief_seed(seed: int, index: int) -> list:
+    """
+    Return the seed of target `index`'s sample belief in a mission seeded with `seed`.
+
+    The kf node and the direct loop both use it; [seed, index] seeds the sensor's noise of
+    that target, so the belief gets its own stream.
+    """
+    return [int(seed), int(index), 1]
+
+
+def _hermite_rule(n: int):
+    """Return standard-normal nodes (n*n, 2) and weights (n*n,) of a product GH rule."""
+    u, w = np.polynomial.hermite_e.hermegauss(n)  # weight exp(-u^2 / 2)
+    w = w / w.sum()
+    uu, vv = np.meshgrid(u, u, indexing='ij')
+    ww = np.outer(w, w)
+    return np.stack([uu.ravel(), vv.ravel()], 1), ww.ravel()
+
+
+_NODES, _NODE_WEIGHTS = _hermite_rule(GH_POINTS)
+
+
+class TargetBelief:
+    """
+    The belief of one static target: samples until tight, then the mission's filter.
+
+    :param x0: prior mean (2,); P0: prior covariance (2, 2), symmetric positive definite.
+    :param sensor: the stereo rig (SensorConfig).
+    :param mode: the sensor's noise mode, 'gaussian' or 'pixel' (its detection model).
+    :param estimator: the filter after hand-over ('world', 'pixel' or 'pixel_iekf').
+    :param gate: the filter's chi-square gate, or None.
+    :param seed: seed of the sample belief's own Generator.
+    :param dropout: probability in [0, 1] that a visible target yields nothing.
+    """
+
+    def __init__(self, x0, P0, sensor, mode: str, estimator: str = 'world',
+                 gate: Optional[float] = None, seed=0, n_samples: int = DEFAULT_N_SAMPLES,
+                 dropout: float = 0.0, tight_trace: float = TIGHT_TRACE_M2):
+        x0 = check_vector('prior mean', x0)
+        P0 = check_cov('prior covariance', P0)
+        self.sensor = sensor
+        self.stereo = StereoModel(sensor)
+        self.mode = check_mode(mode)
+        self.estimator = estimator
+        self.gate = gate
+        self.dropout = check_dropout(dropout)
+        self.n_negative = 0
+        self.n_inflated = 0
+        self.filter = None
+        self.samples: Optional[SampleBelief] = None
+        make_target_filter(estimator, x0, P0, sensor, gate)  # reject a bad estimator now
+        if float(np.trace(P0)) < tight_trace:
+            self.filter = make_target_filter(estimator, x0, P0, sensor, gate)
+        else:
+            self.samples = SampleBelief(x0, P0, sensor, mode, n_samples=n_samples, seed=seed,
+                                        dropout=self.dropout, tight_trace=tight_trace)
+
+    # --- state -----------------------------------------------------------------------
+    @property
+    def phase(self) -> str:
+        """Return SEARCH while the belief is a sample set, FILTER after hand-over."""
+        return SEARCH if self.samples is not None else FILTER
+
+    @property
+    def x(self) -> np.ndarray:
+        """Return the estimate (2,): the samples' mean, or the filter's."""
+        return self.samples.mean if self.samples is not None else self.filter.x
+
+    @property
+    def P(self) -> np.ndarray:
+        """Return the covariance (2, 2): the samples' (honestly wide), or the filter's."""
+        return self.samples.cov if self.samples is not None else self.filter.P
+
+    def cloud(self) -> Optional[Tuple[np.ndarray, np.ndarray]]:
+        """Return (samples (N, 2), weights (N,)) while searching, else None."""
+        if self.samples is None:
+            return None
+        return self.samples.samples, self.samples.weights
+
+    @property
+    def searched_out(self) -> bool:
+        """Return True once a miss was impossible under the sample belief."""
+        return self.samples is not None and self.samples.searched_out
+
+    # --- updates ---------------------------------------------------------------------
+    def detect(self, y, Q, centre, heading) -> BeliefUpdate:
+        """
+        Fuse a triangulated point y (2,) with covariance Q (2, 2) seen from (centre, heading).
+
+        Raises FilterInputError (a ValueError) for malformed inputs, leaving the belief
+        unchanged.
+        """
+        y = check_vector('measurement', y)
+        Q = check_cov('measurement covariance', Q)
+        centre = check_vector('rig centre', centre)
+        if self.samples is not None:
+            try:
+                self.samples.detect(y, Q, centre, heading)
+            except FilterInputError:
+                raise
+            except ValueError as err:
+                return BeliefUpdate(REJECTED, str(err))
+            if not self.samples.is_tight():
+                return BeliefUpdate(FUSED)
+            x, P = self.samples.mean, self.samples.cov
+            self.filter = make_target_filter(self.estimator, x, P, self.sensor, self.gate)
+            self.samples = None
+            return BeliefUpdate(FUSED, handed_over=True)
+        if isinstance(self.filter, StaticTargetKF):
+            result = self.filter.update(y, Q)
+        else:
+            result = self.filter.update_point(y, centre, heading)
+        return BeliefUpdate(FUSED if result.accepted else REJECTED, result.reason,
+                            result.mahalanobis2, reinitialised=result.reinitialised)
+
+    def miss(self, centre, heading) -> BeliefUpdate:
+        """
+        Fuse a picture from (centre (2,), heading) that measured nothing.
+
+        Raises FilterInputError for a non-finite pose, leaving the belief unchanged.
+        """
+        centre = check_vector('rig centre', centre)
+        try:
+            heading = float(heading)
+        except (TypeError, ValueError):
+            raise FilterInputError(f'heading must be a number, got {heading!r}') from None
+        if not math.isfinite(heading):
+            raise FilterInputError(f'heading must be finite, got {heading!r}')
+        self.n_negative += 1
+        if self.samples is not None:
+            probability = self.samples.miss(centre, heading)
+            if probability == 0.0:
+                return BeliefUpdate(NEGATIVE, 'the miss was impossible under the belief')
+            return BeliefUpdate(NEGATIVE)
+        return self._filter_miss(centre, heading)
+
+    def _filter_miss(self, centre, heading) -> BeliefUpdate:
+        x, P = self.filter.x, self.filter.P
+        pts = x + _NODES @ np.linalg.cholesky(P).T  # x + L u
+        w = _NODE_WEIGHTS * (1.0 - detection_probability(
+            self.stereo, pts, centre, heading, self.mode, self.dropout))  # w (1 - p_d)
+        total = float(w.sum())
+        x_new, P_new = x, P
+        if total >= MISS_CONTRADICTION:
+            w = w / total
+            x_new = w @ pts  # E[x | miss]
+            d = pts - x_new
+            P_new = (w[:, None] * d).T @ d  # Cov[x | miss]
+            P_new = 0.5 * (P_new + P_new.T)
+        try:
+            if total < MISS_CONTRADICTION:
+                raise np.linalg.LinAlgError('contradiction')
+            np.linalg.cholesky(P_new)
+        except np.linalg.LinAlgError:
+            self.n_inflated += 1
+            self._set_filter(x, REINIT_INFLATION * P)
+            return BeliefUpdate(NEGATIVE, f'miss of probability {total:.3g} under the filter: '
+                                f'covariance inflated {REINIT_INFLATION:g}-fold',
+                                reinitialised=True)
+        self._set_filter(x_new, P_new)
+        return BeliefUpdate(NEGATIVE)
+
+    def _set_filter(self, x, P) -> None:
+        if isinstance(self.filter, PixelStereoFilter):
+            self.filter.rebase(x, P)
+        else:
+            self.filter.x, self.filter.P = np.array(x, dtype=float), np.array(P, dtype=float)

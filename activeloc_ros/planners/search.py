@@ -1,0 +1,163 @@
+"""
+The search decision: where to look for a target whose belief is still a wide sample set.
+
+While a target's belief is not tight and its last picture missed, every planner asks this
+module for the next view (README, "Misses are information"). A candidate view is a rig pose
+(c, h); its value is the belief's detection mass there against the travel to it, in the
+units of the mission's objective H = (1 - rho) sum sqrt(tr P) + rho * distance:
+
+    m(c, h) = sum_i w_i p_d(x_i | c, h),   value = (1 - rho) m G - rho |c - p|
+
+with p the robot position and G = DETECTION_VALUE_M what a detection is worth, in metres of
+sqrt(tr P). G was chosen on tuning seeds (paper_single seeds 1000-1019, hex10 1000-1002,
+truths from the whole prior): G = 0.1, 0.25, 0.5, 1, 2 m gave mean H 0.227, 0.244, 0.247,
+0.249, 0.261 on paper_single (gaussian) with 1.45, 1.05, 1.00, 0.85, 0.85 misses per target,
+and in pixel mode 6.2, 4.9, 3.6, 3.6, 4.0 misses; 0.5 is the smallest value that keeps the
+misses low in both modes. Scoring G by the belief's own spread sqrt(tr C) (10 m and more
+while searching) made travel almost free: 64 m of driving on average against 34 m.
+
+Candidates: the positions of the target's view grid centred on the belief's mean, plus the
+middle ring of the same grid centred on a few samples spread through the belief (so that
+mass far from the mean, as after a run of misses, stays within reach), each with
+`n_headings` headings evenly spread and the heading that faces the mean. The target is
+searched out (given up) when no candidate's detection mass reaches `give_up_mass`: little
+detectable mass is left within reach.
+
+For speed the mass is computed on a systematic subsample of at most `max_samples` samples
+(weights preserved in expectation); the decision is deterministic for a given belief.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Optional
+
+from activeloc_ros.estimation.detection import detection_probability
+from activeloc_ros.estimation.stereo import StereoModel
+from activeloc_ros.mission.model import Mission
+from activeloc_ros.solver.grid import ViewGrid
+import numpy as np
+
+#: Detection mass below which no candidate is worth a picture: the target is searched out.
+GIVE_UP_MASS = 0.02
+
+#: What a detection is worth in the search score, in metres of sqrt(tr P) (module docstring).
+DETECTION_VALUE_M = 0.5
+
+
+@dataclass
+class SearchView:
+    """A search decision: observe from `position` (2,) facing `heading`; `mass` in [0, 1]."""
+
+    position: np.ndarray
+    heading: float
+    mass: float
+
+
+def systematic_subsample(samples, weights, n: int):
+    """
+    Return at most n (samples (n, 2), weights (n,)) that represent the weighted set.
+
+    Deterministic systematic resampling at offsets (k + 1/2) / n of the cumulative weight;
+    a set of at most n samples is returned as it is (weights normalised).
+    """
+    samples = np.asarray(samples, dtype=float)
+    w = np.asarray(weights, dtype=float)
+    w = w / w.sum()
+    if samples.shape[0] <= n:
+        return samples, w
+    idx = np.searchsorted(np.cumsum(w), (np.arange(n) + 0.5) / n)
+    idx = np.minimum(idx, samples.shape[0] - 1)
+    return samples[idx], np.full(n, 1.0 / n)
+
+
+class SearchPlanner:
+    """Search views of every target of a mission (one grid per target)."""
+
+    def __init__(self, mission: Mission, mode: str, dropout: float = 0.0,
+                 n_headings: int = 12, spread_centres: int = 4, max_samples: int = 256,
+                 give_up_mass: float = GIVE_UP_MASS,
+                 detection_value_m: float = DETECTION_VALUE_M):
+        if n_headings < 1:
+            raise ValueError(f'n_headings must be >= 1, got {n_headings}')
+        if max_samples < 1:
+            raise ValueError(f'max_samples must be >= 1, got {max_samples}')
+        if not (math.isfinite(detection_value_m) and detection_value_m > 0.0):
+            raise ValueError(f'detection_value_m must be positive and finite, got '
+                             f'{detection_value_m}')
+        if not 0.0 < give_up_mass <= 1.0:
+            raise ValueError(f'give_up_mass must be in (0, 1], got {give_up_mass}')
+        self.stereo = StereoModel(mission.sensor)
+        self.mode = mode
+        self.dropout = float(dropout)
+        self.grids = [ViewGrid(mission.target_grid(i)) for i in range(mission.n_targets)]
+        self.headings = 2.0 * math.pi * np.arange(n_headings) / n_headings
+        self.spread_centres = int(spread_centres)
+        self.max_samples = int(max_samples)
+        self.rho = mission.planner.rho
+        self.detection_value_m = float(detection_value_m)
+        self.give_up_mass = float(give_up_mass)
+
+    def candidates(self, target: int, samples, weights):
+        """
+        Return the candidate poses: positions (C, 2) and headings (C,).
+
+        :param samples: (N, 2) belief samples; weights (N,) their weights.
+        """
+        grid = self.grids[target]
+        w = np.asarray(weights, dtype=float) / np.sum(weights)
+        mean = w @ samples
+        centres = [mean + grid.offsets]
+        if self.spread_centres:
+            # Samples at evenly spaced quantiles of the weight, ordered by bearing about
+            # the mean: they spread the extra candidates over where the mass is.
+            d = samples - mean
+            order = np.argsort(np.arctan2(d[:, 1], d[:, 0]), kind='stable')
+            cum = np.cumsum(w[order])
+            q = (np.arange(self.spread_centres) + 0.5) / self.spread_centres
+            picks = order[np.minimum(np.searchsorted(cum, q), order.size - 1)]
+            n_r, n_phi = grid.config.rings, grid.config.bearings
+            ring = (n_r - 1) // 2
+            middle = grid.offsets[ring * n_phi:(ring + 1) * n_phi]
+            centres += [samples[p] + middle for p in picks]
+        pos = np.concatenate(centres)  # (P, 2)
+        face = np.arctan2(mean[1] - pos[:, 1], mean[0] - pos[:, 0])
+        heads = np.concatenate([np.broadcast_to(self.headings, (pos.shape[0],
+                                                                self.headings.size)),
+                                face[:, None]], axis=1)  # (P, H + 1)
+        positions = np.repeat(pos, heads.shape[1], axis=0)
+        return positions, heads.reshape(-1)
+
+    def detection_mass(self, target: int, samples, weights, positions, headings):
+        """Return sum_i w_i p_d(x_i | c, h) per candidate (C,), on the subsample."""
+        sub, w = systematic_subsample(samples, weights, self.max_samples)
+        p_d = detection_probability(self.stereo, sub, positions, headings, self.mode,
+                                    self.dropout)  # (C, n)
+        return p_d @ w
+
+    def decide(self, target: int, samples, weights, position) -> Optional[SearchView]:
+        """
+        Return the best search view of `target`, or None if it is searched out.
+
+        :param samples: (N, 2) belief samples; weights (N,) non-negative, not all zero.
+        :param position: (2,) robot position.
+        """
+        samples = np.asarray(samples, dtype=float)
+        weights = np.asarray(weights, dtype=float)
+        if samples.ndim != 2 or samples.shape[1] != 2 or samples.shape[0] != weights.size:
+            raise ValueError(f'samples must be (N, 2) with N weights, got {samples.shape} '
+                             f'and {weights.shape}')
+        if not (np.all(np.isfinite(samples)) and np.all(np.isfinite(weights))
+                and np.all(weights >= 0.0) and weights.sum() > 0.0):
+            raise ValueError('belief samples and weights must be finite, weights >= 0 and '
+                             'not all zero')
+        positions, headings = self.candidates(target, samples, weights)
+        mass = self.detection_mass(target, samples, weights, positions, headings)
+        if mass.max() < self.give_up_mass:
+            return None
+        travel = np.linalg.norm(positions - np.asarray(position, dtype=float), axis=1)
+        # value = (1 - rho) m G - rho |c - p|
+        value = (1.0 - self.rho) * mass * self.detection_value_m - self.rho * travel
+        value = np.where(mass >= self.give_up_mass, value, -np.inf)
+        k = int(np.argmax(value))
+        return SearchView(position=positions[k].copy(), heading=float(headings[k]),
+                          mass=float(mass[k]))
