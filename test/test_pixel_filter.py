@@ -315,3 +315,51 @@ def test_make_target_filter_passes_the_gate_on():
     for estimator in ('world', 'pixel', 'pixel_iekf'):
         assert make_target_filter(estimator, [0.0, 0.0], np.eye(2), SENSOR, 9.2).gate == 9.2
         assert make_target_filter(estimator, [0.0, 0.0], np.eye(2), SENSOR).gate is None
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'gate': 0.0}, 'gate'), ({'gate': math.inf}, 'gate'), ({'gate': -1.0}, 'gate'),
+    ({'step_tol': 0.0}, 'step_tol'), ({'step_tol': math.nan}, 'step_tol'),
+    ({'step_tol': math.inf}, 'step_tol'), ({'max_batch': 0}, 'max_batch'),
+    ({'max_rejections': 0}, 'max_rejections'), ({'max_iterations': 0}, 'max_iterations'),
+    ({'method': 'ukf'}, 'method')])
+def test_bad_settings_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        PixelStereoFilter([0.0, 0.0], np.eye(2), SENSOR, **kwargs)
+
+
+@pytest.mark.parametrize('sigma', [0.0, math.nan, math.inf])
+def test_a_bad_pixel_sigma_is_refused(sigma):
+    with pytest.raises(ValueError, match='pixel sigma'):
+        PixelStereoFilter([0.0, 0.0], np.eye(2), _sensor_with_sigma(sigma))
+
+
+def _sensor_with_sigma(sigma):
+    stereo = StereoModel(SENSOR)
+    stereo.sigma = sigma  # SensorConfig itself refuses these; the filter must too
+    return stereo
+
+
+def test_the_smallest_valid_settings_are_accepted():
+    filt = PixelStereoFilter([0.0, 0.0], np.eye(2), SENSOR, gate=0.5, step_tol=1e-300,
+                             max_batch=1, max_rejections=1, max_iterations=1)
+    assert (filt.gate, filt.max_batch, filt.max_rejections, filt.iterations) == (0.5, 1, 1, 0)
+    assert PixelStereoFilter([0.0, 0.0], np.eye(2), SENSOR).max_iterations == 50
+
+
+def test_results_say_exactly_what_happened():
+    centre, heading = np.array([0.0, -6.0]), math.pi / 2
+    filt = PixelStereoFilter([0.0, 0.0], np.diag([1e-2, 1e-2]), SENSOR, gate=chi2_gate(0.999))
+    z = STEREO.project(world_to_camera([0.05, 0.0], centre, heading))
+    expected = _pixel_m2(filt.x, filt.P, z, centre, heading)
+    fused = filt.update_pixels(z, centre, heading)
+    assert fused.accepted is True and fused.reason == ''
+    assert fused.mahalanobis2 == pytest.approx(expected, rel=1e-5)
+    assert 1 <= filt.iterations < filt.max_iterations
+    far = STEREO.project(world_to_camera([3.0, 0.0], centre, heading))
+    rejected = filt.update_pixels(far, centre, heading)
+    assert rejected.accepted is False and rejected.reason.startswith('outside gate')
+    assert rejected.mahalanobis2 > chi2_gate(0.999)
+    behind = filt.update_pixels(z, np.array([0.0, 6.0]), math.pi / 2)  # prior behind it
+    assert behind.accepted is False and behind.reason == 'prior mean behind the camera'
+    assert math.isnan(behind.mahalanobis2) and filt.iterations == 0
