@@ -86,6 +86,7 @@ class MissionResult:
     wall_seconds: float
     path: List[List[float]] = field(default_factory=list)
     decision_seconds: List[float] = field(default_factory=list)
+    search_decisions: List[bool] = field(default_factory=list)
 
 
 def target_status(log, n_measurements: int) -> str:
@@ -153,7 +154,7 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
         planner.search = SearchPlanner(mission, noise, dropout)
     position = np.array(mission.robot.start, dtype=float)
     path = [position.copy()]
-    distance, steps, latencies = 0.0, 0, []
+    distance, steps, latencies, searches = 0.0, 0, [], []
     completed = False
     for _ in range(max_steps):
         estimates = [(kf.x, kf.P) for kf in filters]
@@ -161,6 +162,7 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
         tic = time.perf_counter()
         action = planner.next_action(position, estimates, clouds)
         latencies.append(time.perf_counter() - tic)
+        searches.append(action is not None and action.search)
         if action is None:
             completed = True
             break
@@ -183,8 +185,10 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
         planner.report(fused)
         if on_step is not None:
             on_step(steps)
-    return summarize(mission, planner, filters, truths, path, distance, steps, noise, seed,
-                     time.perf_counter() - t0, latencies, completed)
+    result = summarize(mission, planner, filters, truths, path, distance, steps, noise, seed,
+                       time.perf_counter() - t0, latencies, completed)
+    result.search_decisions = searches
+    return result
 
 
 __all__ = ['CLOSED', 'FAILED', 'OPEN', 'MissionResult', 'TargetResult', 'draw_truths',

@@ -108,7 +108,9 @@ def test_bench_planners_harness_on_a_small_mission(tmp_path, monkeypatch):
         assert len(res['runs']) == 3
         h = [r['objective_H'] for r in res['runs']]
         assert res['summary']['objective_H']['mean'] == pytest.approx(np.mean(h))
-        assert res['summary']['decision_p99_ms'] > 0.0
+        assert res['summary']['localize_p99_ms'] > 0.0
+        for run in res['runs']:
+            assert run['misses_per_target'] >= 0.0 and len(run['failures']) == run['failed']
         for run in res['runs']:
             assert run['max_error_m'] <= run['sum_rmse_m'] + 1e-12
     again = bench_planners.run(str(path), seeds=3, noises=['gaussian'], planners=['dp'],

@@ -35,6 +35,7 @@ METRICS = (
     ('max_error_m', 'max final error (m)', '{:.4f}'),
     ('distance_m', 'distance (m)', '{:.1f}'),
     ('measurements', 'measurements', '{:.1f}'),
+    ('misses_per_target', 'misses / target', '{:.2f}'),
     ('decision_ms', 'ms / decision', '{:.3f}'),
     ('failed', 'failed targets', '{:.2f}'),
 )
@@ -43,6 +44,9 @@ METRICS = (
 def run_metrics(result) -> Dict[str, float]:
     """Reduce one MissionResult to the benchmark's per-run metrics."""
     errors = [t.error_m for t in result.targets]
+    seconds = np.asarray(result.decision_seconds, dtype=float)
+    search = np.zeros(seconds.size, dtype=bool)
+    search[:len(result.search_decisions)] = result.search_decisions
     return {
         'objective_H': result.objective_H,
         'sum_rmse_m': float(sum(errors)),
@@ -50,8 +54,12 @@ def run_metrics(result) -> Dict[str, float]:
         'distance_m': result.distance_m,
         'measurements': float(sum(t.measurements for t in result.targets)),
         'decision_ms': 1e3 * float(np.mean(result.decision_seconds)),
-        'decision_seconds': list(result.decision_seconds),
+        'misses_per_target': float(np.mean([t.misses for t in result.targets])),
+        'search_seconds': seconds[search].tolist(),
+        'localize_seconds': seconds[~search].tolist(),
         'failed': float(sum(t.status == 'failed' for t in result.targets)),
+        'failures': [{'target': t.name, 'reason': t.reason, 'misses': t.misses}
+                     for t in result.targets if t.status == 'failed'],
     }
 
 
@@ -129,8 +137,10 @@ def run(mission_arg, seeds: int, noises: List[str], planners: List[str],
         for key, _, _ in METRICS:
             mean, half = mean_ci([r[key] for r in rows])
             summary[key] = {'mean': mean, 'ci95': half}
-        pooled = np.concatenate([r.pop('decision_seconds') for r in rows])
-        summary['decision_p99_ms'] = 1e3 * float(np.percentile(pooled, 99))
+        for phase in ('search', 'localize'):
+            pooled = np.concatenate([r.pop(f'{phase}_seconds') for r in rows])
+            summary[f'{phase}_p99_ms'] = (1e3 * float(np.percentile(pooled, 99))
+                                          if pooled.size else math.nan)
         report['results'].append({
             'planner': kind, 'noise': noise, 'summary': summary, 'runs': rows,
             'estimator': 'pixel' if noise == 'pixel' else 'world'})
@@ -149,8 +159,8 @@ def header(report: dict) -> str:
 def markdown(report: dict) -> str:
     """Return the report as a markdown table (mean +- 95 % CI half-width)."""
     head = ('| noise | planner | ' + ' | '.join(label for _, label, _ in METRICS)
-            + ' | p99 ms / decision |')
-    rule = '|---|---|' + '---:|' * (len(METRICS) + 1)
+            + ' | p99 ms / search decision | p99 ms / localization decision |')
+    rule = '|---|---|' + '---:|' * (len(METRICS) + 2)
     rows = [head, rule]
     for res in report['results']:
         cells = []
@@ -158,7 +168,8 @@ def markdown(report: dict) -> str:
             s = res['summary'][key]
             ci = '' if math.isnan(s['ci95']) else ' ± ' + fmt.format(s['ci95'])
             cells.append(fmt.format(s['mean']) + ci)
-        cells.append(f"{res['summary']['decision_p99_ms']:.3f}")
+        cells.append(f"{res['summary']['search_p99_ms']:.1f}")
+        cells.append(f"{res['summary']['localize_p99_ms']:.3f}")
         rows.append(f"| {res['noise']} | {res['planner']} | " + ' | '.join(cells) + ' |')
     return '\n'.join(rows)
 

@@ -20,7 +20,11 @@ OPEN, CLOSED, FAILED = 'open', 'closed', 'failed'
 
 @dataclass
 class Action:
-    """Drive to `position` (2,) facing `heading`, then observe target `target`."""
+    """
+    Drive to `position` (2,) facing `heading`, then observe target `target`.
+
+    search: the view comes from the search phase (the target's belief is still wide).
+    """
 
     target: int
     position: np.ndarray
@@ -28,6 +32,7 @@ class Action:
     view: int = -1
     radius: float = math.nan
     note: str = ''
+    search: bool = False
 
 
 @dataclass
@@ -111,7 +116,7 @@ class Planner:
             self.fail(i, 'searched out: no view within reach would detect it')
             return None
         return Action(target=i, position=view.position, heading=view.heading,
-                      note=f'search (detection mass {view.mass:.2f})')
+                      note=f'search (detection mass {view.mass:.2f})', search=True)
 
     def fail(self, target: int, reason: str) -> None:
         """Give target up, saying why."""
