@@ -24,13 +24,13 @@ def three_targets():
         'robot': {'start': [-40.0, 0.0]},
         'targets': [
             {'name': n, 'prior_mean': [60.0 * k, 0.0],
-             'prior_cov': [[100.0, 0.0], [0.0, 100.0]]}
+             'prior_cov': [[100.0 / 10 ** k, 0.0], [0.0, 100.0 / 10 ** k]]}
             for k, n in enumerate('abc')
         ],
     }, 'pre3')
 
 
-@pytest.fixture(scope='module')
+@pytest.fixture  # per test: mutation testing credits a function to the tests that call it
 def solved():
     calls = []
     t0 = time.perf_counter()
@@ -75,6 +75,19 @@ def test_index_arrays_are_integers_and_centres_floats(solved):
     assert a['target_centers'].dtype == np.float64
     np.testing.assert_array_equal(a['target_centers'], [[0.0, 0.0], [60.0, 0.0],
                                                         [120.0, 0.0]])
+
+
+def test_shorter_trajectories_repeat_their_fixed_point(solved):
+    policy, _, _ = solved
+    a = policy.arrays
+    steps = a['trajectory_steps']
+    assert steps.max(axis=1).min() < steps.max(), 'every target has the same horizon'
+    for i in range(3):
+        for j in range(a['entry_views'].size):
+            k = int(steps[i, j])
+            for name in ('trajectory_view', 'trajectory_cov'):
+                tail = a[name][i, j, k:]
+                assert np.all(tail == tail[0]), (name, i, j)
 
 
 def test_trajectories_pad_with_their_fixed_point():
