@@ -8,9 +8,13 @@ is already tight); misses and detections update the samples. Once the samples ar
 (world KF or pixel filter, :func:`~activeloc_ros.estimation.pixel_filter.make_target_filter`)
 started from the samples' mean and covariance. After hand-over a miss is still fused: the
 filter's Gaussian N(x, P) times (1 - p_d), moment-matched on a Gauss-Hermite rule
-(GH_POINTS^2 nodes). If that miss was nearly impossible under the filter (probability below
-MISS_CONTRADICTION: the filter is over-confident), P is inflated by REINIT_INFLATION instead,
-the same recovery the filters use after a run of gate rejections.
+(GH_POINTS^2 nodes). The filter holds the belief only while it is tight: if the miss was
+nearly impossible under it (probability below MISS_CONTRADICTION: it is over-confident), or
+the moment match is no longer tight (tr P >= tight_trace), the search re-opens: a sample
+belief of N(x, REINIT_INFLATION P + REOPEN_SIGMA_M^2 I) (x, P before the miss) takes the
+miss. Without it a robot standing next to a target it could not see (too close, or beside
+the field of view) retried the same view until max_misses, each miss pushing the Gaussian
+further away (seen on hex10: 26 m off, tr P = 5400 m^2).
 
 The kf node and the direct loop both hold one of these per target, so that a mission in
 one process and over DDS stay identical.
@@ -38,7 +42,11 @@ GH_POINTS = 12
 """Gauss-Hermite nodes per axis of a miss's moment match after hand-over."""
 
 MISS_CONTRADICTION = 1e-3
-"""A miss less likely than this under the filter's Gaussian inflates P instead."""
+"""A miss less likely than this under the filter's Gaussian re-opens the search."""
+
+REOPEN_SIGMA_M = 5.0
+"""Least spread (m) of a re-opened search: a contradicted filter is wrong by more than its P
+(the innermost view ring of the presets is 3.6 m from the estimate)."""
 
 
 @dataclass
@@ -110,7 +118,10 @@ class TargetBelief:
         self.gate = gate
         self.dropout = check_dropout(dropout)
         self.n_negative = 0
-        self.n_inflated = 0
+        self.n_reopened = 0
+        self._seed = seed
+        self._n_samples = n_samples
+        self._tight_trace = tight_trace
         self.filter = None
         self.samples: Optional[SampleBelief] = None
         make_target_filter(estimator, x0, P0, sensor, gate)  # reject a bad estimator now
@@ -164,7 +175,7 @@ class TargetBelief:
             except FilterInputError:
                 raise
             except ValueError as err:
-                return BeliefUpdate(REJECTED, str(err))
+                return self._restart_from(y, Q, str(err))
             if not self.samples.is_tight():
                 return BeliefUpdate(FUSED)
             x, P = self.samples.mean, self.samples.cov
@@ -177,6 +188,29 @@ class TargetBelief:
             result = self.filter.update_point(y, centre, heading)
         return BeliefUpdate(FUSED if result.accepted else REJECTED, result.reason,
                             result.mahalanobis2, reinitialised=result.reinitialised)
+
+    def _restart_from(self, y, Q, why: str) -> BeliefUpdate:
+        """
+        Restart from a detection the sample belief cannot explain: N(y, REINIT_INFLATION Q).
+
+        The sensor model has no false detections, so such a detection says the belief is
+        wrong; the filters' lock-out recovery restarts from the measurement the same way.
+        Rejecting it instead left the belief unchanged, and the search took the same view
+        again (seen on hex10: a target 1 cm from the camera, 60 times).
+        """
+        P = REINIT_INFLATION * Q
+        self.n_reopened += 1
+        if float(np.trace(P)) < self._tight_trace:
+            self.filter = make_target_filter(self.estimator, y, P, self.sensor, self.gate)
+            self.samples = None
+            return BeliefUpdate(FUSED, f'restarted from the measurement ({why})',
+                                handed_over=True, reinitialised=True)
+        self.samples = SampleBelief(y, P, self.sensor, self.mode, n_samples=self._n_samples,
+                                    seed=[*np.atleast_1d(self._seed).tolist(),
+                                          self.n_reopened],
+                                    dropout=self.dropout, tight_trace=self._tight_trace)
+        return BeliefUpdate(FUSED, f'restarted from the measurement ({why})',
+                            reinitialised=True)
 
     def miss(self, centre, heading) -> BeliefUpdate:
         """
@@ -205,25 +239,31 @@ class TargetBelief:
         w = _NODE_WEIGHTS * (1.0 - detection_probability(
             self.stereo, pts, centre, heading, self.mode, self.dropout))  # w (1 - p_d)
         total = float(w.sum())
-        x_new, P_new = x, P
         if total >= MISS_CONTRADICTION:
             w = w / total
             x_new = w @ pts  # E[x | miss]
             d = pts - x_new
             P_new = (w[:, None] * d).T @ d  # Cov[x | miss]
             P_new = 0.5 * (P_new + P_new.T)
-        try:
-            if total < MISS_CONTRADICTION:
-                raise np.linalg.LinAlgError('contradiction')
-            np.linalg.cholesky(P_new)
-        except np.linalg.LinAlgError:
-            self.n_inflated += 1
-            self._set_filter(x, REINIT_INFLATION * P)
-            return BeliefUpdate(NEGATIVE, f'miss of probability {total:.3g} under the filter: '
-                                f'covariance inflated {REINIT_INFLATION:g}-fold',
-                                reinitialised=True)
-        self._set_filter(x_new, P_new)
-        return BeliefUpdate(NEGATIVE)
+            try:
+                np.linalg.cholesky(P_new)
+            except np.linalg.LinAlgError:
+                pass  # too few nodes left to carry a covariance: re-open the search
+            else:
+                if float(np.trace(P_new)) < self._tight_trace:
+                    self._set_filter(x_new, P_new)
+                    return BeliefUpdate(NEGATIVE)
+        self.n_reopened += 1
+        P_open = REINIT_INFLATION * P + REOPEN_SIGMA_M ** 2 * np.eye(2)
+        self.samples = SampleBelief(x, P_open, self.sensor, self.mode,
+                                    n_samples=self._n_samples,
+                                    seed=[*np.atleast_1d(self._seed).tolist(),
+                                          self.n_reopened],
+                                    dropout=self.dropout, tight_trace=self._tight_trace)
+        self.filter = None
+        self.samples.miss(centre, heading)
+        return BeliefUpdate(NEGATIVE, f'miss of probability {total:.3g} under the filter: '
+                            f'search re-opened', reinitialised=True)
 
     def _set_filter(self, x, P) -> None:
         if isinstance(self.filter, PixelStereoFilter):
