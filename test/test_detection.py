@@ -10,7 +10,9 @@ disparity of at least d_min, within binomial bounds; and with StereoModel.simula
 
 import math
 
-from activeloc_ros.estimation.detection import detection_probability
+from activeloc_ros.estimation.detection import (
+    detection_probability, fan_detection_probability,
+)
 from activeloc_ros.estimation.stereo import camera_to_world, StereoModel
 from activeloc_ros.mission.model import SensorConfig
 import numpy as np
@@ -190,3 +192,21 @@ def test_bad_dropout_is_named(dropout):
                               'gaussian', dropout=dropout)
     except ValueError as exc:
         assert repr(dropout) in str(exc) or str(float(dropout)) in str(exc)
+
+
+@pytest.mark.parametrize('mode', ['gaussian', 'pixel'])
+def test_the_search_fan_is_the_same_model(mode):
+    # random points and poses: no point lies on a boundary to within rounding
+    rng = np.random.default_rng(4)
+    stereo = StereoModel(SensorConfig())
+    points = rng.uniform(-40.0, 40.0, (300, 2))
+    positions = rng.uniform(-30.0, 30.0, (7, 2))
+    headings = rng.uniform(-4.0, 4.0, (7, 5))
+    fan = fan_detection_probability(stereo, points, positions, headings, mode, dropout=0.2)
+    assert fan.shape == (7, 5, 300)
+    for a in range(7):
+        for k in range(5):
+            exact = detection_probability(stereo, points, positions[a], headings[a, k], mode,
+                                          dropout=0.2)
+            np.testing.assert_allclose(fan[a, k], exact, rtol=1e-12, atol=1e-15)
+    assert 0.05 < np.mean(fan > 0) < 0.5  # the check saw both outcomes

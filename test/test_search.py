@@ -22,11 +22,12 @@ def mission():
 
 def brute_force(mission, planner, samples, weights, position):
     stereo = StereoModel(mission.sensor)
-    positions, headings = planner.candidates(0, samples, weights)
+    positions, fans = planner.candidates(0, samples, weights)
     sub, w = systematic_subsample(samples, weights, planner.max_samples)
     rho, g = mission.planner.rho, planner.detection_value_m
     best = (-math.inf, None, 0.0)
-    for c, h in zip(positions, headings):
+    poses = [(c, h) for c, fan in zip(positions, fans) for h in fan]
+    for c, h in poses:
         mass = float(w @ stereo.visible(sub, c, h))  # the samples this pose would see
         if mass < planner.give_up_mass:
             continue

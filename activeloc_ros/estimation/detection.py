@@ -89,3 +89,41 @@ def detection_probability(stereo: StereoModel, points, centre, heading, mode: st
     if dropout:
         prob *= 1.0 - dropout
     return prob
+
+
+def fan_detection_probability(stereo: StereoModel, points, positions, headings, mode: str,
+                              dropout: float = 0.0) -> np.ndarray:
+    """
+    Return p_d for a fan of headings at each of several positions: (P, H, N).
+
+    The model of :func:`detection_probability`, arranged for the search without
+    trigonometry on the P x H x N pairs: with d = x - c and r = |d|, the depth along heading
+    h is Z = d . (cos h, sin h), and the point is inside the field of view when
+    Z >= r cos(FOV/2) (FOV < 180 deg), in front when Z > 0, and within the disparity limit
+    when f b >= d_min Z. Equal to :func:`detection_probability` up to rounding exactly on a
+    boundary, and several times faster.
+
+    :param points: (N, 2) world points; positions: (P, 2); headings: (P, H) in rad.
+    """
+    check_mode(mode)
+    dropout = check_dropout(dropout)
+    p = np.asarray(points, dtype=float)
+    c = np.asarray(positions, dtype=float)
+    h = np.asarray(headings, dtype=float)
+    dx = p[None, :, 0] - c[:, None, 0]  # (P, N)
+    dy = p[None, :, 1] - c[:, None, 1]
+    r = np.sqrt(dx * dx + dy * dy)
+    Z = np.cos(h)[:, :, None] * dx[:, None, :] + np.sin(h)[:, :, None] * dy[:, None, :]
+    fb = stereo.f * stereo.b
+    visible = (Z > 0.0) & (Z >= math.cos(stereo.half_fov) * r[:, None, :]) & \
+        (fb >= stereo.d_min * Z)  # in front, in the FOV, f b / Z >= d_min
+    if mode == 'gaussian':
+        prob = visible.astype(float)
+    else:
+        from scipy.special import ndtr
+        prob = np.zeros(visible.shape)
+        # g = Phi((d - d_min) / (sqrt(2) sigma)), d = f b / Z
+        prob[visible] = ndtr((fb / Z[visible] - stereo.d_min) / (math.sqrt(2.0) * stereo.sigma))
+    if dropout:
+        prob *= 1.0 - dropout
+    return prob

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import math
 from typing import Optional
 
-from activeloc_ros.estimation.detection import detection_probability
+from activeloc_ros.estimation.detection import fan_detection_probability
 from activeloc_ros.estimation.stereo import StereoModel
 from activeloc_ros.mission.model import Mission
 from activeloc_ros.solver.grid import ViewGrid
@@ -99,7 +99,7 @@ class SearchPlanner:
 
     def candidates(self, target: int, samples, weights):
         """
-        Return the candidate poses: positions (C, 2) and headings (C,).
+        Return the candidate poses: positions (P, 2) and each one's headings (P, H).
 
         :param samples: (N, 2) belief samples; weights (N,) their weights.
         """
@@ -124,14 +124,17 @@ class SearchPlanner:
         heads = np.concatenate([np.broadcast_to(self.headings, (pos.shape[0],
                                                                 self.headings.size)),
                                 face[:, None]], axis=1)  # (P, H + 1)
-        positions = np.repeat(pos, heads.shape[1], axis=0)
-        return positions, heads.reshape(-1)
+        return pos, heads
 
     def detection_mass(self, target: int, samples, weights, positions, headings):
-        """Return sum_i w_i p_d(x_i | c, h) per candidate (C,), on the subsample."""
+        """
+        Return sum_i w_i p_d(x_i | c, h) (P, H) on the subsample.
+
+        :param positions: (P, 2); headings: (P, H), each position's fan of headings.
+        """
         sub, w = systematic_subsample(samples, weights, self.max_samples)
-        p_d = detection_probability(self.stereo, sub, positions, headings, self.mode,
-                                    self.dropout)  # (C, n)
+        p_d = fan_detection_probability(self.stereo, sub, positions, headings, self.mode,
+                                        self.dropout)  # (P, H, n)
         return p_d @ w
 
     def decide(self, target: int, samples, weights, position) -> Optional[SearchView]:
@@ -150,10 +153,12 @@ class SearchPlanner:
                 and np.all(weights >= 0.0) and weights.sum() > 0.0):
             raise ValueError('belief samples and weights must be finite, weights >= 0 and '
                              'not all zero')
-        positions, headings = self.candidates(target, samples, weights)
-        mass = self.detection_mass(target, samples, weights, positions, headings)
+        pos, heads = self.candidates(target, samples, weights)
+        mass = self.detection_mass(target, samples, weights, pos, heads).reshape(-1)
         if mass.max() < self.give_up_mass:
             return None
+        positions = np.repeat(pos, heads.shape[1], axis=0)
+        headings = heads.reshape(-1)
         travel = np.linalg.norm(positions - np.asarray(position, dtype=float), axis=1)
         # value = (1 - rho) m G - rho |c - p|
         value = (1.0 - self.rho) * mass * self.detection_value_m - self.rho * travel
