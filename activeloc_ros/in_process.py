@@ -126,11 +126,16 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
         sensor = StereoSensorNode(context=ctx, parameter_overrides=[
             mission_param, Parameter('noise_mode', value=noise),
             Parameter('seed', value=int(seed)), Parameter('dropout', value=float(dropout))])
+        # The kf's sample beliefs and the planner's search views use the sensor's detection
+        # model: the same noise mode and dropout (and the seed) as the sensor.
         kf = KalmanFilterNode(context=ctx, parameter_overrides=[
-            mission_param, Parameter('measurement_model', value=estimator)])
+            mission_param, Parameter('measurement_model', value=estimator),
+            Parameter('noise_mode', value=noise), Parameter('dropout', value=float(dropout)),
+            Parameter('seed', value=int(seed))])
         plan = PlannerNode(policy=policy, context=ctx, parameter_overrides=[
             mission_param, Parameter('planner', value=planner),
-            Parameter('seed', value=int(seed))])
+            Parameter('seed', value=int(seed)), Parameter('noise_mode', value=noise),
+            Parameter('dropout', value=float(dropout))])
         nodes = [robot, sensor, kf, plan]
         executor = SingleThreadedExecutor(context=ctx)
         for node in nodes:

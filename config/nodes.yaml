@@ -25,9 +25,12 @@ kf:
     gate_enabled: true
     gate_probability: 0.999        # [0.001, 0.99999] chi-square (2 dof) gate probability
     # max_consecutive_rejections: 5  # read-only [0, 1000]; 0 disables the lock-out recovery
-    # measurement_model: world     # read-only: world (KF on triangulated points) | pixel (pixel-space filter)
-    # pose_tolerance_s: 0.001      # pixel model: how far a robot_pose stamp may be from a measurement's
+    # measurement_model: world     # read-only: the filter after hand-over: world (KF on triangulated points) | pixel
+    # pose_tolerance_s: 0.001      # how far a robot_pose stamp may be from a measurement's
     # max_future_s: 10.0           # [0, 1e6] s a measurement stamp may lie ahead of now
+    noise_mode: gaussian           # read-only: the stereo_sensor's (its detection model: what a miss says)
+    dropout: 0.0                   # read-only [0, 1]: the stereo_sensor's
+    seed: 0                        # read-only, >= 0: seed of the sample beliefs
 
 planner:
   ros__parameters:
@@ -39,3 +42,5 @@ planner:
     observe_timeout_s: 5.0         # [0.01, 600] wall seconds before an observation counts as a miss
     stale_timeout_s: 5.0           # [0.01, 3600] no goal while robot_pose is older than this
     tick_hz: 50.0                  # read-only [1, 1000] state-machine rate
+    noise_mode: gaussian           # read-only: the stereo_sensor's, for the search views
+    dropout: 0.0                   # read-only [0, 1]: the stereo_sensor's, for the search views

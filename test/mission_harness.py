@@ -242,10 +242,14 @@ def build_nodes(ctx, mission_path, policy, seed=0, dropout=0.0, time_scale=1000.
         nodes.append(StereoSensorNode(context=ctx, parameter_overrides=[
             mission, Parameter('seed', value=int(seed)), Parameter('noise_mode', value=noise),
             Parameter('dropout', value=float(dropout))]))
-        nodes.append(KalmanFilterNode(context=ctx, parameter_overrides=[mission,
-                                                                        *kf_params]))
+        # The kf and the planner use the sensor's detection model (noise mode, dropout) and
+        # the kf its seed, as `activeloc sim` passes them.
+        detection = [Parameter('noise_mode', value=noise),
+                     Parameter('dropout', value=float(dropout))]
+        nodes.append(KalmanFilterNode(context=ctx, parameter_overrides=[
+            mission, *detection, Parameter('seed', value=int(seed)), *kf_params]))
         nodes.append(PlannerNode(policy=policy, context=ctx, parameter_overrides=[
-            mission, *planner_params]))
+            mission, *detection, *planner_params]))
     except BaseException:
         for node in nodes:
             node.destroy_node()
@@ -276,7 +280,7 @@ def run_in_process(mission_path, policy, seed=0, timeout=30.0, **kwargs):
             executor.spin_until_future_complete(plan.done, timeout_sec=timeout)
             assert plan.done.done(), f'seed {seed}: mission not complete in {timeout} s'
             kf = nodes[2]
-            counters = {n: kf.filters[n].n_fused for n in plan.names}
+            counters = kf.fused_counts
             return mission_result(mission, nodes, seed), plan.decisions, counters
 
 

@@ -1,6 +1,7 @@
 """Plain tests of activeloc_ros.nodes.conversions (message classes only, no rclpy)."""
 
 import math
+import sys
 
 from activeloc_ros.nodes import conversions as conv
 from builtin_interfaces.msg import Time
@@ -8,6 +9,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Quaternion
 import numpy as np
 import pytest
+from sensor_msgs.msg import PointField
 
 
 @pytest.mark.parametrize('yaw', [0.0, 0.3, -2.0, math.pi / 2, 3.1, -3.1, math.pi])
@@ -178,3 +180,168 @@ def test_pose_stamped_default_is_accepted_as_yaw_zero():
     position, yaw = conv.pose_stamped_to_pose2d(PoseStamped())
     np.testing.assert_array_equal(position, [0.0, 0.0])
     assert yaw == 0.0
+
+
+# --- belief clouds and exact stamps ---------------------------------------------------------
+def _cloud(n=50, seed=0):
+    rng = np.random.default_rng(seed)
+    samples = rng.normal(size=(n, 2)) * [3.0, 1e-9] + [1e6, -2.5]
+    weights = rng.random(n)
+    weights[3] = 0.0  # a zero weight is allowed
+    weights[4] = 5e-324  # the smallest subnormal too
+    return samples, weights
+
+
+def test_cloud_round_trip_is_bit_exact():
+    samples, weights = _cloud()
+    msg = conv.numpy_to_cloud((samples, weights), Time(sec=9, nanosec=7), 'map')
+    assert msg.header.frame_id == 'map' and msg.header.stamp == Time(sec=9, nanosec=7)
+    assert (msg.height, msg.width, msg.point_step, msg.row_step) == (1, 50, 24, 50 * 24)
+    assert [(f.name, f.offset, f.datatype, f.count) for f in msg.fields] == [
+        ('x', 0, 8, 1), ('y', 8, 8, 1), ('weight', 16, 8, 1)]
+    assert msg.is_dense and msg.is_bigendian == (sys.byteorder == 'big')
+    assert len(msg.data) == 50 * 24
+    back_samples, back_weights = conv.cloud_to_numpy(msg)
+    assert back_samples.dtype == np.float64 and back_weights.dtype == np.float64
+    assert back_samples.shape == (50, 2) and back_weights.shape == (50,)
+    # Bit for bit, as the planner must see what the kf holds.
+    assert back_samples.tobytes() == np.ascontiguousarray(samples).tobytes()
+    assert back_weights.tobytes() == weights.tobytes()
+    back_samples[0, 0] = 7.0  # a copy, writable, not a view of the message
+    assert conv.cloud_to_numpy(msg)[0][0, 0] == samples[0, 0]
+
+
+def test_empty_cloud_is_no_belief():
+    msg = conv.numpy_to_cloud(None, Time(sec=3))
+    assert (msg.height, msg.width, msg.row_step, len(msg.data)) == (1, 0, 0, 0)
+    assert [f.name for f in msg.fields] == ['x', 'y', 'weight']
+    assert conv.cloud_to_numpy(msg) is None
+
+
+def test_cloud_reader_accepts_another_layout_and_byte_order():
+    # y, weight, x with padding, big-endian: read by field name and offset.
+    samples, weights = _cloud(7)
+    dtype = np.dtype({'names': ['y', 'weight', 'x'], 'formats': ['>f8'] * 3,
+                      'offsets': [4, 12, 28], 'itemsize': 40})
+    points = np.zeros(7, dtype=dtype)
+    points['x'], points['y'], points['weight'] = samples[:, 0], samples[:, 1], weights
+    msg = conv.numpy_to_cloud(None)
+    msg.fields = [PointField(name='y', offset=4, datatype=PointField.FLOAT64, count=1),
+                  PointField(name='weight', offset=12, datatype=PointField.FLOAT64, count=1),
+                  PointField(name='x', offset=28, datatype=PointField.FLOAT64, count=1),
+                  PointField(name='rgb', offset=0, datatype=PointField.FLOAT32, count=1)]
+    msg.is_bigendian, msg.point_step, msg.width, msg.row_step = True, 40, 7, 280
+    msg.data = points.tobytes()
+    back_samples, back_weights = conv.cloud_to_numpy(msg)
+    np.testing.assert_array_equal(back_samples, samples)
+    np.testing.assert_array_equal(back_weights, weights)
+
+
+def _bad_cloud(change):
+    msg = conv.numpy_to_cloud(_cloud(5), Time(sec=1))
+    change(msg)
+    return msg
+
+
+def _set(**fields):
+    def change(msg):
+        for name, value in fields.items():
+            setattr(msg, name, value)
+    return change
+
+
+def _set_value(field, index, value):
+    def change(msg):
+        data = bytearray(msg.data)
+        data[24 * index + 8 * field:24 * index + 8 * field + 8] = np.float64(value).tobytes()
+        msg.data = bytes(data)
+    return change
+
+
+def _field(k, **changes):
+    def change(msg):
+        fields = list(msg.fields)
+        for name, value in changes.items():
+            setattr(fields[k], name, value)
+        msg.fields = fields
+    return change
+
+
+def _all_weights(value):
+    def change(msg):
+        for i in range(5):
+            _set_value(2, i, value)(msg)
+    return change
+
+
+BAD_CLOUDS = [
+    ('frame', lambda m: setattr(m.header, 'frame_id', 'odom'), "frame_id must be 'map'"),
+    ('no_weight_field', lambda m: setattr(m, 'fields', list(m.fields)[:2]),
+     "field 'weight' is missing"),
+    ('float32_x', _field(0, datatype=PointField.FLOAT32), "field 'x' must be one FLOAT64"),
+    ('count_2', _field(1, count=2), "field 'y' must be one FLOAT64"),
+    ('duplicate', lambda m: setattr(m, 'fields', list(m.fields) + [m.fields[0]]),
+     "field 'x' appears twice"),
+    ('overlap', _field(1, offset=4), 'overlap'),
+    ('outside_point', _field(2, offset=20), 'does not fit in point_step'),
+    ('short_data', lambda m: setattr(m, 'data', bytes(m.data)[:-1]), 'data must have'),
+    ('row_step', _set(row_step=24 * 4), 'row_step must be'),
+    ('width', _set(width=6), 'row_step must be'),
+    ('height', _set(height=2), 'height must be 1'),
+    ('data_in_empty', _set(width=0), 'an empty cloud'),
+    ('nan_x', _set_value(0, 2, math.nan), 'samples must be finite'),
+    ('inf_y', _set_value(1, 0, -math.inf), 'samples must be finite'),
+    ('nan_weight', _set_value(2, 1, math.nan), 'weights must be finite'),
+    ('negative_weight', _set_value(2, 4, -1e-3), 'weights must be >= 0'),
+    ('zero_weights', _all_weights(0.0), 'must not all be zero'),
+]
+
+
+@pytest.mark.parametrize('change, words', [c[1:] for c in BAD_CLOUDS],
+                         ids=[c[0] for c in BAD_CLOUDS])
+def test_cloud_reader_names_what_is_wrong(change, words):
+    with pytest.raises(ValueError, match=words):
+        conv.cloud_to_numpy(_bad_cloud(change))
+
+
+@pytest.mark.parametrize('samples, weights, words', [
+    (np.zeros((3, 3)), np.ones(3), r'samples must have shape \(3, 2\)'),
+    (np.zeros((3, 2)), np.ones((3, 1)), r'weights must have shape \(N,\)'),
+    ([[0.0, math.nan]], [1.0], 'samples must be finite'),
+    ([[0.0, 0.0]], [math.inf], 'weights must be finite'),
+])
+def test_cloud_writer_rejects_bad_input(samples, weights, words):
+    with pytest.raises(ValueError, match=words):
+        conv.numpy_to_cloud((samples, weights))
+
+
+@pytest.mark.parametrize('sec, nanosec, text', [
+    (0, 0, '0.000000000'), (12, 345, '12.000000345'), (1797434533, 999_999_999,
+                                                       '1797434533.999999999')])
+def test_stamp_text_is_exact(sec, nanosec, text):
+    stamp = Time(sec=sec, nanosec=nanosec)
+    assert conv.stamp_to_text(stamp) == text
+    assert conv.text_to_nanoseconds(text) == conv.stamp_to_nanoseconds(stamp) == \
+        sec * 10 ** 9 + nanosec
+    assert float(text) == pytest.approx(conv.stamp_to_seconds(stamp), abs=1e-6)
+
+
+@pytest.mark.parametrize('text', ['', '12', '12.5', '-1.000000000', '1.0000000001', 'nan',
+                                  ' 1.000000000', None])
+def test_bad_stamp_text_raises(text):
+    with pytest.raises(ValueError, match='stamp text'):
+        conv.text_to_nanoseconds(text)
+
+
+def test_restamped_pose_keeps_the_heading_bit_for_bit():
+    source = conv.pose2d_to_pose_stamped([1.25, -3.5], 0.0, Time(sec=1), 'map')
+    q = source.pose.orientation
+    q.z, q.w = 0.30000000000000004, 0.7  # not normalised: the yaw is read as sent
+    source.pose.position.z = 4.0
+    copy = conv.restamped_pose(source, Time(sec=5, nanosec=6), 'map')
+    assert copy.header.stamp == Time(sec=5, nanosec=6) and copy.header.frame_id == 'map'
+    assert copy.pose.position.z == 0.0
+    position, yaw = conv.pose_stamped_to_pose2d(copy)
+    position0, yaw0 = conv.pose_stamped_to_pose2d(source)
+    assert position.tobytes() == position0.tobytes() and yaw == yaw0
+    assert copy.pose.orientation is not source.pose.orientation

@@ -1,25 +1,21 @@
 """
 The kf node (``nodes/kf_node.py``, world measurement model): measurement inputs and gate.
 
-Malformed, non-finite and outlying measurements, wrong frames, unknown targets, stale and
-future stamps, and the lock-out recovery after consecutive gate rejections (alone and in a
-whole mission): each input is refused with a reason on ``diagnostics``, the state is left
-as it was, and the next valid measurement is fused. Each test runs the node and a probe
-in a fresh rclpy Context (``mission_harness.fresh_context``) on one executor and waits on
-futures with deadlines; DDS stays on this host (``conftest.py``).
+Malformed, non-finite and outlying measurements, wrong frames, zero, stale and future
+stamps, unknown targets, and the lock-out recovery after consecutive gate rejections (alone
+and in a whole mission): each input is refused with a reason on ``diagnostics``, the state
+is left as it was, and the next valid measurement is fused. The priors here are tight, so
+each target's belief is the world KF from the start (misses, clouds and the sample phase:
+``test_kf_node_belief.py``). Each test runs the node and a probe in a fresh rclpy Context
+(``mission_harness.fresh_context``) on one executor and waits on futures with deadlines;
+DDS stays on this host (``conftest.py``).
 """
 
-import math
-
-from activeloc_ros.estimation.kalman import kf_update
 from activeloc_ros.nodes import interface
-from activeloc_ros.nodes.conversions import (
-    numpy_to_pose_cov, pose_cov_to_numpy, seconds_to_stamp,
-)
-from activeloc_ros.nodes.kf_node import KalmanFilterNode
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseWithCovarianceStamped
+from kf_bench import INF, KfBench, NAN, rig_pose, TIGHT_A, tight_mission
 import mission_harness as h
 import numpy as np
 import pytest
@@ -29,37 +25,13 @@ import yaml
 
 pytestmark = pytest.mark.ros
 
-NAN, INF = math.nan, math.inf
 CHI2_999 = float(stats.chi2.ppf(0.999, 2))
 
 
-class KfBench:
-    """A kf node, a probe recording its outputs, and a measurement publisher per target."""
-
-    def __init__(self, ctx, mission_path, kf_params=(), kf_class=KalmanFilterNode):
-        self.kf = kf_class(context=ctx, parameter_overrides=[
-            Parameter('mission', value=mission_path), *kf_params])
-        self.probe = h.make_probe(ctx, latched_goal=False)
-        self.pubs = {name: self.probe.create_publisher(
-            PoseWithCovarianceStamped, interface.measurement_topic(name),
-            interface.MEASUREMENT_QOS)
-            for name in h.NAMES}
-
-    def statuses(self, target='a'):
-        return [v for _, v in self.probe.named('kf') if v['target'] == target]
-
-    def send(self, executor, msg, target='a'):
-        """Publish one measurement; return the kf status it produced."""
-        count = len(self.statuses(target))
-        self.pubs[target].publish(msg)
-        assert h.wait_until(executor, self.probe,
-                            lambda: len(self.statuses(target)) > count), 'no kf status'
-        return self.statuses(target)[-1]
-
-    def ready(self, executor):
-        assert h.wait_until(executor, self.probe, lambda: all(
-            self.probe.estimates[n] for n in h.NAMES) and all(
-            p.get_subscription_count() >= 1 for p in self.pubs.values()))
+@pytest.fixture
+def tight(tmp_path):
+    """Return the path of the small mission with tight priors (filters from the start)."""
+    return tight_mission(tmp_path)
 
 
 def _state(kf, name='a'):
@@ -85,26 +57,29 @@ BAD_MEASUREMENTS = [
     ('wrong_frame', {'frame': 'odom'}, 'frame_id', "got 'odom'"),
     ('empty_frame', {'frame': ''}, 'frame_id', "got ''"),
     ('outlier_far', {'x': (1000.0, 0.0)}, 'gate', 'outside gate'),
-    # d^2 = 8.5^2 / (4 + 1) = 14.45, just above the 99.9 % gate 13.82.
-    ('outlier_just_beyond_gate', {'x': (8.5, 0.0)}, 'gate', 'outside gate'),
+    # d^2 = 5.9^2 / (1.5 + 1) = 13.92, just above the 99.9 % gate 13.82.
+    ('outlier_just_beyond_gate', {'x': (5.9, 0.0)}, 'gate', 'outside gate'),
 ]
 
 
 @pytest.mark.parametrize('fields, category, words',
                          [case[1:] for case in BAD_MEASUREMENTS],
                          ids=[case[0] for case in BAD_MEASUREMENTS])
-def test_kf_rejects_bad_measurement_and_keeps_working(small_mission, fields, category, words):
+def test_kf_rejects_bad_measurement_and_keeps_working(tight, fields, category, words):
     with h.fresh_context() as ctx:
-        bench = KfBench(ctx, small_mission)
+        bench = KfBench(ctx, tight)
         with h.spinning(ctx, bench.kf, bench.probe) as executor:
             bench.ready(executor)
             before = _state(bench.kf)
             published = len(bench.probe.estimates['a'])
-            status = bench.send(executor, h.measurement(**fields))
+            msg = h.measurement(**fields)
+            status = bench.send(executor, msg)
             assert status['result'] == 'rejected' and status['category'] == category, status
             assert words in status['reason'], status
-            assert (status['fused'], status['rejected']) == ('0', '1')
+            assert (status['fused'], status['rejected'], status['negative']) == ('0', '1', '0')
             assert status['last_reason'] == status['reason']
+            assert (status['stamp'], status['phase']) == (
+                f'{msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d}', 'filter')
             after = _state(bench.kf)
             np.testing.assert_array_equal(after[0], before[0])
             np.testing.assert_array_equal(after[1], before[1])
@@ -121,22 +96,40 @@ def test_kf_rejects_bad_measurement_and_keeps_working(small_mission, fields, cat
             np.testing.assert_array_equal(bench.kf.filters['b'].x, [30.0, 0.0])
 
 
-def test_kf_rejects_stale_and_future_stamps(small_mission):
+def test_kf_rejects_a_measurement_without_a_pose(tight):
+    """Zero stamp (no pose can be matched) or no pose near its stamp: 'pose', state kept."""
     with h.fresh_context() as ctx:
-        bench = KfBench(ctx, small_mission)
+        bench = KfBench(ctx, tight)
+        with h.spinning(ctx, bench.kf, bench.probe) as executor:
+            bench.ready(executor)
+            status = bench.send(executor, h.measurement(), pose=False)  # stamp zero
+            assert (status['result'], status['category']) == ('rejected', 'pose'), status
+            assert 'stamp is zero' in status['reason']
+            stamp = bench.stamp()
+            bench.publish_pose(executor, rig_pose('a', bench.stamp()))  # a later pose only
+            status = bench.send(executor, h.measurement(stamp=stamp), pose=False)
+            assert (status['result'], status['category']) == ('rejected', 'pose'), status
+            assert 'no robot_pose within 0.001 s' in status['reason']
+            np.testing.assert_array_equal(_state(bench.kf)[1], TIGHT_A)
+            assert bench.send(executor, h.measurement())['result'] == 'fused'
+
+
+def test_kf_rejects_stale_and_future_stamps(tight):
+    with h.fresh_context() as ctx:
+        bench = KfBench(ctx, tight)
         with h.spinning(ctx, bench.kf, bench.probe) as executor:
             bench.ready(executor)
             kf = bench.kf
             t = h.now_stamp(kf, -100.0)
             assert bench.send(executor, h.measurement(stamp=t))['result'] == 'fused'
             fused_state = _state(kf)
-            # Older than the last fused one (by 1 s, and by 1 ns): rejected, state kept.
+            # Older than the last event (by 1 s, and by 1 ns): rejected, state kept.
             for older in (Time(sec=t.sec - 1, nanosec=t.nanosec),
                           Time(sec=t.sec, nanosec=t.nanosec - 1) if t.nanosec else
                           Time(sec=t.sec - 1, nanosec=999_999_999)):
                 status = bench.send(executor, h.measurement(stamp=older))
                 assert (status['result'], status['category']) == ('rejected', 'stamp')
-                assert 'older than the last fused' in status['reason'], status
+                assert 'older than the last event' in status['reason'], status
                 np.testing.assert_array_equal(_state(kf)[1], fused_state[1])
             # The same stamp again is not older: fused.
             assert bench.send(executor, h.measurement(stamp=t))['result'] == 'fused'
@@ -153,14 +146,13 @@ def test_kf_rejects_stale_and_future_stamps(small_mission):
             assert (status['result'], status['category']) == ('rejected', 'stamp')
             assert (status['fused'], status['rejected']) == ('3', '4')
             # Stamps are per target: b has fused nothing, so an old stamp is fine there.
-            status = bench.send(executor, h.measurement(x=(30.0, 0.0),
-                                                        stamp=seconds_to_stamp(1.0)), 'b')
+            status = bench.send(executor, h.measurement(x=(30.0, 0.0), stamp=Time(sec=1)), 'b')
             assert status['result'] == 'fused', status
 
 
-def test_kf_subscribes_only_the_mission_targets(small_mission):
+def test_kf_subscribes_only_the_mission_targets(tight):
     with h.fresh_context() as ctx:
-        bench = KfBench(ctx, small_mission)
+        bench = KfBench(ctx, tight)
         stray = bench.probe.create_publisher(PoseWithCovarianceStamped,
                                              interface.measurement_topic('zz'),
                                              interface.MEASUREMENT_QOS)
@@ -168,12 +160,13 @@ def test_kf_subscribes_only_the_mission_targets(small_mission):
             bench.ready(executor)
             subscribed = {s.topic_name for s in bench.kf.subscriptions}
             assert {t for t in subscribed if t.startswith('/targets/')} == {
-                f'/targets/{n}/measurement' for n in h.NAMES}
+                f'/targets/{n}/{kind}' for n in h.NAMES for kind in ('measurement', 'miss')}
+            assert '/robot_pose' in subscribed  # every measurement needs its rig pose
             # A measurement for a name the mission does not have reaches nobody.
             h.spin_for(executor, bench.probe, 0.2)
             assert stray.get_subscription_count() == 0
             before = {n: _state(bench.kf, n) for n in h.NAMES}
-            stray.publish(h.measurement())
+            stray.publish(h.measurement(stamp=bench.stamp()))
             h.spin_for(executor, bench.probe, 0.2)
             assert not bench.probe.named('kf')
             for n in h.NAMES:
@@ -181,9 +174,9 @@ def test_kf_subscribes_only_the_mission_targets(small_mission):
 
 
 # --- kf: lock-out recovery -------------------------------------------------------------------
-def test_kf_reinitialises_after_consecutive_gate_rejections(small_mission):
+def test_kf_reinitialises_after_consecutive_gate_rejections(tight):
     with h.fresh_context() as ctx:
-        bench = KfBench(ctx, small_mission)
+        bench = KfBench(ctx, tight)
         with h.spinning(ctx, bench.kf, bench.probe) as executor:
             bench.ready(executor)
             far = {'x': (100.0, 0.0), 'cov': (1.0, 0.0, 0.0, 1.0)}
@@ -210,16 +203,16 @@ def test_kf_reinitialises_after_consecutive_gate_rejections(small_mission):
             assert np.trace(bench.kf.filters['a'].P) < 20.0
 
 
-def test_kf_without_recovery_stays_locked_out(small_mission):
+def test_kf_without_recovery_stays_locked_out(tight):
     with h.fresh_context() as ctx:
-        bench = KfBench(ctx, small_mission, kf_params=[
+        bench = KfBench(ctx, tight, kf_params=[
             Parameter('max_consecutive_rejections', value=0)])
         with h.spinning(ctx, bench.kf, bench.probe) as executor:
             bench.ready(executor)
             for k in range(8):
                 status = bench.send(executor, h.measurement(x=(100.0, 0.0)))
                 assert (status['category'], status['rejected']) == ('gate', str(k + 1))
-            np.testing.assert_array_equal(bench.kf.filters['a'].x, h.PRIOR_A[0])
+            np.testing.assert_array_equal(bench.kf.filters['a'].x, [0.0, 0.0])
 
 
 def _locked_out_mission(tmp_path):
@@ -244,7 +237,7 @@ def test_a_wrong_prior_never_locks_a_target_out(tmp_path, max_rejections, status
     assert b.status == 'localized'
     assert a.status == status_a, a
     if max_rejections:
-        # The planner's 5 tries outlast the kf's 4 rejections: the 5th re-initialises.
+        # The planner's tries outlast the kf's 4 rejections: the 5th re-initialises.
         assert a.measurements >= 1 and a.nees <= CHI2_999
         assert np.linalg.norm(np.array(a.final_estimate) - [1.5, 1.5]) < 0.5
     else:
@@ -252,51 +245,34 @@ def test_a_wrong_prior_never_locks_a_target_out(tmp_path, max_rejections, status
         np.testing.assert_array_equal(a.final_estimate, [0.0, 0.0])
 
 
-# --- kf: a batch of bad measurements (node basics) -------------------------------------------
-def test_kf_rejects_bad_measurements_and_keeps_working(context, basic_mission, basic_probe):
-    kf = KalmanFilterNode(context=context,
-                          parameter_overrides=[Parameter('mission', value=basic_mission)])
-    probe = basic_probe(context)
-    pub = probe.measurement_pubs['t0']
-    with h.spinning(context, kf, probe) as executor:
-        assert probe.wait_until(executor, lambda: probe.estimates['t0'])
-        assert probe.wait_until(executor, lambda: pub.get_subscription_count() >= 1)
-        prior = probe.estimates['t0'][-1]
-
-        nan_y = numpy_to_pose_cov([0.0, 0.0], np.eye(2))
-        nan_y.pose.pose.position.x = float('nan')
-        non_pd = numpy_to_pose_cov([0.0, 0.0], [[1.0, 2.0], [2.0, 1.0]])
-        nan_cov = numpy_to_pose_cov([0.0, 0.0], np.eye(2))
-        cov = list(nan_cov.pose.covariance)
-        cov[7] = float('inf')
-        nan_cov.pose.covariance = cov
-        asymmetric = numpy_to_pose_cov([0.0, 0.0], [[1.0, 0.5], [0.0, 1.0]])
-        wrong_frame = numpy_to_pose_cov([0.0, 0.0], np.eye(2), frame_id='odom')
-        outlier = numpy_to_pose_cov([1000.0, 0.0], np.eye(2))
-        bad = [(nan_y, 'non_finite'), (non_pd, 'covariance'), (nan_cov, 'non_finite'),
-               (asymmetric, 'covariance'), (wrong_frame, 'frame_id'), (outlier, 'gate')]
-        for msg, _ in bad:
-            pub.publish(msg)
-        assert probe.wait_until(executor, lambda: len(probe.named('kf')) >= len(bad))
-        for k, ((status, values), (_, category)) in enumerate(zip(probe.named('kf'), bad)):
-            assert status.level == DiagnosticStatus.WARN
-            assert values['result'] == 'rejected' and values['category'] == category, values
-            assert values['rejected'] == str(k + 1) and values['fused'] == '0'
-            assert values['reason'] and values['last_reason'] == values['reason']
-            assert float(values['trace']) == 200.0
-        assert len(probe.estimates['t0']) == 1, 'a rejection must not publish an estimate'
-
-        good = numpy_to_pose_cov([0.5, -0.5], np.eye(2))
-        good.header.stamp.sec = 42
-        pub.publish(good)
-        assert probe.wait_until(executor, lambda: len(probe.estimates['t0']) == 2)
-        x, P = pose_cov_to_numpy(probe.estimates['t0'][-1])
-        x_ref, P_ref = kf_update(*pose_cov_to_numpy(prior), [0.5, -0.5], np.eye(2))
-        np.testing.assert_allclose(x, x_ref, rtol=1e-12)
-        np.testing.assert_allclose(P, P_ref, rtol=1e-12)
-        assert probe.estimates['t0'][-1].header.stamp.sec == 42
-        assert probe.wait_until(executor, lambda: len(probe.named('kf')) == len(bad) + 1)
-        status, values = probe.named('kf')[-1]
-        assert status.level == DiagnosticStatus.OK
-        assert (values['result'], values['fused'], values['rejected']) == ('fused', '1', '6')
-        assert values['last_reason'].startswith('outside gate')
+# --- kf: a batch of bad measurements ---------------------------------------------------------
+def test_kf_rejects_a_burst_of_bad_measurements_and_keeps_working(tight):
+    """Six bad measurements back to back: six rejections in order, then a fusion."""
+    with h.fresh_context() as ctx:
+        bench = KfBench(ctx, tight)
+        with h.spinning(ctx, bench.kf, bench.probe) as executor:
+            bench.ready(executor)
+            bad = [({'x': (NAN, 0.0)}, 'non_finite'), ({'cov': (1.0, 2.0, 2.0, 1.0)},
+                                                       'covariance'),
+                   ({'cov': (1.0, 0.0, 0.0, INF)}, 'non_finite'),
+                   ({'cov': (1.0, 0.5, 0.0, 1.0)}, 'covariance'), ({'frame': 'odom'},
+                                                                   'frame_id'),
+                   ({'x': (1000.0, 0.0)}, 'gate')]
+            stamp = bench.stamp()
+            bench.publish_pose(executor, rig_pose('a', stamp))
+            for fields, _ in bad:
+                bench.pubs['a'].publish(h.measurement(stamp=stamp, **fields))
+            assert h.wait_until(executor, bench.probe,
+                                lambda: len(bench.probe.named('kf')) >= len(bad))
+            for k, ((status, values), (_, category)) in enumerate(zip(bench.probe.named('kf'),
+                                                                      bad)):
+                assert status.level == DiagnosticStatus.WARN
+                assert values['result'] == 'rejected' and values['category'] == category, values
+                assert values['rejected'] == str(k + 1) and values['fused'] == '0'
+                assert values['reason'] and values['last_reason'] == values['reason']
+                assert float(values['trace']) == 3.0
+            assert len(bench.probe.estimates['a']) == 1, 'a rejection must not publish'
+            status = bench.send(executor, h.measurement(stamp=stamp), pose=False)
+            assert (status['result'], status['fused'], status['rejected']) == ('fused', '1', '6')
+            assert status['last_reason'].startswith('outside gate')
+            assert bench.probe.named('kf')[-1][0].level == DiagnosticStatus.OK

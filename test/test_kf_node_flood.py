@@ -3,9 +3,12 @@ The kf node (``nodes/kf_node.py``) under a flood of 10,000 measurements of one t
 
 Paced in bursts of the QoS depth, every measurement is fused in bounded memory and flat
 time; unpaced, only what the KEEP_LAST history overwrites is lost, the rest is fused in
-order and the state is the batch fusion of exactly those. A subclass of the node records
-the wall time and stamp of each measurement it handles; each test has a fresh rclpy
-Context and waits on futures with deadlines; DDS stays on this host (``conftest.py``).
+order and the state is the batch fusion of exactly those. The prior is tight, so the
+target's belief is the world KF from the start, and one robot_pose, with the largest
+``pose_tolerance_s`` (1 s), is the rig pose of every measurement (all stamped within
+0.1 s). A subclass of the node records the wall time and stamp of each measurement it
+handles; each test has a fresh rclpy Context and waits on futures with deadlines; DDS stays
+on this host (``conftest.py``).
 """
 
 import threading
@@ -14,7 +17,8 @@ import time
 from activeloc_ros.nodes import interface
 from activeloc_ros.nodes.conversions import seconds_to_stamp
 from activeloc_ros.nodes.kf_node import KalmanFilterNode
-from geometry_msgs.msg import PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from kf_bench import rig_pose, TIGHT_A, tight_mission
 import mission_harness as h
 import numpy as np
 import pytest
@@ -48,25 +52,43 @@ class TimedKf(KalmanFilterNode):
 
 
 N_FLOOD = 10_000
+PRIOR = (np.zeros(2), np.array(TIGHT_A))  # target a's prior: tight, a filter from the start
 
 
 def _flood_messages(node):
+    """Return the measurements (stamps t0 + k 10 us) and the robot_pose they all match."""
     rng = np.random.default_rng(0)
     t0 = node.get_clock().now().nanoseconds * 1e-9 - 1.0
+    pose = rig_pose('a', seconds_to_stamp(t0 + 0.05))
     return [h.measurement(x=rng.normal(0.0, 0.1, 2), stamp=seconds_to_stamp(t0 + k * 1e-5))
-            for k in range(N_FLOOD)]
+            for k in range(N_FLOOD)], pose
 
 
-def test_flood_within_the_qos_depth_is_fused_whole_in_bounded_memory_and_time(small_mission):
+def _flood_kf(ctx, tmp_path):
+    return TimedKf(context=ctx, parameter_overrides=[
+        Parameter('mission', value=tight_mission(tmp_path)),
+        Parameter('pose_tolerance_s', value=1.0)])
+
+
+def _send_pose(executor, node, kf, pose):
+    pub = node.create_publisher(PoseStamped, interface.ROBOT_POSE_TOPIC,
+                                interface.ROBOT_POSE_QOS)
+    assert h.wait_until(executor, node, lambda: pub.get_subscription_count() >= 1)
+    pub.publish(pose)
+    assert h.wait_until(executor, node, lambda: kf.has_pose(pose.header.stamp))
+
+
+def test_flood_within_the_qos_depth_is_fused_whole_in_bounded_memory_and_time(tmp_path):
     """10,000 measurements in bursts of the QoS depth (10): every one is fused."""
     with h.fresh_context() as ctx:
-        kf = TimedKf(context=ctx, parameter_overrides=[Parameter('mission', value=small_mission)])
+        kf = _flood_kf(ctx, tmp_path)
         sender = Node('flood_sender', context=ctx)
         pub = sender.create_publisher(PoseWithCovarianceStamped, interface.measurement_topic('a'),
                                       interface.MEASUREMENT_QOS)
-        msgs = _flood_messages(kf)
+        msgs, pose = _flood_messages(kf)
         with h.spinning(ctx, kf, sender) as executor:
             assert h.wait_until(executor, sender, lambda: pub.get_subscription_count() >= 1)
+            _send_pose(executor, sender, kf, pose)
             rss_before = _rss_mb()
             depth = interface.MEASUREMENT_QOS.depth
             deadline = time.monotonic() + 60.0
@@ -78,20 +100,20 @@ def test_flood_within_the_qos_depth_is_fused_whole_in_bounded_memory_and_time(sm
                     executor.spin_once(timeout_sec=1.0)
             growth = _rss_mb() - rss_before
         assert len(kf.seconds) == N_FLOOD
-        assert kf.filters['a'].n_fused == N_FLOOD  # nothing rejected, nothing lost
+        assert kf.fused_counts['a'] == N_FLOOD  # nothing rejected, nothing lost
         assert growth < 50.0, f'RSS grew by {growth:.1f} MB'
         first = float(np.median(kf.seconds[:1000]))
         last = float(np.median(kf.seconds[-1000:]))
         assert last <= 2.0 * first + 1e-4, (first, last)
         # 10,000 exact updates of N(0, 0.1^2) against Q = I: P = (P0^-1 + N I)^-1.
-        np.testing.assert_allclose(kf.filters['a'].P, np.eye(2) / (0.25 + N_FLOOD),
+        np.testing.assert_allclose(kf.filters['a'].P, np.eye(2) / (1.0 / 1.5 + N_FLOOD),
                                    rtol=1e-9)
 
 
 # Finding, documented but not fixed: Fast DDS reports no ``message_lost`` event when a
 # KEEP_LAST history overwrites unread measurements, so in the unpaced flood the number
 # dropped by the QoS depth is inferred (sent - handled), not observed.
-def test_unpaced_flood_loses_only_to_the_qos_depth(small_mission):
+def test_unpaced_flood_loses_only_to_the_qos_depth(tmp_path):
     """
     10,000 measurements as fast as one thread can publish them.
 
@@ -105,15 +127,16 @@ def test_unpaced_flood_loses_only_to_the_qos_depth(small_mission):
     """
     depth = interface.MEASUREMENT_QOS.depth
     with h.fresh_context() as ctx:
-        kf = TimedKf(context=ctx, parameter_overrides=[Parameter('mission', value=small_mission)])
+        kf = _flood_kf(ctx, tmp_path)
         bench_probe = h.make_probe(ctx, latched_goal=False)
         pub = bench_probe.create_publisher(PoseWithCovarianceStamped,
                                            interface.measurement_topic('a'),
                                            interface.MEASUREMENT_QOS)
-        msgs = _flood_messages(kf)
+        msgs, pose = _flood_messages(kf)
         with h.spinning(ctx, kf, bench_probe) as executor:
             assert h.wait_until(executor, bench_probe,
                                 lambda: pub.get_subscription_count() >= 1)
+            _send_pose(executor, bench_probe, kf, pose)
             rss_before = _rss_mb()
             sent = []
 
@@ -145,18 +168,18 @@ def test_unpaced_flood_loses_only_to_the_qos_depth(small_mission):
             assert depth <= len(handled) <= N_FLOOD
             # Every measurement handled was fused (in order: no stale-stamp rejections);
             # the rest (sent - handled) were replaced in the depth-10 KEEP_LAST history.
-            assert kf.filters['a'].n_fused == len(handled)
+            assert kf.fused_counts['a'] == len(handled)
             # The state is the information-form batch fusion of exactly those: with prior
-            # N(0, 4 I) and every Q = I, P = (P0^-1 + n I)^-1 and x = P (P0^-1 x0 + sum y).
-            P0_inv = np.linalg.inv(h.PRIOR_A[1])
+            # N(0, 1.5 I) and every Q = I, P = (P0^-1 + n I)^-1 and x = P (P0^-1 x0 + sum y).
+            P0_inv = np.linalg.inv(PRIOR[1])
             ys = np.array([[msgs[k].pose.pose.position.x, msgs[k].pose.pose.position.y]
                            for k in handled])
             P = np.linalg.inv(P0_inv + len(handled) * np.eye(2))
-            x = P @ (P0_inv @ h.PRIOR_A[0] + ys.sum(axis=0))
+            x = P @ (P0_inv @ PRIOR[0] + ys.sum(axis=0))
             np.testing.assert_allclose(kf.filters['a'].P, P, rtol=1e-9)
             np.testing.assert_allclose(kf.filters['a'].x, x, rtol=0, atol=1e-9)
             x_sent = np.linalg.inv(P0_inv + N_FLOOD * np.eye(2)) @ (
-                P0_inv @ h.PRIOR_A[0] + np.sum(
+                P0_inv @ PRIOR[0] + np.sum(
                     [[m.pose.pose.position.x, m.pose.pose.position.y] for m in msgs], axis=0))
             if len(handled) < N_FLOOD:  # then the fusion of everything sent is not it
                 assert not np.allclose(kf.filters['a'].x, x_sent, rtol=0, atol=1e-9)
@@ -166,7 +189,7 @@ def test_unpaced_flood_loses_only_to_the_qos_depth(small_mission):
             assert h.wait_until(executor, bench_probe, lambda: bench_probe.named('kf') and (
                 bench_probe.named('kf')[-1][1]['fused'],
                 bench_probe.named('kf')[-1][1]['rejected']) == (str(len(handled)), '0'))
-            # Still responsive afterwards.
-            pub.publish(h.measurement(stamp=h.now_stamp(kf)))
+            # Still responsive afterwards (a stamp within the tolerance of the pose).
+            pub.publish(h.measurement(stamp=msgs[-1].header.stamp))
             assert h.wait_until(executor, bench_probe,
-                                lambda: kf.filters['a'].n_fused == len(handled) + 1)
+                                lambda: kf.fused_counts['a'] == len(handled) + 1)

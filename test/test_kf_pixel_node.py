@@ -201,7 +201,9 @@ def test_world_model_is_the_default_and_a_bad_model_is_refused(mission_path):
                               parameter_overrides=[Parameter('mission', value=mission_path)])
         try:
             assert kf.get_parameter('measurement_model').value == 'world'
-            assert '/robot_pose' not in {s.topic_name for s in kf.subscriptions}
+            # Both models match every measurement with its rig pose (the sample belief
+            # needs it whatever the filter after hand-over).
+            assert '/robot_pose' in {s.topic_name for s in kf.subscriptions}
             [result] = kf.set_parameters([Parameter('measurement_model', value='pixel')])
             assert not result.successful and 'read-only' in result.reason
         finally:
@@ -313,7 +315,8 @@ def test_consecutive_gate_rejections_after_fusing_restart_from_the_initial_prior
         assert (values['result'], values['category']) == ('fused', 'reinitialised'), values
         assert (values['fused'], values['rejected']) == ('4', '4')
         assert 'prior' in values['reason'] and '5 consecutive' in values['reason']
-        filt = kf.filters['t0']
+        filt = kf.filters['t0'].filter  # the prior N(0, I) is tight: a filter from the start
+        assert isinstance(filt, PixelStereoFilter)
         assert filt.n_reinitialised == 1 and filt.consecutive_rejections == 0
         # The restart: the prior and the far measurement alone ...
         restart_x, restart_P = _map_reference(PRIOR_MEAN, PRIOR_COV,

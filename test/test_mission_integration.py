@@ -44,12 +44,14 @@ VOLATILE, LATCHED = DurabilityPolicy.VOLATILE, DurabilityPolicy.TRANSIENT_LOCAL
 POSE = 'geometry_msgs/msg/PoseStamped'
 POSE_COV = 'geometry_msgs/msg/PoseWithCovarianceStamped'
 DIAG = 'diagnostic_msgs/msg/DiagnosticArray'
+CLOUD = 'sensor_msgs/msg/PointCloud2'
 
 # The README's interface table: topic, endpoint kind, node, type, reliability, durability.
 DESIGN_TOPICS = [
     ('/robot_pose', 'pub', 'robot_sim', POSE, RELIABLE, VOLATILE),
     ('/robot_pose', 'sub', 'planner', POSE, RELIABLE, VOLATILE),
     ('/robot_pose', 'sub', 'stereo_sensor', POSE, RELIABLE, VOLATILE),
+    ('/robot_pose', 'sub', 'kf', POSE, RELIABLE, VOLATILE),
     ('/goal_pose', 'pub', 'planner', POSE, RELIABLE, LATCHED),
     ('/goal_pose', 'sub', 'robot_sim', POSE, RELIABLE, LATCHED),
     ('/observe_target', 'pub', 'planner', 'std_msgs/msg/String', RELIABLE, VOLATILE),
@@ -67,7 +69,11 @@ DESIGN_TOPICS = [
          VOLATILE),
         (f'/targets/{name}/measurement', 'sub', 'kf', POSE_COV, RELIABLE, VOLATILE),
         (f'/targets/{name}/estimate', 'pub', 'kf', POSE_COV, RELIABLE, LATCHED),
-        (f'/targets/{name}/estimate', 'sub', 'planner', POSE_COV, RELIABLE, LATCHED))
+        (f'/targets/{name}/estimate', 'sub', 'planner', POSE_COV, RELIABLE, LATCHED),
+        (f'/targets/{name}/miss', 'pub', 'stereo_sensor', POSE, RELIABLE, VOLATILE),
+        (f'/targets/{name}/miss', 'sub', 'kf', POSE, RELIABLE, VOLATILE),
+        (f'/targets/{name}/belief', 'pub', 'kf', CLOUD, RELIABLE, LATCHED),
+        (f'/targets/{name}/belief', 'sub', 'planner', CLOUD, RELIABLE, LATCHED))
 ]
 
 
@@ -152,7 +158,7 @@ def test_small_mission_completes_inside_the_999_ellipse(tmp_path):
                 prior = _prior(mission, target.name)
                 assert target.status == 'localized', target
                 assert target.measurements >= 1
-                assert kf.filters[target.name].n_fused == target.measurements
+                assert kf.fused_counts[target.name] == target.measurements
                 assert target.trace < 0.5 * np.trace(prior.prior_cov)
                 assert target.nees <= CHI2_999, (target.name, target.nees, CHI2_999)
                 # The latched estimate on the topic is the filter's final state.
@@ -250,7 +256,7 @@ def test_mission_with_four_node_processes_over_dds(tmp_path):
                                           interface.ROBOT_POSE_QOS)
         with h.spinning(ctx, probe) as executor:
             for script, params in [('stereo_sensor_node', dict(common, seed=5)),
-                                   ('kf_node', common),
+                                   ('kf_node', dict(common, seed=5)),
                                    ('planner_node', dict(common, policy_file=policy_path))]:
                 procs.append(h.Child(script, h.ros_args(**params), domain, tmp_path))
             # The filter runs (its latched priors reach the probe); planner and sensor

@@ -2,8 +2,9 @@
 The nodes' shared interface: topics and QoS, the sensing round trip, and parameters.
 
 robot_sim, stereo_sensor and kf in a namespace publish and subscribe the topics of
-``nodes/interface.py`` with their types and QoS; a goal, an observation request, the
-measurement and the estimate go round through them; bad parameters are refused at run time
+``nodes/interface.py`` with their types and QoS; a goal, observation requests, a miss, the
+measurement, the belief clouds and the estimates go round through them (the kf's beliefs
+checked bit for bit against a TargetBelief fed the same); bad parameters are refused at run time
 (also through the parameter service) and at start, in-process and from each console
 script (exit 2, one line on stderr); ``config/nodes.yaml`` loads. In-process tests build
 the nodes and a probe (conftest ``basic_probe``) in a fresh rclpy Context on one executor
@@ -13,15 +14,19 @@ a ROS domain of their own; DDS stays on this host (``conftest.py``).
 
 import math
 
-from activeloc_ros.estimation.kalman import kf_update
+from activeloc_ros.estimation.kalman import chi2_gate
 from activeloc_ros.estimation.stereo import heading_towards
+from activeloc_ros.estimation.target_belief import belief_seed, TargetBelief
 from activeloc_ros.mission.config import load_mission
+from activeloc_ros.nodes import interface
 from activeloc_ros.nodes.conversions import (
-    pose2d_to_pose_stamped, pose_cov_to_numpy, pose_stamped_to_pose2d, stamp_to_seconds,
+    cloud_to_numpy, pose2d_to_pose_stamped, pose_cov_to_numpy, pose_stamped_to_pose2d,
+    stamp_to_seconds, stamp_to_text,
 )
 from activeloc_ros.nodes.kf_node import KalmanFilterNode
 from activeloc_ros.nodes.robot_sim_node import RobotSimNode
 from activeloc_ros.nodes.stereo_sensor_node import StereoSensorNode
+from geometry_msgs.msg import PoseStamped
 import mission_harness as h
 import numpy as np
 import pytest
@@ -29,6 +34,7 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 import yaml
 
@@ -72,6 +78,7 @@ def test_topic_types_and_qos_in_a_namespace(context, basic_mission, basic_probe)
     table = [
         ('robot_pose', 'pub', robot, 'geometry_msgs/msg/PoseStamped', reliable, volatile, 10),
         ('robot_pose', 'sub', sensor, 'geometry_msgs/msg/PoseStamped', reliable, volatile, 10),
+        ('robot_pose', 'sub', kf, 'geometry_msgs/msg/PoseStamped', reliable, volatile, 10),
         ('goal_pose', 'sub', robot, 'geometry_msgs/msg/PoseStamped', reliable, latched, 1),
         ('observe_target', 'sub', sensor, 'std_msgs/msg/String', reliable, volatile, 10),
         ('targets/t0/measurement', 'pub', sensor,
@@ -82,6 +89,12 @@ def test_topic_types_and_qos_in_a_namespace(context, basic_mission, basic_probe)
          'geometry_msgs/msg/PoseWithCovarianceStamped', reliable, latched, 1),
         ('targets/t1/estimate', 'pub', kf,
          'geometry_msgs/msg/PoseWithCovarianceStamped', reliable, latched, 1),
+        ('targets/t0/miss', 'pub', sensor, 'geometry_msgs/msg/PoseStamped', reliable,
+         volatile, 10),
+        ('targets/t1/miss', 'sub', kf, 'geometry_msgs/msg/PoseStamped', reliable, volatile,
+         10),
+        ('targets/t0/belief', 'pub', kf, 'sensor_msgs/msg/PointCloud2', reliable, latched, 1),
+        ('targets/t1/belief', 'pub', kf, 'sensor_msgs/msg/PointCloud2', reliable, latched, 1),
         ('diagnostics', 'pub', robot, 'diagnostic_msgs/msg/DiagnosticArray', reliable,
          volatile, 10),
         ('diagnostics', 'pub', sensor, 'diagnostic_msgs/msg/DiagnosticArray', reliable,
@@ -107,7 +120,8 @@ def test_topic_types_and_qos_in_a_namespace(context, basic_mission, basic_probe)
 
 # --- the round trip --------------------------------------------------------------------------
 def test_goal_observe_measure_estimate_round_trip(context, basic_mission, basic_probe):
-    truth_t0 = load_mission(basic_mission).targets[0].true_position
+    mission = load_mission(basic_mission)
+    truth_t0 = mission.targets[0].true_position
     params = [Parameter('mission', value=basic_mission)]
     robot = RobotSimNode(context=context, parameter_overrides=params + [
         Parameter('time_scale', value=1000.0), Parameter('publish_rate_hz', value=50.0)])
@@ -115,11 +129,24 @@ def test_goal_observe_measure_estimate_round_trip(context, basic_mission, basic_
         Parameter('seed', value=7)])
     kf = KalmanFilterNode(context=context, parameter_overrides=params)
     probe = basic_probe(context)
+    clouds, misses = [], []
+    probe.create_subscription(PointCloud2, interface.belief_topic('t0'), clouds.append,
+                              interface.BELIEF_QOS)
+    probe.create_subscription(PoseStamped, interface.miss_topic('t0'), misses.append,
+                              interface.MISS_QOS)
+    # What the kf must hold: t0's prior (sigma 10 m) as samples, fed what the sensor saw.
+    t0 = mission.targets[0]
+    belief = TargetBelief(t0.prior_mean, t0.prior_cov, mission.sensor, 'gaussian', 'world',
+                          chi2_gate(0.999), seed=belief_seed(0, 0))
     with h.spinning(context, robot, sensor, kf, probe) as executor:
-        assert probe.wait_until(executor, lambda: probe.estimates['t0']), 'no prior estimate'
+        assert probe.wait_until(executor, lambda: probe.estimates['t0'] and clouds), \
+            'no prior estimate or cloud'
         prior_x, prior_P = pose_cov_to_numpy(probe.estimates['t0'][-1])
-        np.testing.assert_array_equal(prior_x, [0.0, 0.0])
-        np.testing.assert_array_equal(prior_P, 100.0 * np.eye(2))
+        np.testing.assert_array_equal(prior_x, belief.x)
+        np.testing.assert_array_equal(prior_P, belief.P)
+        assert np.trace(prior_P) > 150.0  # the samples' moments: honestly wide
+        samples, weights = cloud_to_numpy(clouds[-1])
+        assert samples.tobytes() == belief.cloud()[0].tobytes()
         # Several poses, so the sensor (same executor) has one too.
         assert probe.wait_until(executor, lambda: len(probe.poses) >= 3), 'no robot_pose'
         assert probe.wait_until(executor, lambda: probe.observe_pub.get_subscription_count())
@@ -127,16 +154,31 @@ def test_goal_observe_measure_estimate_round_trip(context, basic_mission, basic_
         def results():
             return [v for _, v in probe.named('stereo_sensor')]
 
-        # Unknown name, then t0 from the start pose, facing away from it: nothing measured.
+        def kf_statuses():
+            return [v for _, v in probe.named('kf')]
+
+        # Unknown name, then t0 from the start pose, facing away from it: nothing measured,
+        # and the miss (the rig pose of that picture) is fused as negative information.
         probe.observe_pub.publish(String(data='nope'))
         probe.observe_pub.publish(String(data='t0'))
-        assert probe.wait_until(executor, lambda: len(results()) >= 2)
+        assert probe.wait_until(executor, lambda: len(results()) >= 2 and kf_statuses()
+                                and len(clouds) >= 2 and len(probe.estimates['t0']) >= 2)
         unknown, away = results()[:2]
         assert (unknown['target'], unknown['result'], unknown['reason']) == (
             'nope', 'error', 'unknown target')
         assert (away['target'], away['result'], away['reason']) == ('t0', 'miss', 'not visible')
         assert (unknown['observation'], away['observation']) == ('1', '2')
         assert not probe.measurements['t0']
+        [miss] = misses
+        assert float(away['stamp']) == stamp_to_seconds(miss.header.stamp)
+        negative = kf_statuses()[0]
+        assert (negative['target'], negative['result'], negative['phase']) == (
+            't0', 'negative', 'search')
+        assert negative['stamp'] == stamp_to_text(miss.header.stamp)
+        belief.miss(*pose_stamped_to_pose2d(miss))
+        assert clouds[-1].header.stamp == probe.estimates['t0'][-1].header.stamp == \
+            miss.header.stamp
+        assert cloud_to_numpy(clouds[-1])[1].tobytes() == belief.cloud()[1].tobytes()
 
         # Drive to a view 7.2 m from t0, facing it.
         goal = np.array([7.0, 6.0])
@@ -154,10 +196,10 @@ def test_goal_observe_measure_estimate_round_trip(context, basic_mission, basic_
 
         probe.observe_pub.publish(String(data='t0'))
         assert probe.wait_until(
-            executor, lambda: len(results()) >= 3 and len(probe.estimates['t0']) >= 2)
+            executor, lambda: len(results()) >= 3 and len(probe.estimates['t0']) >= 3)
         hit = results()[2]
         assert (hit['target'], hit['result'], hit['reason']) == ('t0', 'hit', '')
-        assert len(probe.measurements['t0']) == 1
+        assert len(probe.measurements['t0']) == 1 and len(misses) == 1
         measurement = probe.measurements['t0'][0]
         assert measurement.header.frame_id == 'map'
         y, Q = pose_cov_to_numpy(measurement)
@@ -166,15 +208,19 @@ def test_goal_observe_measure_estimate_round_trip(context, basic_mission, basic_
         assert estimate.header.frame_id == 'map'
         assert estimate.header.stamp == measurement.header.stamp
         assert float(hit['stamp']) == stamp_to_seconds(measurement.header.stamp)
+        # The kf fused it with the robot_pose of its stamp: the pose at the goal.
+        at = [m for m in probe.poses if m.header.stamp == measurement.header.stamp]
+        assert at and at_goal(at[0])
+        belief.detect(y, Q, *pose_stamped_to_pose2d(at[0]))
         x, P = pose_cov_to_numpy(estimate)
         assert np.trace(P) < np.trace(prior_P)
-        x_ref, P_ref = kf_update(prior_x, prior_P, y, Q)
-        np.testing.assert_allclose(x, x_ref, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(P, P_ref, rtol=1e-12, atol=1e-12)
-        assert probe.wait_until(executor, lambda: probe.named('kf'))
-        fused = probe.named('kf')[-1][1]
-        assert (fused['target'], fused['result'], fused['fused'], fused['rejected']) == (
-            't0', 'fused', '1', '0')
+        np.testing.assert_array_equal(x, belief.x)
+        np.testing.assert_array_equal(P, belief.P)
+        assert probe.wait_until(executor, lambda: len(kf_statuses()) >= 2)
+        fused = kf_statuses()[-1]
+        assert (fused['target'], fused['result'], fused['fused'], fused['rejected'],
+                fused['negative']) == ('t0', 'fused', '1', '0', '1')
+        assert fused['phase'] == belief.phase
 
 
 # --- parameters ------------------------------------------------------------------------------
@@ -197,6 +243,9 @@ def test_bad_parameter_updates_are_refused(context, basic_mission, basic_probe, 
         for name, value in [('gate_probability', 1.0), ('gate_probability', 0.0),
                             ('gate_probability', 1.5), ('mission', 'hex10')]:
             refused(kf, name, value)
+        # The kf's detection model and seed are fixed for its beliefs' lifetime.
+        for name, value in [('noise_mode', 'pixel'), ('dropout', 0.5), ('seed', 3)]:
+            assert 'read-only' in refused(kf, name, value).reason, name
         # Valid updates go through and take effect.
         assert robot.set_parameters([Parameter('time_scale', value=50.0)])[0].successful
         assert sensor.set_parameters([Parameter('noise_mode', value='pixel')])[0].successful
@@ -253,6 +302,9 @@ BAD_STARTS = [
     ('robot_sim_node', {'start': '[0.0, .nan, 0.0]'}, 'parameter start must be 3 finite'),
     ('robot_sim_node', {'time_scale': 0.0}, 'time_scale'),
     ('stereo_sensor_node', {'noise_mode': 'sobel'}, 'noise_mode'),
+    ('kf_node', {'noise_mode': 'sobel'}, 'noise_mode'),
+    ('kf_node', {'dropout': 1.5}, 'dropout'),
+    ('planner_node', {'noise_mode': 'sobel'}, 'noise_mode'),
 ] + [(script, {'mission': 'no/such/mission.yaml'}, 'no/such/mission.yaml: file does not exist')
      for script in ('planner_node', 'kf_node', 'robot_sim_node', 'stereo_sensor_node')]
 

@@ -3,10 +3,12 @@ The planner node (``nodes/planner_node.py``): policy files, inputs and parameter
 
 Every kind of bad policy file (conftest ``bad_policy``) makes the node fail at start,
 in-process and as the ``planner_node`` console script, before it publishes anything;
-non-finite, wrong-frame or stale robot poses and bad or older estimates publish no goal
-and say why on ``diagnostics``; bad parameter updates are refused; a sensor without a pose
-costs no misses; a late-joining subscriber gets the latched outputs. Each test runs the
-node with a probe playing robot_sim and kf (or the real nodes) in a fresh rclpy Context,
+non-finite, wrong-frame or stale robot poses and bad or older estimates or belief clouds
+publish no goal and say why on ``diagnostics``; after a miss of a searched target the next
+goal is the search view of the kf's cloud, taken only once the kf's estimate and cloud of
+that event are in; bad parameter updates are refused; a sensor without a pose costs no
+misses; a late-joining subscriber gets the latched outputs. Each test runs the node with a
+probe playing robot_sim and kf (or the real nodes) in a fresh rclpy Context,
 or the console script as a child process in a ROS domain of its own; waits are futures
 with deadlines; DDS stays on this host (``conftest.py``).
 """
@@ -16,19 +18,21 @@ import math
 from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes import interface
 from activeloc_ros.nodes.conversions import (
-    pose2d_to_pose_stamped, pose_stamped_to_pose2d, seconds_to_stamp,
+    cloud_to_numpy, pose2d_to_pose_stamped, pose_stamped_to_pose2d,
 )
 from activeloc_ros.nodes.kf_node import KalmanFilterNode
 from activeloc_ros.nodes.planner_node import PlannerNode
 from activeloc_ros.nodes.stereo_sensor_node import StereoSensorNode
 from activeloc_ros.solver.policy_file import PolicyFileError
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseStamped
 import mission_harness as h
 from nav_msgs.msg import Path
 import numpy as np
+from planner_bench import good_pose, PlannerBench
 import pytest
 from rclpy.parameter import Parameter
+from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 pytestmark = pytest.mark.ros
@@ -60,48 +64,8 @@ def test_planner_console_script_refuses_every_bad_policy_file(tmp_path, every_ba
 
 
 # --- untrusted inputs ------------------------------------------------------------------------
-class PlannerBench:
-    """A planner node fed by a probe that plays robot_sim (poses) and kf (estimates)."""
-
-    def __init__(self, ctx, mission_path, policy, planner_params=()):
-        self.planner = PlannerNode(policy=policy, context=ctx, parameter_overrides=[
-            Parameter('mission', value=mission_path), *planner_params])
-        self.probe = h.make_probe(ctx)
-        self.pose_pub = self.probe.create_publisher(PoseStamped, interface.ROBOT_POSE_TOPIC,
-                                                    interface.ROBOT_POSE_QOS)
-        self.estimate_pubs = {n: self.probe.create_publisher(
-            PoseWithCovarianceStamped, interface.estimate_topic(n), interface.ESTIMATE_QOS)
-            for n in h.NAMES}
-        self.pose = None  # the message the 50 Hz pose timer publishes (None: nothing)
-        self.probe.create_timer(0.02, self._publish_pose)
-
-    def _publish_pose(self):
-        if self.pose is not None:
-            self.pose_pub.publish(self.pose)
-
-    def send_estimate(self, name, x, P, sec=1):
-        msg = h.measurement(x=x, cov=np.asarray(P, dtype=float).ravel(),
-                            stamp=seconds_to_stamp(sec))
-        self.estimate_pubs[name].publish(msg)
-
-    def send_priors(self, sec=1, skip=()):
-        for t in h.SMALL_MISSION['targets']:
-            if t['name'] not in skip:
-                self.send_estimate(t['name'], t['prior_mean'], t['prior_cov'], sec)
-
-    def inputs(self):
-        return [v for _, v in self.probe.named('planner/input')]
-
-    def reasons(self):
-        return [v['reason'] for v in self.probe.planner_states()]
-
-
-def _good_pose():
-    return pose2d_to_pose_stamped(h.SMALL_MISSION['robot']['start'], 0.0, None, 'map')
-
-
 def _pose_with(**fields):
-    msg = _good_pose()
+    msg = good_pose()
     for name, value in fields.items():
         obj, attr = name.split('__')
         setattr(getattr(msg.pose, obj), attr, value)
@@ -135,7 +99,7 @@ def test_planner_publishes_no_goal_for_a_bad_robot_pose(small, msg, words):
             assert values['input'] == 'robot_pose' and int(values['rejected_total']) >= 1
             assert bench.reasons()[-1] == 'waiting for robot_pose'
             # A valid pose unblocks it: the refusal was the input's fault.
-            bench.pose = _good_pose()
+            bench.pose = good_pose()
             assert h.wait_until(executor, bench.probe, lambda: bench.probe.goals)
 
 
@@ -144,7 +108,7 @@ def test_planner_publishes_no_goal_while_the_robot_pose_is_stale(small):
         bench = PlannerBench(ctx, *small, planner_params=[
             Parameter('stale_timeout_s', value=0.3)])
         with h.spinning(ctx, bench.planner, bench.probe) as executor:
-            bench.pose = _good_pose()
+            bench.pose = good_pose()
             assert h.wait_until(executor, bench.probe, lambda: bench.planner.pose is not None)
             bench.pose = None  # the robot goes silent
             h.spin_for(executor, bench.probe, 0.5)
@@ -156,7 +120,7 @@ def test_planner_publishes_no_goal_while_the_robot_pose_is_stale(small):
             assert stale[-1][0].level == DiagnosticStatus.WARN
             h.spin_for(executor, bench.probe, 0.2)
             assert not bench.probe.goals
-            bench.pose = _good_pose()
+            bench.pose = good_pose()
             assert h.wait_until(executor, bench.probe, lambda: bench.probe.goals)
 
 
@@ -176,8 +140,9 @@ def test_planner_publishes_no_goal_for_a_bad_estimate(small, fields, words):
     with h.fresh_context() as ctx:
         bench = PlannerBench(ctx, *small)
         with h.spinning(ctx, bench.planner, bench.probe) as executor:
-            bench.pose = _good_pose()
+            bench.pose = good_pose()
             bench.send_priors(skip=('a',))
+            bench.send_cloud('a')
             bench.send_estimate('a', **fields)
             assert h.wait_until(executor, bench.probe, lambda: any(
                 words in v['reason'] for v in bench.inputs())), bench.inputs()[-1:]
@@ -211,11 +176,15 @@ PLANNER_REFUSED = [
     ('observe_timeout_s', 0.0), ('observe_timeout_s', 601.0), ('observe_timeout_s', NAN),
     ('observe_timeout_s', -INF), ('stale_timeout_s', 0.0), ('stale_timeout_s', NAN),
     ('stale_timeout_s', 4000.0), ('mission', 'hex10'), ('policy_file', 'other.npz'),
-    ('planner', 'greedy'), ('seed', 3), ('tick_hz', 10.0),
+    ('planner', 'greedy'), ('seed', 3), ('tick_hz', 10.0), ('noise_mode', 'pixel'),
+    ('dropout', 0.5),
 ]
+PLANNER_READ_ONLY = ('mission', 'policy_file', 'planner', 'seed', 'tick_hz', 'noise_mode',
+                     'dropout')
 KF_REFUSED = [
     ('max_future_s', -1.0), ('max_future_s', NAN), ('max_future_s', 2e6),
-    ('max_consecutive_rejections', 3), ('gate_probability', NAN),
+    ('max_consecutive_rejections', 3), ('gate_probability', NAN), ('noise_mode', 'pixel'),
+    ('dropout', 0.5), ('seed', 3),
 ]
 
 
@@ -228,7 +197,7 @@ def test_planner_and_kf_refuse_bad_parameter_updates(small, refused):
         try:
             for name, value in PLANNER_REFUSED:
                 reason = refused(bench.planner, name, value).reason
-                if name in ('mission', 'policy_file', 'planner', 'seed', 'tick_hz'):
+                if name in PLANNER_READ_ONLY:
                     assert 'read-only' in reason, (name, reason)
             for name, value in KF_REFUSED:
                 refused(kf, name, value)
@@ -256,7 +225,11 @@ def test_a_sensor_without_a_robot_pose_costs_no_misses(small):
         sensor = StereoSensorNode(context=ctx, parameter_overrides=[
             mission, Parameter('seed', value=2)],
             cli_args=['--ros-args', '-r', 'robot_pose:=sensor_pose'])
-        kf = KalmanFilterNode(context=ctx, parameter_overrides=[mission])
+        # The kf matches each measurement with the pose the sensor took it from; its
+        # samples are seeded as in the in-process run (seed 2).
+        kf = KalmanFilterNode(context=ctx, parameter_overrides=[
+            mission, Parameter('seed', value=2)],
+            cli_args=['--ros-args', '-r', 'robot_pose:=sensor_pose'])
         probe = h.make_probe(ctx)
         to_planner = probe.create_publisher(PoseStamped, 'planner_pose', interface.ROBOT_POSE_QOS)
         to_sensor = probe.create_publisher(PoseStamped, 'sensor_pose', interface.ROBOT_POSE_QOS)
@@ -294,7 +267,7 @@ def test_a_sensor_without_a_robot_pose_costs_no_misses(small):
 
 
 # --- late joiners ----------------------------------------------------------------------------
-def test_late_joining_subscriber_gets_latched_goal_and_estimates(small):
+def test_late_joining_subscriber_gets_latched_goal_estimates_and_beliefs(small):
     mission_path, policy = small
     with h.fresh_context() as ctx:
         nodes = h.build_nodes(ctx, mission_path, policy, seed=1)
@@ -304,6 +277,10 @@ def test_late_joining_subscriber_gets_latched_goal_and_estimates(small):
             assert plan.done.done()
             late = h.make_probe(ctx, name='late_joiner')
             paths, markers = [], []
+            clouds = {name: [] for name in h.NAMES}
+            for name in h.NAMES:
+                late.create_subscription(PointCloud2, interface.belief_topic(name),
+                                         clouds[name].append, interface.BELIEF_QOS)
             late.create_subscription(Path, interface.PLANNER_PATH_TOPIC, paths.append,
                                      interface.PLANNER_PATH_QOS)
             late.create_subscription(MarkerArray, interface.PLANNER_MARKERS_TOPIC, markers.append,
@@ -311,7 +288,7 @@ def test_late_joining_subscriber_gets_latched_goal_and_estimates(small):
             executor.add_node(late)
             try:
                 assert h.wait_until(executor, late, lambda: late.goals and paths and markers
-                                    and all(late.estimates[n] for n in h.NAMES))
+                                    and all(late.estimates[n] and clouds[n] for n in h.NAMES))
                 # Exactly the latest of each (depth 1), not the history.
                 assert len(late.goals) == 1
                 position, yaw = pose_stamped_to_pose2d(late.goals[0])
@@ -322,6 +299,9 @@ def test_late_joining_subscriber_gets_latched_goal_and_estimates(small):
                     x, P = h.estimate_of(late.estimates[name][0])
                     np.testing.assert_array_equal(x, kf.filters[name].x)
                     np.testing.assert_array_equal(P, kf.filters[name].P)
+                    # The last cloud: the empty one of the hand-over (both were localized).
+                    assert len(clouds[name]) == 1 and cloud_to_numpy(clouds[name][0]) is None
+                    assert kf.filters[name].phase == 'filter'
                 assert markers[0].markers
             finally:
                 executor.remove_node(late)

@@ -1,8 +1,10 @@
 """
-The stereo sensor node (``nodes/stereo_sensor_node.py``) failing during a mission.
+The stereo sensor node (``nodes/stereo_sensor_node.py``): misses, and failing in a mission.
 
-With a 30 % (or total) dropout the in-process mission still completes and reports
-honestly: a target is ``localized`` only if the filter fused a measurement of it. With the
+Every picture that measures nothing publishes its rig pose on ``targets/<name>/miss``
+(before the ``miss`` status); a hit or a refused observation publishes none. With a 30 %
+(or total) dropout the in-process mission still completes and reports honestly: a target
+is ``localized`` only if the filter fused a measurement of it. With the
 sensor process killed (SIGKILL) and restarted mid-mission, the four nodes as console
 scripts in a ROS domain of their own finish the mission, the restarted sensor measuring
 and the filter fusing what it measured; a probe in a fresh rclpy Context follows the
@@ -10,38 +12,123 @@ diagnostics and estimates; waits are futures with deadlines; DDS stays on this h
 (``conftest.py``).
 """
 
+import math
 import signal
 
+from activeloc_ros.estimation.stereo import heading_towards
+from activeloc_ros.estimation.target_belief import belief_seed, TargetBelief
+from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes import interface
 from activeloc_ros.nodes.conversions import (
-    pose2d_to_pose_stamped, stamp_to_seconds, status_values,
+    pose2d_to_pose_stamped, pose_stamped_to_pose2d, seconds_to_stamp, stamp_to_seconds,
+    status_values,
 )
+from activeloc_ros.nodes.stereo_sensor_node import StereoSensorNode
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 import mission_harness as h
 import numpy as np
 import pytest
+from rclpy.parameter import Parameter
+from std_msgs.msg import String
 
 pytestmark = pytest.mark.ros
+
+
+@pytest.mark.parametrize('noise', ['gaussian', 'pixel'])
+def test_every_picture_that_measures_nothing_publishes_its_rig_pose(small_mission, noise):
+    """Not visible, dropout: a miss message each; a hit and the errors publish none."""
+    truth_a = np.array(h.SMALL_MISSION['targets'][0]['true_position'])
+    with h.fresh_context() as ctx:
+        sensor = StereoSensorNode(context=ctx, parameter_overrides=[
+            Parameter('mission', value=small_mission), Parameter('noise_mode', value=noise),
+            Parameter('fresh_pose_timeout_s', value=0.05)])
+        probe = h.make_probe(ctx, latched_goal=False)
+        misses = {name: [] for name in h.NAMES}
+        for name in h.NAMES:
+            probe.create_subscription(PoseStamped, interface.miss_topic(name),
+                                      misses[name].append, interface.MISS_QOS)
+        measurements = []
+        probe.create_subscription(h.PoseWithCovarianceStamped, interface.measurement_topic('a'),
+                                  measurements.append, interface.MEASUREMENT_QOS)
+        pose_pub = probe.create_publisher(PoseStamped, interface.ROBOT_POSE_TOPIC,
+                                          interface.ROBOT_POSE_QOS)
+        observe_pub = probe.create_publisher(String, interface.OBSERVE_TARGET_TOPIC,
+                                             interface.OBSERVE_TARGET_QOS)
+        with h.spinning(ctx, sensor, probe) as executor:
+            assert h.wait_until(executor, probe, lambda: observe_pub.get_subscription_count()
+                                and pose_pub.get_subscription_count())
+
+            def results():
+                return [v for _, v in probe.named('stereo_sensor')]
+
+            def observe(name, count):
+                observe_pub.publish(String(data=name))
+                assert h.wait_until(executor, probe, lambda: len(results()) >= count)
+                return results()[-1]
+
+            # No pose yet: an error, no picture, no miss.
+            assert observe('a', 1)['reason'] == 'no robot pose'
+            # Facing away from a (not visible), then facing it from 8 m (a hit), then an
+            # unknown name (an error).
+            away = pose2d_to_pose_stamped([-8.0, 0.0], math.pi, seconds_to_stamp(5.25), 'map')
+            away.pose.orientation.z *= 3.0  # not normalised: the miss keeps it as it came
+            away.pose.orientation.w *= 3.0
+            pose_pub.publish(away)
+            h.spin_for(executor, probe, 0.1)
+            status = observe('a', 2)
+            assert (status['result'], status['reason']) == ('miss', 'not visible'), status
+            assert h.wait_until(executor, probe, lambda: misses['a'])
+            [miss] = misses['a']
+            assert miss.header.frame_id == 'map' and miss.header.stamp == away.header.stamp
+            assert float(status['stamp']) == stamp_to_seconds(miss.header.stamp)
+            assert (miss.pose.position.x, miss.pose.position.y) == (-8.0, 0.0)
+            assert miss.pose.orientation == away.pose.orientation
+            assert pose_stamped_to_pose2d(miss)[1] == pose_stamped_to_pose2d(away)[1]
+            facing = pose2d_to_pose_stamped([-8.0, 0.0], heading_towards([-8.0, 0.0], truth_a),
+                                            seconds_to_stamp(6.5), 'map')
+            pose_pub.publish(facing)
+            h.spin_for(executor, probe, 0.1)
+            status = observe('a', 3)
+            assert status['result'] == 'hit', status
+            assert observe('zz', 4)['reason'] == 'unknown target'
+            # Dropout 1: visible, but nothing measured.
+            assert sensor.set_parameters([Parameter('dropout', value=1.0)])[0].successful
+            status = observe('a', 5)
+            assert (status['result'], status['reason']) == ('miss', 'dropout'), status
+            assert h.wait_until(executor, probe, lambda: len(misses['a']) == 2)
+            assert misses['a'][1].header.stamp == facing.header.stamp
+            h.spin_for(executor, probe, 0.2)
+            assert len(misses['a']) == 2 and not misses['b'] and len(measurements) == 1
 
 
 @pytest.mark.parametrize('dropout, seeds', [(0.3, range(5)), (1.0, [0])])
 def test_sensor_dropout_mission_completes_and_reports_honestly(small, dropout, seeds):
     mission_path, policy = small
+    mission = load_mission(mission_path)
     statuses = []
     for seed in seeds:
         result, _, fused = h.run_in_process(mission_path, policy, seed=seed, dropout=dropout)
         assert result.completed, seed
-        for target in result.targets:
+        for i, target in enumerate(result.targets):
             statuses.append(target.status)
             assert target.status in ('localized', 'failed', 'unobserved'), target
-            prior = next(t for t in h.SMALL_MISSION['targets'] if t['name'] == target.name)
+            prior = mission.targets[i]
             if target.status == 'localized':
                 assert target.measurements >= 1 and fused[target.name] >= 1, target
-                assert target.trace < np.trace(prior['prior_cov'])
+                assert target.trace < np.trace(prior.prior_cov)
             if target.measurements == 0:
                 assert target.status != 'localized'
-                np.testing.assert_array_equal(target.final_estimate, prior['prior_mean'])
+            if dropout == 1.0:
+                # Nothing is ever measured, so a miss says nothing (p_d = 0): the belief is
+                # still the prior's samples, and after the first miss the search gives the
+                # target up (no view could detect it).
+                assert target.misses >= 1 and 'searched out' in target.reason, target
+                prior_belief = TargetBelief(prior.prior_mean, prior.prior_cov, mission.sensor,
+                                            'gaussian', seed=belief_seed(seed, i),
+                                            dropout=1.0)
+                np.testing.assert_allclose(target.final_estimate, prior_belief.x, rtol=0,
+                                           atol=1e-12)  # the weights renormalised
     if dropout == 1.0:
         assert statuses == ['failed'] * len(h.NAMES)
     else:

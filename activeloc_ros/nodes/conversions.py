@@ -15,7 +15,13 @@ Conventions (README, 'ROS 2 interface'):
   has no orientation); a zero-variance z also makes RViz draw the 2-D ellipse as a flat
   disc. Readers use only the 2x2 block and ignore the rest. The pose orientation of an
   estimate is the identity quaternion.
-* Stamps: ``builtin_interfaces/Time`` <-> float seconds (non-negative, finite).
+* Stamps: ``builtin_interfaces/Time`` <-> float seconds (non-negative, finite), <-> integer
+  nanoseconds (exact), and <-> the text ``'<sec>.<nanosec, 9 digits>'`` of a ``kf`` status
+  (exact, and a valid float literal of the seconds).
+* A belief cloud (samples (N, 2), weights (N,)) is a ``sensor_msgs/PointCloud2`` of height 1
+  and width N with the float64 fields ``x``, ``y``, ``weight`` (offsets 0, 8, 16, point_step
+  24, the host's byte order, is_dense); no belief (None, a target handed over to its filter)
+  is the empty cloud, width 0. The round trip is bit-exact.
 
 Every reader and writer raises ValueError naming the offending field and value when a number
 is not finite (or a shape is wrong); structural checks on covariances (symmetry, positive
@@ -24,12 +30,15 @@ definiteness) are left to :func:`activeloc_ros.estimation.kalman.check_cov`.
 
 from enum import Enum
 import math
+import re
+import sys
 from typing import Iterable, Optional, Sequence, Tuple, Union
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Quaternion
 import numpy as np
+from sensor_msgs.msg import PointCloud2, PointField
 
 UNUSED_COVARIANCE = 0.0
 """Value written to every 6x6 covariance entry outside the top-left x-y block."""
@@ -39,8 +48,14 @@ COV_XY_INDICES = (0, 1, 6, 7)
 
 _NANOSECONDS = 1_000_000_000
 _INT32_MAX = 2 ** 31 - 1
+_STAMP_TEXT = re.compile(r'([0-9]{1,10})\.([0-9]{9})')
+
+CLOUD_FIELDS = ('x', 'y', 'weight')
+"""The fields of a belief cloud, float64 each, at offsets 0, 8, 16."""
+CLOUD_POINT_STEP = 24
 
 DiagnosticLevel = Union[int, bytes]
+Cloud = Optional[Tuple[np.ndarray, np.ndarray]]  # (samples (N, 2), weights (N,)) or None
 
 
 def _finite(name: str, value) -> float:
@@ -97,6 +112,28 @@ def seconds_to_stamp(seconds: float) -> Time:
 def stamp_is_zero(stamp: Time) -> bool:
     """Return True for the all-zero stamp (the 'unset' value of a fresh message)."""
     return stamp.sec == 0 and stamp.nanosec == 0
+
+
+def stamp_to_nanoseconds(stamp: Time) -> int:
+    """Return a builtin_interfaces/Time as integer nanoseconds (exact)."""
+    return int(stamp.sec) * _NANOSECONDS + int(stamp.nanosec)
+
+
+def stamp_to_text(stamp: Time) -> str:
+    """Return a stamp as the exact text '<sec>.<nanosec, 9 digits>', e.g. '12.000000345'."""
+    return f'{int(stamp.sec)}.{int(stamp.nanosec):09d}'
+
+
+def text_to_nanoseconds(text: str) -> int:
+    """
+    Return the integer nanoseconds of a stamp text written by :func:`stamp_to_text`.
+
+    :raises ValueError: if `text` is not of the form '<sec>.<nanosec, 9 digits>'.
+    """
+    match = _STAMP_TEXT.fullmatch(text) if isinstance(text, str) else None
+    if match is None:
+        raise ValueError(f"stamp text must be '<sec>.<9 digits>', got {text!r}")
+    return int(match.group(1)) * _NANOSECONDS + int(match.group(2))
 
 
 # --- orientation --------------------------------------------------------------------------
@@ -166,6 +203,26 @@ def pose2d_to_pose_stamped(position, yaw: float, stamp: Optional[Time] = None,
     return msg
 
 
+def restamped_pose(msg: PoseStamped, stamp: Optional[Time] = None,
+                   frame_id: str = 'map') -> PoseStamped:
+    """
+    Return a copy of a PoseStamped with a new header (and z = 0).
+
+    x, y and the quaternion are copied as they are, so :func:`pose_stamped_to_pose2d` reads
+    the copy bit for bit as the original: a rig pose passed on keeps its exact heading.
+    """
+    out = PoseStamped()
+    out.header.frame_id = frame_id
+    if stamp is not None:
+        out.header.stamp = stamp
+    out.pose.position.x = float(msg.pose.position.x)
+    out.pose.position.y = float(msg.pose.position.y)
+    out.pose.position.z = 0.0
+    q = msg.pose.orientation
+    out.pose.orientation = Quaternion(x=float(q.x), y=float(q.y), z=float(q.z), w=float(q.w))
+    return out
+
+
 def pose_cov_to_numpy(msg: PoseWithCovarianceStamped) -> Tuple[np.ndarray, np.ndarray]:
     """
     Return (x (2,), P (2, 2)) of a PoseWithCovarianceStamped.
@@ -211,6 +268,118 @@ def numpy_to_pose_cov(x, P, stamp: Optional[Time] = None,
     cov6[list(COV_XY_INDICES)] = cov2.ravel()
     msg.pose.covariance = cov6.tolist()
     return msg
+
+
+# --- belief clouds ------------------------------------------------------------------------
+
+
+def _cloud_dtype(big_endian: bool, offsets=(0, 8, 16), itemsize=CLOUD_POINT_STEP) -> np.dtype:
+    order = '>' if big_endian else '<'
+    return np.dtype({'names': list(CLOUD_FIELDS), 'formats': [order + 'f8'] * 3,
+                     'offsets': list(offsets), 'itemsize': itemsize})
+
+
+def numpy_to_cloud(cloud: Cloud, stamp: Optional[Time] = None,
+                   frame_id: str = 'map') -> PointCloud2:
+    """
+    Build the PointCloud2 of a belief: (samples (N, 2), weights (N,)), or None (empty cloud).
+
+    :param stamp: header stamp (default: zero).
+    :raises ValueError: on a wrong shape or a non-finite sample or weight.
+    """
+    msg = PointCloud2()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.height = 1
+    msg.fields = [PointField(name=name, offset=8 * k, datatype=PointField.FLOAT64, count=1)
+                  for k, name in enumerate(CLOUD_FIELDS)]
+    msg.is_bigendian = sys.byteorder == 'big'
+    msg.point_step = CLOUD_POINT_STEP
+    msg.is_dense = True
+    if cloud is None:
+        msg.width, msg.row_step = 0, 0
+        return msg
+    samples, weights = cloud
+    w = np.asarray(weights, dtype=float)
+    if w.ndim != 1:
+        raise ValueError(f'weights must have shape (N,), got {w.shape}')
+    xy = _finite_array('samples', samples, (w.size, 2))
+    if not np.all(np.isfinite(w)):
+        raise ValueError('weights must be finite')
+    points = np.empty(w.size, dtype=_cloud_dtype(msg.is_bigendian))
+    points['x'], points['y'], points['weight'] = xy[:, 0], xy[:, 1], w
+    msg.width = int(w.size)
+    msg.row_step = CLOUD_POINT_STEP * msg.width
+    msg.data = points.tobytes()
+    return msg
+
+
+def cloud_to_numpy(msg: PointCloud2, frame_id: str = 'map') -> Cloud:
+    """
+    Return (samples (N, 2), weights (N,)) of a belief cloud, or None for the empty cloud.
+
+    Accepts any PointCloud2 of height 1 (or an empty one) whose fields include x, y and
+    weight, each one float64 (count 1) inside the point, in either byte order; other fields
+    are ignored. The arrays are new float64 copies, bit for bit the values sent.
+
+    :raises ValueError: naming what is wrong: the frame is not `frame_id`, a field is
+        missing, repeated or of another type, the sizes do not add up, a value is not
+        finite, a weight is negative or every weight is zero.
+    """
+    if msg.header.frame_id != frame_id:
+        raise ValueError(f'frame_id must be {frame_id!r}, got {msg.header.frame_id!r}')
+    fields = {}
+    for field in msg.fields:
+        if field.name in fields:
+            raise ValueError(f'field {field.name!r} appears twice')
+        fields[field.name] = field
+    for name in CLOUD_FIELDS:
+        field = fields.get(name)
+        if field is None:
+            raise ValueError(f'field {name!r} is missing (fields: '
+                             f'{", ".join(repr(f.name) for f in msg.fields) or "none"})')
+        if field.datatype != PointField.FLOAT64 or field.count != 1:
+            raise ValueError(f'field {name!r} must be one FLOAT64 ({PointField.FLOAT64}), got '
+                             f'datatype {field.datatype} count {field.count}')
+        if field.offset + 8 > msg.point_step:
+            raise ValueError(f'field {name!r} at offset {field.offset} does not fit in '
+                             f'point_step {msg.point_step}')
+    offsets = sorted(fields[name].offset for name in CLOUD_FIELDS)
+    if offsets[1] - offsets[0] < 8 or offsets[2] - offsets[1] < 8:
+        raise ValueError(f'fields x, y, weight overlap (offsets '
+                         f'{[fields[k].offset for k in CLOUD_FIELDS]})')
+    n = int(msg.height) * int(msg.width)
+    if n == 0:
+        if len(msg.data):
+            raise ValueError(f'an empty cloud ({msg.height} x {msg.width}) must have no data, '
+                             f'got {len(msg.data)} bytes')
+        return None
+    if msg.height != 1:
+        raise ValueError(f'height must be 1, got {msg.height}')
+    if msg.row_step != msg.point_step * msg.width:
+        raise ValueError(f'row_step must be point_step * width = '
+                         f'{msg.point_step * msg.width}, got {msg.row_step}')
+    if len(msg.data) != msg.row_step:
+        raise ValueError(f'data must have row_step = {msg.row_step} bytes, got '
+                         f'{len(msg.data)}')
+    dtype = _cloud_dtype(bool(msg.is_bigendian), [fields[k].offset for k in CLOUD_FIELDS],
+                         msg.point_step)
+    points = np.frombuffer(msg.data, dtype=dtype, count=n)
+    samples = np.empty((n, 2))
+    samples[:, 0], samples[:, 1] = points['x'], points['y']
+    weights = np.array(points['weight'], dtype=float)
+    if not np.all(np.isfinite(samples)):
+        raise ValueError(f'samples must be finite ({int(np.sum(~np.isfinite(samples)))} '
+                         f'non-finite coordinates)')
+    if not np.all(np.isfinite(weights)):
+        raise ValueError(f'weights must be finite ({int(np.sum(~np.isfinite(weights)))} '
+                         f'non-finite)')
+    if np.any(weights < 0.0):
+        raise ValueError(f'weights must be >= 0, got {float(weights.min())!r}')
+    if not weights.sum() > 0.0:
+        raise ValueError('weights must not all be zero')
+    return samples, weights
 
 
 # --- diagnostics --------------------------------------------------------------------------

@@ -3,12 +3,12 @@ The ROS interface of the package in one module (README, 'ROS 2 interface').
 
 Everything two nodes (or a node and a test) must spell the same way lives here: topic names
 and QoS profiles, the frame, node names, diagnostic status names and the closed sets of
-values a status carries (results, reasons, categories, states, events).
+values a status carries (results, reasons, categories, phases, states, events).
 
 Every topic name is relative (no leading slash), so a node's namespace and remaps apply.
 Both ends of a topic use the profile named here; latched state (the current goal, estimates,
-plans) is reliable + transient local with depth 1 on both ends, so a late subscriber gets
-the last message.
+belief clouds, plans) is reliable + transient local with depth 1 on both ends, so a late
+subscriber gets the last message.
 
 The value sets are ``str`` enums (:class:`WireText`): a member equals, hashes and formats as
 its value, and :func:`activeloc_ros.nodes.conversions.make_status` puts the plain value into
@@ -40,6 +40,20 @@ def estimate_topic(target_name: str) -> str:
     return f'targets/{target_name}/estimate'
 
 
+def miss_topic(target_name: str) -> str:
+    """Return the relative miss topic of a target: 'targets/<name>/miss'."""
+    return f'targets/{target_name}/miss'
+
+
+def belief_topic(target_name: str) -> str:
+    """Return the relative belief (sample cloud) topic of a target: 'targets/<name>/belief'."""
+    return f'targets/{target_name}/belief'
+
+
+BELIEF_FIELDS = ('x', 'y', 'weight')
+"""Fields of a belief cloud (sensor_msgs/PointCloud2), each one float64, in this order."""
+
+
 # --- QoS ----------------------------------------------------------------------------------
 def reliable(depth: int = 10) -> QoSProfile:
     """Return a reliable, volatile, keep-last profile of `depth` (a fresh object)."""
@@ -59,7 +73,9 @@ ROBOT_POSE_QOS = reliable(10)
 GOAL_POSE_QOS = latched()
 OBSERVE_TARGET_QOS = reliable(10)
 MEASUREMENT_QOS = reliable(10)
+MISS_QOS = reliable(10)
 ESTIMATE_QOS = latched()
+BELIEF_QOS = latched()
 PLANNER_PATH_QOS = latched()
 PLANNER_MARKERS_QOS = latched()
 # 'default' in the README's interface table: the rmw default profile (reliable, volatile,
@@ -92,7 +108,7 @@ class StatusName(WireText):
     STEREO_SENSOR = 'stereo_sensor'  # one per observe_target message, key result
     STEREO_SENSOR_CONFIG = 'stereo_sensor/config'  # once at start
     STEREO_SENSOR_INPUT = 'stereo_sensor/input'  # a rejected robot_pose
-    KF = 'kf'  # one per measurement message, key result
+    KF = 'kf'  # one per measurement or miss message, key result
     ROBOT_SIM = 'robot_sim'  # one per goal event, key event
 
 
@@ -105,6 +121,8 @@ class StatusKey(WireText):
     CATEGORY = 'category'
     STATE = 'state'
     EVENT = 'event'
+    STAMP = 'stamp'  # stereo_sensor: float seconds; kf: '<sec>.<nanosec, 9 digits>'
+    PHASE = 'phase'
 
 
 class PlannerState(WireText):
@@ -137,8 +155,16 @@ class SensorReason(WireText):
 class KfResult(WireText):
     """Key ``result`` of status ``kf`` (also its message)."""
 
-    FUSED = 'fused'
-    REJECTED = 'rejected'
+    FUSED = 'fused'  # a measurement was fused
+    REJECTED = 'rejected'  # a measurement or miss message was refused
+    NEGATIVE = 'negative'  # a miss was fused (negative information)
+
+
+class BeliefPhase(WireText):
+    """Key ``phase`` of status ``kf``: the form of the target's belief after the event."""
+
+    SEARCH = 'search'  # a sample set, published on targets/<name>/belief
+    FILTER = 'filter'  # handed over to the Gaussian filter: the belief cloud is empty
 
 
 class KfCategory(WireText):

@@ -1,114 +1,145 @@
 """
-Static-target Kalman filters: node ``kf``.
+Target beliefs: node ``kf``.
 
-One filter per mission target, started from the mission prior N(prior_mean, prior_cov):
-a :class:`activeloc_ros.estimation.kalman.StaticTargetKF` on the triangulated point and its Q
-(``measurement_model`` = ``world``, the default), or a
-:class:`activeloc_ros.estimation.pixel_filter.PixelStereoFilter` (``pixel``), which recovers the
-pixel columns (u_L, u_R) exactly from the triangulated point and the robot pose at the
-measurement's stamp and fuses them through the stereo projection model, with the gate in
-pixel space. The measurement's covariance block is still validated but not used.
+One :class:`~activeloc_ros.estimation.target_belief.TargetBelief` per mission target, started
+from the mission prior N(prior_mean, prior_cov). While the prior is wide the belief is a
+weighted sample set, and misses are measurements (README, "Misses are information"): every
+miss and every measurement updates the samples. Once they are tight the belief is handed
+over to the filter of ``measurement_model``: a
+:class:`~activeloc_ros.estimation.kalman.StaticTargetKF` on the triangulated point and its Q
+(``world``, the default), or a :class:`~activeloc_ros.estimation.pixel_filter.PixelStereoFilter`
+(``pixel``), which recovers the pixel columns (u_L, u_R) exactly from the point and the rig
+pose and fuses them through the stereo projection model, with the gate in pixel space. A
+miss after hand-over is fused by the filter too (the belief's moment match). The sample set
+uses the sensor's detection model (``noise_mode``, ``dropout``) and its own random stream
+(``seed``), exactly as the direct loop does, so a mission over DDS and in one process agree.
 
 Topics (relative names, QoS from :mod:`activeloc_ros.nodes.interface`):
 
 * subscribes ``targets/<name>/measurement`` (geometry_msgs/PoseWithCovarianceStamped,
-  reliable, depth 10) for every target;
-* pixel model only: subscribes ``robot_pose`` (geometry_msgs/PoseStamped, reliable, depth
-  10) and keeps the last 200 valid poses (frame ``map``, finite, non-zero stamp). A
-  measurement uses the pose whose stamp is nearest its own, within ``pose_tolerance_s``
-  (the stereo sensor stamps a measurement with the stamp of the pose it used). If no pose
-  that recent has arrived yet, the measurement waits (at most 20 of them) for the next
-  pose, so a pose delivered after the measurement still counts;
+  reliable, depth 10) and ``targets/<name>/miss`` (geometry_msgs/PoseStamped, reliable,
+  depth 10: the rig pose of a picture of that target that measured nothing) per target;
+* subscribes ``robot_pose`` (geometry_msgs/PoseStamped, reliable, depth 10) and keeps the
+  last 200 valid poses (frame ``map``, finite, non-zero stamp): a measurement is fused with
+  the pose whose stamp is nearest its own, within ``pose_tolerance_s`` (the stereo sensor
+  stamps a measurement with the stamp of the pose it used). If no pose that recent has
+  arrived yet, the measurement waits (at most 20 of them) for the next pose, so a pose
+  delivered after the measurement still counts;
+* publishes ``targets/<name>/belief`` (sensor_msgs/PointCloud2, fields x, y, weight, float64,
+  frame ``map``, reliable, transient local, depth 1; layout in
+  :mod:`activeloc_ros.nodes.conversions`): the sample set while the belief is one, the
+  empty cloud (width 0) once it is handed over;
 * publishes ``targets/<name>/estimate`` (geometry_msgs/PoseWithCovarianceStamped, frame
-  ``map``, reliable, transient local, depth 1): the prior once at start (stamped now), then
-  the posterior after each fused measurement (stamped with the measurement's stamp, or now
-  if that is zero). Nothing is published on a rejection: the latched estimate stays valid.
+  ``map``, reliable, transient local, depth 1): the belief's mean and covariance (while
+  searching the samples' moments, honestly wide);
 * publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray, one status per array).
 
-Diagnostics contract: every measurement message received gets exactly ONE status named
-``kf`` (hardware_id = the node's fully qualified name), level OK ('fused') or WARN
-('rejected'), with these keys, all values strings, in this order:
+At start each target's cloud and then its prior estimate are published, stamped now. Each
+fused measurement or miss (an event) publishes, in this order: the cloud (if the belief was a
+sample set before the event or is one after it: a hand-over publishes the empty cloud, a
+search the belief re-opens its new samples), the estimate, then the event's status, all
+three stamped with the event's stamp. A rejection publishes its status only: the latched
+cloud and estimate stay valid.
+
+Diagnostics contract: every measurement or miss message received gets exactly ONE status
+named ``kf`` (hardware_id = the node's fully qualified name), level OK (``fused``,
+``negative``) or WARN (``rejected``), with these keys, all values strings, in this order:
 
 =============  ============================================================================
 key            value
 =============  ============================================================================
-target         the target whose measurement topic it came in on
-result         ``fused`` | ``rejected``
-category       '' when fused, ``reinitialised`` when fused by restarting the filter
-               from the measurement (see below); else ``frame_id`` (frame is not 'map'),
-               ``non_finite`` (NaN/Inf in x, y or the 2x2 covariance block),
-               ``covariance`` (asymmetric, not positive definite or larger than 1e12:
-               :class:`~activeloc_ros.estimation.kalman.FilterInputError`), ``gate`` (squared
-               Mahalanobis distance above the chi-square gate), ``posterior`` (the update
-               produced an unusable posterior, or in the pixel model: prior mean behind
-               the camera, no converged MAP iterate), ``stamp`` (header.stamp older than
-               the last fused measurement of this target, or more than ``max_future_s``
-               after the node's clock; a zero stamp counts as now), ``pose`` (pixel model:
-               zero stamp, no robot_pose within ``pose_tolerance_s`` of the stamp, or the
-               point is behind the camera of that pose)
+target         the target whose topic it came in on
+result         ``fused`` (a measurement) | ``negative`` (a miss) | ``rejected`` (either)
+category       '' when fused; ``reinitialised`` when the belief restarted (see below); else
+               ``frame_id`` (frame is not 'map'), ``non_finite`` (NaN/Inf in x, y or the 2x2
+               covariance block), ``covariance`` (asymmetric, not positive definite or
+               larger than 1e12: :class:`~activeloc_ros.estimation.kalman.FilterInputError`),
+               ``gate`` (squared Mahalanobis distance above the chi-square gate, filter
+               only), ``posterior`` (the update produced an unusable posterior, or in the
+               pixel model: prior mean behind the camera, no converged MAP iterate),
+               ``stamp`` (zero stamp of a
+               miss, header.stamp older than the last event of this target, or more than
+               ``max_future_s`` after the node's clock), ``pose`` (zero stamp of a
+               measurement, no robot_pose within ``pose_tolerance_s`` of its stamp, the
+               point behind the camera of that pose (pixel model or pixel noise), or the
+               pose of a miss is not usable: non-finite, zero or vertical quaternion)
 reason         '' when fused; else the human-readable reason
 fused          measurements fused so far for this target
-rejected       measurements rejected so far for this target
+rejected       measurement and miss messages rejected so far for this target
 last_reason    the latest rejection reason for this target ('' if none yet)
 mahalanobis2   squared Mahalanobis distance of the innovation ('' if not computed)
 trace          trace of the target's covariance after this event
+negative       misses fused so far for this target
+stamp          the message's header.stamp as '<sec>.<nanosec, 9 digits>' (on an event, the
+               stamp of the cloud and estimate it published)
+phase          ``search`` (the belief is a sample set) | ``filter``, after this event
 =============  ============================================================================
 
-A rejected measurement leaves that target's state unchanged and the node keeps running.
-Lock-out recovery: the ``max_consecutive_rejections``-th gate rejection in a row of a
-target (the ones before it are rejected) restarts its filter from that measurement, x = y,
-P = 10 Q (:data:`~activeloc_ros.estimation.kalman.REINIT_INFLATION`), and publishes it
-(category ``reinitialised``), so a wrong estimate can never lock a target out for good.
+A rejected message leaves that target's belief unchanged and the node keeps running.
+Restarts (category ``reinitialised``, reason saying which), so a wrong belief can never lock
+a target out for good: the ``max_consecutive_rejections``-th gate rejection in a row of a
+target's filter (the ones before it are rejected) restarts the filter from that
+measurement, x = y, P = 10 Q (:data:`~activeloc_ros.estimation.kalman.REINIT_INFLATION`;
+the pixel model restarts from its initial prior and the measurement); a measurement the
+sample set cannot explain restarts the belief from it (``fused``); a miss the filter says
+was nearly impossible, or that leaves it no longer tight, re-opens the search (``negative``,
+phase ``search``, a new cloud). The rules are
+:class:`~activeloc_ros.estimation.target_belief.TargetBelief`'s.
 
 Parameters: ``mission`` (read-only), ``gate_enabled`` (bool, default true),
 ``gate_probability`` (in [0.001, 0.99999], default 0.999: the chi-square (2 dof) quantile
 used as gate). Both may change at run time and apply to every filter from the next
 measurement on. ``max_consecutive_rejections`` (read-only int in [0, 1000], default 5;
-0 disables the recovery; the pixel model restarts from the prior and the measurement).
-``max_future_s`` (in [0, 1e6], default 10 s: how far a stamp may lie ahead of the node's
-clock). ``measurement_model`` (read-only, ``world`` | ``pixel``, default ``world``).
-``pose_tolerance_s`` (in [0, 1], default 0.001: how far a pose's stamp may be from a
-measurement's, pixel model).
+0 disables the recovery). ``max_future_s`` (in [0, 1e6], default 10 s: how far a stamp may
+lie ahead of the node's clock). ``measurement_model`` (read-only, ``world`` | ``pixel``,
+default ``world``). ``pose_tolerance_s`` (in [0, 1], default 0.001: how far a pose's stamp
+may be from a measurement's). ``noise_mode`` (read-only, ``gaussian`` | ``pixel``, default
+``gaussian``), ``dropout`` (read-only, in [0, 1], default 0) and ``seed`` (read-only int >= 0,
+default 0): the sensor's, as the stereo_sensor node is given them; target i's samples are
+seeded :func:`~activeloc_ros.estimation.target_belief.belief_seed` (seed, i).
 """
 
 from collections import deque
 import functools
 
+from activeloc_ros.estimation.detection import MODES as NOISE_MODES
 from activeloc_ros.estimation.kalman import (
-    check_cov, chi2_gate, FilterInputError, MAX_CONSECUTIVE_REJECTIONS, StaticTargetKF,
+    check_cov, chi2_gate, FilterInputError, MAX_CONSECUTIVE_REJECTIONS,
 )
-from activeloc_ros.estimation.pixel_filter import MIN_DEPTH_M, PixelStereoFilter
+from activeloc_ros.estimation.pixel_filter import MIN_DEPTH_M
 from activeloc_ros.estimation.stereo import world_to_camera
+from activeloc_ros.estimation.target_belief import (
+    belief_seed, BeliefUpdate, FUSED, REJECTED, SEARCH, TargetBelief,
+)
 from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes.conversions import (
-    numpy_to_pose_cov, pose_cov_to_numpy, pose_stamped_to_pose2d, stamp_is_zero,
+    numpy_to_cloud, numpy_to_pose_cov, pose_cov_to_numpy, pose_stamped_to_pose2d,
+    stamp_is_zero, stamp_to_nanoseconds, stamp_to_text,
 )
 from activeloc_ros.nodes.diagnostics import StatusPublisher
 from activeloc_ros.nodes.interface import (
-    ESTIMATE_QOS, estimate_topic, FRAME_ID, KfCategory, KfResult, MEASUREMENT_QOS,
-    measurement_topic, NodeName, ROBOT_POSE_QOS, ROBOT_POSE_TOPIC, StatusKey, StatusName,
+    BELIEF_QOS, belief_topic, BeliefPhase, ESTIMATE_QOS, estimate_topic, FRAME_ID, KfCategory,
+    KfResult, MEASUREMENT_QOS, measurement_topic, MISS_QOS, miss_topic, NodeName,
+    ROBOT_POSE_QOS, ROBOT_POSE_TOPIC, StatusKey, StatusName,
 )
 from activeloc_ros.nodes.params import NodeParameters
+from activeloc_ros.nodes.pose_history import NONE, PoseHistory, WAIT
 from activeloc_ros.nodes.runner import run_node
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import numpy as np
 from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
 
 GATE_PROBABILITY_RANGE = (0.001, 0.99999)
 MEASUREMENT_MODELS = ('world', 'pixel')
 POSE_TOLERANCE_RANGE = (0.0, 1.0)
-POSE_HISTORY = 200
 MAX_PENDING = 20
-
-
-def _stamp_ns(stamp) -> int:
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
 class KalmanFilterNode(Node):
     """
-    Fuse per-target stereo measurements and publish latched estimates.
+    Fuse per-target measurements and misses; publish latched beliefs and estimates.
 
     :param kwargs: forwarded to :class:`rclpy.node.Node`.
     """
@@ -124,62 +155,87 @@ class KalmanFilterNode(Node):
         max_rej = p('max_consecutive_rejections', MAX_CONSECUTIVE_REJECTIONS,
                     'Gate rejections in a row after which a target restarts from the '
                     'measurement (0: never).', bounds=(0, 1000), read_only=True)
-        p('max_future_s', 10.0, 'Reject measurements stamped more than this many seconds '
-          'after the node clock.', bounds=(0.0, 1e6))
-        model = p('measurement_model', 'world', "'world': KF on the triangulated point and "
-                  "its Q; 'pixel': pixel-space estimator on (u_L, u_R) recovered with "
-                  'robot_pose.', choices=MEASUREMENT_MODELS, read_only=True)
+        p('max_future_s', 10.0, 'Reject measurements and misses stamped more than this many '
+          'seconds after the node clock.', bounds=(0.0, 1e6))
+        model = p('measurement_model', 'world', "Filter after hand-over. 'world': KF on the "
+                  "triangulated point and its Q; 'pixel': pixel-space estimator on (u_L, u_R) "
+                  'recovered with robot_pose.', choices=MEASUREMENT_MODELS, read_only=True)
         p('pose_tolerance_s', 0.001, 'Largest stamp difference (s) between a measurement and '
-          'the robot_pose it is matched with (pixel model).', bounds=POSE_TOLERANCE_RANGE)
+          'the robot_pose it is matched with.', bounds=POSE_TOLERANCE_RANGE)
+        noise = p('noise_mode', 'gaussian', "The sensor's noise mode: its detection model, "
+                  'what a miss says.', choices=NOISE_MODES, read_only=True)
+        dropout = p('dropout', 0.0, "The sensor's dropout: probability of no measurement "
+                    'although the target is visible.', bounds=(0.0, 1.0), read_only=True)
+        seed = p('seed', 0, 'Seed of the sample beliefs (target i: belief_seed(seed, i)).',
+                 bounds=(0, 2 ** 31 - 1), read_only=True)
         mission = load_mission(mission_name)
         gate = self._gate_threshold()
-        if model == 'pixel':
-            self._filters = {t.name: PixelStereoFilter(t.prior_mean, t.prior_cov,
-                                                       mission.sensor, gate,
-                                                       max_rejections=max_rej or None)
-                             for t in mission.targets}
-        else:
-            self._filters = {t.name: StaticTargetKF(t.prior_mean, t.prior_cov, gate,
-                                                    max_rejections=max_rej or None)
-                             for t in mission.targets}
-        self._fused = dict.fromkeys(self._filters, 0)
-        self._rejected = dict.fromkeys(self._filters, 0)
-        self._last_reason = dict.fromkeys(self._filters, '')
-        self._last_stamp = dict.fromkeys(self._filters, -1)  # of the last fused, ns
+        self._max_rejections = max_rej or None
+        self._beliefs = {
+            t.name: TargetBelief(t.prior_mean, t.prior_cov, mission.sensor, noise, model, gate,
+                                 seed=belief_seed(seed, i), dropout=dropout)
+            for i, t in enumerate(mission.targets)}
+        for belief in self._beliefs.values():
+            self._limit_rejections(belief)
+        self._check_depth = model == 'pixel' or noise == 'pixel'
+        names = list(self._beliefs)
+        self._fused = dict.fromkeys(names, 0)
+        self._rejected = dict.fromkeys(names, 0)
+        self._negative = dict.fromkeys(names, 0)
+        self._last_reason = dict.fromkeys(names, '')
+        self._last_stamp = dict.fromkeys(names, -1)  # of the last event, ns
 
         self._status = StatusPublisher(self)
-        self._estimate_pubs = {}
-        self._measurement_subs = {}
-        for name in self._filters:
+        self._belief_pubs, self._estimate_pubs, self._subs = {}, {}, []
+        for name in names:
+            self._belief_pubs[name] = self.create_publisher(PointCloud2, belief_topic(name),
+                                                            BELIEF_QOS)
             self._estimate_pubs[name] = self.create_publisher(
                 PoseWithCovarianceStamped, estimate_topic(name), ESTIMATE_QOS)
-            self._measurement_subs[name] = self.create_subscription(
+            self._subs.append(self.create_subscription(
                 PoseWithCovarianceStamped, measurement_topic(name),
-                functools.partial(self._on_measurement, name), MEASUREMENT_QOS)
+                functools.partial(self._on_measurement, name), MEASUREMENT_QOS))
+            self._subs.append(self.create_subscription(
+                PoseStamped, miss_topic(name), functools.partial(self._on_miss, name),
+                MISS_QOS))
         self.add_post_set_parameters_callback(self._on_parameters_set)
-        self._poses = None  # pixel model: deque of (stamp ns, centre (2,), heading)
-        self._pending = deque()  # pixel model: (name, msg) waiting for a later pose
-        if model == 'pixel':
-            self._poses = deque(maxlen=POSE_HISTORY)
-            self._pose_sub = self.create_subscription(
-                PoseStamped, ROBOT_POSE_TOPIC, self._on_pose, ROBOT_POSE_QOS)
+        self._poses = PoseHistory()
+        self._pending = deque()  # (name, msg) waiting for a later pose
+        self._pose_sub = self.create_subscription(PoseStamped, ROBOT_POSE_TOPIC, self._on_pose,
+                                                  ROBOT_POSE_QOS)
 
         now = self.get_clock().now().to_msg()
-        for name in self._filters:
-            self._publish_estimate(name, now)
+        for name in names:
+            self._publish_belief(name, now, searching=True)
+        searching = sum(b.phase == SEARCH for b in self._beliefs.values())
         self.get_logger().info(
-            f'mission {mission.name!r}: {len(self._filters)} {model} filters, gate '
+            f'mission {mission.name!r}: {len(names)} targets ({searching} searched with '
+            f'{noise} detection, dropout {dropout:g}), {model} filters, gate '
             f'{"disabled" if gate is None else f"d^2 <= {gate:.4g}"}')
 
     @property
     def filters(self):
-        """Return the filters by target name (read them; the node owns their updates)."""
-        return dict(self._filters)
+        """Return the beliefs by target name (read them; the node owns their updates)."""
+        return dict(self._beliefs)
+
+    @property
+    def fused_counts(self):
+        """Return the number of measurements fused so far, by target name."""
+        return dict(self._fused)
+
+    @property
+    def negative_counts(self):
+        """Return the number of misses fused so far, by target name."""
+        return dict(self._negative)
 
     @property
     def pose_count(self) -> int:
-        """Return the number of robot poses held for stamp matching (pixel model)."""
-        return 0 if self._poses is None else len(self._poses)
+        """Return the number of robot poses held for stamp matching."""
+        return len(self._poses)
+
+    def has_pose(self, stamp) -> bool:
+        """Return True if a robot_pose with exactly this stamp (a Time) is held."""
+        return stamp_to_nanoseconds(stamp) in self._poses
 
     @property
     def pending_count(self) -> int:
@@ -196,69 +252,102 @@ class KalmanFilterNode(Node):
     def _on_parameters_set(self, parameters) -> None:
         if any(p.name in ('gate_enabled', 'gate_probability') for p in parameters):
             gate = self._gate_threshold()
-            for kf in self._filters.values():
-                kf.gate = gate
+            for belief in self._beliefs.values():
+                belief.gate = gate  # the filter a hand-over builds
+                if belief.filter is not None:
+                    belief.filter.gate = gate
+
+    def _limit_rejections(self, belief: TargetBelief) -> None:
+        """Give a belief's filter (once there is one) the node's lock-out recovery bound."""
+        if belief.filter is not None:
+            belief.filter.max_rejections = self._max_rejections
 
     # --- callbacks ------------------------------------------------------------------------
-    def _on_measurement(self, name: str, msg: PoseWithCovarianceStamped) -> None:
-        kf = self._filters[name]
-        if msg.header.frame_id != FRAME_ID:
-            self._reject(name, KfCategory.FRAME_ID,
-                         f'frame_id must be {FRAME_ID!r}, got {msg.header.frame_id!r}')
-            return
+    def _check_stamp(self, name: str, stamp, what: str = 'stamp') -> bool:
+        """Reject (and return False) a stamp older than the last event or too far ahead."""
+        nanoseconds = stamp_to_nanoseconds(stamp)
         now = self.get_clock().now()
-        stamp = now.to_msg() if stamp_is_zero(msg.header.stamp) else msg.header.stamp
-        nanoseconds = stamp.sec * 1_000_000_000 + stamp.nanosec  # exact, unlike float s
         ahead = (nanoseconds - now.nanoseconds) * 1e-9
         max_future = self.get_parameter('max_future_s').value
         if ahead > max_future:
+            self._reject(name, KfCategory.STAMP, f'{what} {stamp_to_text(stamp)} is {ahead:.3g} '
+                         f's in the future (max_future_s = {max_future:g})', stamp)
+            return False
+        last = self._last_stamp[name]
+        if nanoseconds < last:
             self._reject(name, KfCategory.STAMP,
-                         f'stamp {stamp.sec}.{stamp.nanosec:09d} is {ahead:.3g} s in the '
-                         f'future (max_future_s = {max_future:g})')
+                         f'{what} {stamp_to_text(stamp)} is older than the last event of '
+                         f'this target ({last // 10 ** 9}.{last % 10 ** 9:09d})', stamp)
+            return False
+        return True
+
+    def _on_measurement(self, name: str, msg: PoseWithCovarianceStamped) -> None:
+        stamp = msg.header.stamp
+        if msg.header.frame_id != FRAME_ID:
+            self._reject(name, KfCategory.FRAME_ID,
+                         f'frame_id must be {FRAME_ID!r}, got {msg.header.frame_id!r}', stamp)
             return
-        if nanoseconds < self._last_stamp[name]:
-            last = self._last_stamp[name]
-            self._reject(name, KfCategory.STAMP,
-                         f'stamp {stamp.sec}.{stamp.nanosec:09d} is older than the last fused '
-                         f'one ({last // 10 ** 9}.{last % 10 ** 9:09d})')
+        if stamp_is_zero(stamp):
+            self._reject(name, KfCategory.POSE, 'stamp is zero: no robot_pose can be matched',
+                         stamp)
+            return
+        if not self._check_stamp(name, stamp):
             return
         try:
             y, cov = pose_cov_to_numpy(msg)
         except ValueError as exc:
-            self._reject(name, KfCategory.NON_FINITE, str(exc))
+            self._reject(name, KfCategory.NON_FINITE, str(exc), stamp)
             return
-        pose = None
-        if self._poses is not None:
-            pose = self._pose_for(name, msg)
-            if pose is None:
-                return  # rejected, or waiting for a later pose
+        pose = self._pose_for(name, msg)
+        if pose is None:
+            return  # rejected, or waiting for a later pose
+        belief = self._beliefs[name]
         try:
-            if pose is None:
-                result = kf.update(y, cov)
-            else:
-                check_cov('measurement covariance', cov)  # the same input rules as 'world'
-                if not world_to_camera(y, *pose)[1] > MIN_DEPTH_M:
-                    self._reject(name, KfCategory.POSE, 'measurement is behind the camera '
-                                                        'of the robot_pose at its stamp')
-                    return
-                result = kf.update_point(y, *pose)
+            check_cov('measurement covariance', cov)  # the same input rules in every phase
+            if self._check_depth and not world_to_camera(y, *pose)[1] > MIN_DEPTH_M:
+                self._reject(name, KfCategory.POSE, 'measurement is behind the camera of the '
+                                                    'robot_pose at its stamp', stamp)
+                return
+            searching = belief.phase == SEARCH
+            update = belief.detect(y, cov, *pose)
         except FilterInputError as exc:
-            self._reject(name, KfCategory.COVARIANCE, str(exc))
+            self._reject(name, KfCategory.COVARIANCE, str(exc), stamp)
             return
-        if not result.accepted:
-            gated = kf.gate is not None and result.mahalanobis2 > kf.gate
+        if update.result == REJECTED:
+            gated = not searching and belief.gate is not None and \
+                update.mahalanobis2 > belief.gate
             self._reject(name, KfCategory.GATE if gated else KfCategory.POSTERIOR,
-                         result.reason, result.mahalanobis2)
+                         update.reason, stamp, update.mahalanobis2)
             return
         self._fused[name] += 1
-        self._last_stamp[name] = nanoseconds
-        self._publish_estimate(name, stamp)
-        if result.reinitialised:
-            self.get_logger().warning(f'{name}: {result.reason}')
-        self._publish_status(name, KfResult.FUSED,
-                             KfCategory.REINITIALISED if result.reinitialised
-                             else KfCategory.NONE,
-                             result.reason, result.mahalanobis2)
+        self._event(name, stamp, searching, update, KfResult.FUSED)
+
+    def _on_miss(self, name: str, msg: PoseStamped) -> None:
+        stamp = msg.header.stamp
+        if msg.header.frame_id != FRAME_ID:
+            self._reject(name, KfCategory.FRAME_ID, f'miss frame_id must be {FRAME_ID!r}, got '
+                         f'{msg.header.frame_id!r}', stamp)
+            return
+        if stamp_is_zero(stamp):
+            self._reject(name, KfCategory.STAMP, 'miss stamp is zero: a miss is stamped with '
+                                                 'the pose of its picture', stamp)
+            return
+        if not self._check_stamp(name, stamp, 'miss stamp'):
+            return
+        try:
+            centre, heading = pose_stamped_to_pose2d(msg)
+        except ValueError as exc:
+            self._reject(name, KfCategory.POSE, f'miss pose unusable: {exc}', stamp)
+            return
+        belief = self._beliefs[name]
+        searching = belief.phase == SEARCH
+        try:
+            update = belief.miss(centre, heading)
+        except FilterInputError as exc:
+            self._reject(name, KfCategory.POSE, f'miss pose unusable: {exc}', stamp)
+            return
+        self._negative[name] += 1
+        self._event(name, stamp, searching, update, KfResult.NEGATIVE)
 
     def _on_pose(self, msg: PoseStamped) -> None:
         if msg.header.frame_id != FRAME_ID or stamp_is_zero(msg.header.stamp):
@@ -271,57 +360,73 @@ class KalmanFilterNode(Node):
         except ValueError as exc:
             self.get_logger().warning(f'robot_pose ignored: {exc}', throttle_duration_sec=5.0)
             return
-        self._poses.append((_stamp_ns(msg.header.stamp), centre, heading))
+        self._poses.add(stamp_to_nanoseconds(msg.header.stamp), centre, heading)
         waiting, self._pending = self._pending, deque()
         for name, measurement in waiting:
             self._on_measurement(name, measurement)  # waits again if still too recent
 
     def _pose_for(self, name: str, msg: PoseWithCovarianceStamped):
         """Return (centre (2,), heading) of the pose at msg's stamp; None if rejected/waiting."""
-        if stamp_is_zero(msg.header.stamp):
-            self._reject(name, KfCategory.POSE, 'stamp is zero: no robot_pose can be matched')
-            return None
-        stamp = _stamp_ns(msg.header.stamp)
-        tolerance_s = self.get_parameter('pose_tolerance_s').value
-        tolerance = int(round(tolerance_s * 1e9))
-        if not self._poses or max(p[0] for p in self._poses) < stamp - tolerance:
+        tolerance = int(round(self.get_parameter('pose_tolerance_s').value * 1e9))
+        found = self._poses.lookup(stamp_to_nanoseconds(msg.header.stamp), tolerance)
+        if found.outcome == WAIT:
             if len(self._pending) >= MAX_PENDING:
-                old_name, _ = self._pending.popleft()
+                old_name, old = self._pending.popleft()
                 self._reject(old_name, KfCategory.POSE,
                              f'no robot_pose arrived for its stamp ({MAX_PENDING} '
-                             f'measurements waiting)')
+                             f'measurements waiting)', old.header.stamp)
             self._pending.append((name, msg))
             return None
-        nearest = min(self._poses, key=lambda p: abs(p[0] - stamp))
-        if abs(nearest[0] - stamp) > tolerance:
-            self._reject(name, KfCategory.POSE,
-                         f'no robot_pose within {tolerance_s:g} s of stamp {stamp * 1e-9:.9f} '
-                         f'(nearest {(nearest[0] - stamp) * 1e-9:+.3g} s away)')
+        if found.outcome == NONE:
+            self._reject(name, KfCategory.POSE, found.reason, msg.header.stamp)
             return None
-        return nearest[1], nearest[2]
+        return found.pose
 
-    # --- helpers --------------------------------------------------------------------------
-    def _reject(self, name: str, category: KfCategory, reason: str,
+    # --- outputs --------------------------------------------------------------------------
+    def _event(self, name: str, stamp, searching: bool, update: BeliefUpdate,
+               result: KfResult) -> None:
+        """Publish a fused measurement or miss: cloud (if it was searching), estimate, status."""
+        belief = self._beliefs[name]
+        self._last_stamp[name] = stamp_to_nanoseconds(stamp)
+        if update.handed_over:
+            self._limit_rejections(belief)
+            self.get_logger().info(f'{name}: belief tight, handed over to the filter')
+        if update.reinitialised or (update.reason and update.result != FUSED):
+            self.get_logger().warning(f'{name}: {update.reason}')
+        self._publish_belief(name, stamp, searching or belief.phase == SEARCH)
+        self._publish_status(name, result, KfCategory.REINITIALISED if update.reinitialised
+                             else KfCategory.NONE, update.reason, stamp, update.mahalanobis2)
+
+    def _reject(self, name: str, category: KfCategory, reason: str, stamp,
                 mahalanobis2=None) -> None:
         self._rejected[name] += 1
         self._last_reason[name] = reason
-        self.get_logger().warning(f'{name}: measurement rejected ({category}): {reason}')
-        self._publish_status(name, KfResult.REJECTED, category, reason, mahalanobis2)
+        self.get_logger().warning(f'{name}: rejected ({category}): {reason}')
+        self._publish_status(name, KfResult.REJECTED, category, reason, stamp, mahalanobis2)
 
-    def _publish_estimate(self, name: str, stamp) -> None:
-        kf = self._filters[name]
-        self._estimate_pubs[name].publish(numpy_to_pose_cov(kf.x, kf.P, stamp, FRAME_ID))
+    def _publish_belief(self, name: str, stamp, searching: bool) -> None:
+        """Publish the cloud (if the belief is, or was, a sample set) and the estimate."""
+        belief = self._beliefs[name]
+        if searching:
+            self._belief_pubs[name].publish(numpy_to_cloud(belief.cloud(), stamp, FRAME_ID))
+        self._estimate_pubs[name].publish(numpy_to_pose_cov(belief.x, belief.P, stamp,
+                                                            FRAME_ID))
 
     def _publish_status(self, name: str, result: KfResult, category: KfCategory,
-                        reason: str, mahalanobis2) -> None:
-        level = DiagnosticStatus.OK if result == KfResult.FUSED else DiagnosticStatus.WARN
+                        reason: str, stamp, mahalanobis2) -> None:
+        level = DiagnosticStatus.WARN if result == KfResult.REJECTED else DiagnosticStatus.OK
+        belief = self._beliefs[name]
+        if mahalanobis2 is not None and not np.isfinite(mahalanobis2):
+            mahalanobis2 = None
         self._status.publish(StatusName.KF, level, result, [
             (StatusKey.TARGET, name), (StatusKey.RESULT, result),
             (StatusKey.CATEGORY, category), (StatusKey.REASON, reason),
             ('fused', self._fused[name]), ('rejected', self._rejected[name]),
             ('last_reason', self._last_reason[name]),
             ('mahalanobis2', '' if mahalanobis2 is None else float(mahalanobis2)),
-            ('trace', float(np.trace(self._filters[name].P)))])
+            ('trace', float(np.trace(belief.P))), ('negative', self._negative[name]),
+            (StatusKey.STAMP, stamp_to_text(stamp)),
+            (StatusKey.PHASE, BeliefPhase(belief.phase))])
 
 
 def main(args=None):

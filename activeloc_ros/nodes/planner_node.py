@@ -4,20 +4,39 @@ Mission planner: node ``planner``.
 Runs the cycle decide -> ``goal_pose`` -> wait until ``robot_pose`` reaches it ->
 ``observe_target`` -> wait for the observation's outcome -> decide again, with the
 decision logic of :mod:`activeloc_ros.planners.dp` (the node only converts messages).
+When the robot has reached the goal: :mod:`activeloc_ros.nodes.arrival` (a pose received
+after the goal, within ``goal_tolerance_m``, and at the goal exactly, or standing still, or
+there for 1 s), so a picture and the next decision start where the direct loop's do.
 
-Outcome of an observation: a hit when a new ``targets/<name>/estimate`` arrives after the
-request (the filter fused the measurement); a miss when the stereo sensor reports
-``result`` = ``miss`` or ``error`` for that target on ``diagnostics`` (status name
-``stereo_sensor``), when the filter reports ``result`` = ``rejected`` for it (status
-``kf``), or when nothing arrives within ``observe_timeout_s``. The sensor's error
-``no robot pose`` (it started, or restarted, after the robot and has no pose yet) says
-nothing about visibility: the request is repeated every 0.1 s instead, within the same
-``observe_timeout_s``.
+Every decision gets the targets' estimates (``targets/<name>/estimate``) and beliefs
+(``targets/<name>/belief``: the sample cloud while a target is searched, None once the kf
+handed it over to its filter); the planner's search phase (a
+:class:`~activeloc_ros.planners.search.SearchPlanner` of the mission, ``noise_mode`` and
+``dropout``) takes the next view of a searched target from its cloud. The node decides with
+exactly the state the direct loop has: before its first decision it waits for every
+target's estimate and cloud, and after each observation for the kf's update of that target.
 
-Inputs are untrusted: a robot pose or estimate in the wrong frame, with non-finite
-numbers, a non-positive-definite covariance, or an estimate stamped before the last one of
-its target is rejected and counted on ``diagnostics`` (status ``planner/input``); no goal
-is published while the robot pose is older than ``stale_timeout_s``.
+Outcome of an observation of target i: the kf's status for target i (status ``kf`` on
+``diagnostics``): ``fused`` is a measurement, ``negative`` (a miss fused: the sensor saw
+nothing) or ``rejected`` a miss. After ``fused`` or ``negative`` the node waits until the
+estimate stamped with the status's ``stamp`` has arrived and, if the cloud of target i was
+not empty at the request or the status's ``phase`` is ``search`` (the kf re-opened the
+search), the cloud with that stamp too (the three topics are separate, so they may arrive in
+any order); then it decides. A rejection changes nothing the kf
+publishes: the node decides at once. The stereo sensor's ``error`` (status
+``stereo_sensor``) is a miss too (no picture was taken), and so is ``observe_timeout_s``
+without an outcome (with a known outcome whose estimate or cloud is late, that outcome;
+without the kf's status, a sensor hit followed by a new estimate is a measurement).
+The sensor's error ``no robot pose`` (it started, or restarted, after the robot and has no
+pose yet) says nothing about visibility: the request is repeated every 0.1 s instead,
+within the same ``observe_timeout_s``.
+
+Inputs are untrusted: a robot pose, estimate or belief cloud in the wrong frame, with
+non-finite numbers, a non-positive-definite covariance, a malformed cloud (fields, sizes,
+negative or all-zero weights), or an estimate or cloud stamped before the last one of its
+target is rejected and counted on ``diagnostics`` (status ``planner/input``), the last
+valid one kept; no goal is published while the robot pose is older than
+``stale_timeout_s``.
 
 Mission state is published on ``diagnostics`` as status ``planner`` with keys ``state``
 (waiting | driving | observing | complete), ``target``, ``step``, ``decisions``,
@@ -25,33 +44,35 @@ Mission state is published on ``diagnostics`` as status ``planner`` with keys ``
 publishes ``state`` = ``complete`` and stops commanding.
 
 Topic names, QoS, status names and the values above are those of
-:mod:`activeloc_ros.nodes.interface` (the planner reads the sensor's and the filter's
-values from there, never spelled again here).
+:mod:`activeloc_ros.nodes.interface`, never spelled again here.
 """
 
 import math
 import time
 from typing import Optional
 
+from activeloc_ros.estimation.detection import MODES as NOISE_MODES
 from activeloc_ros.estimation.kalman import check_cov, FilterInputError
 from activeloc_ros.mission.config import load_mission
+from activeloc_ros.nodes.arrival import ArrivalCheck
 from activeloc_ros.nodes.conversions import (
-    pose2d_to_pose_stamped, pose_cov_to_numpy, pose_stamped_to_pose2d, stamp_to_seconds,
-    status_values,
+    cloud_to_numpy, pose2d_to_pose_stamped, pose_cov_to_numpy, pose_stamped_to_pose2d,
+    stamp_to_nanoseconds, status_values, text_to_nanoseconds,
 )
 from activeloc_ros.nodes.diagnostics import StatusPublisher
 from activeloc_ros.nodes.interface import (
-    DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, ESTIMATE_QOS, estimate_topic, FRAME_ID, GOAL_POSE_QOS,
-    GOAL_POSE_TOPIC, KfResult, NodeName, OBSERVE_TARGET_QOS, OBSERVE_TARGET_TOPIC,
-    PLANNER_MARKERS_QOS, PLANNER_MARKERS_TOPIC, PLANNER_PATH_QOS, PLANNER_PATH_TOPIC,
-    PlannerState, ROBOT_POSE_QOS, ROBOT_POSE_TOPIC, SensorReason, SensorResult, StatusKey,
-    StatusName,
+    BELIEF_QOS, belief_topic, BeliefPhase, DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, ESTIMATE_QOS,
+    estimate_topic, FRAME_ID, GOAL_POSE_QOS, GOAL_POSE_TOPIC, KfResult, NodeName,
+    OBSERVE_TARGET_QOS, OBSERVE_TARGET_TOPIC, PLANNER_MARKERS_QOS, PLANNER_MARKERS_TOPIC,
+    PLANNER_PATH_QOS, PLANNER_PATH_TOPIC, PlannerState, ROBOT_POSE_QOS, ROBOT_POSE_TOPIC,
+    SensorReason, SensorResult, StatusKey, StatusName,
 )
 from activeloc_ros.nodes.markers import mission_markers
 from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.runner import run_node
 from activeloc_ros.planners.base import FAILED
 from activeloc_ros.planners.registry import make_planner, PLANNERS
+from activeloc_ros.planners.search import SearchPlanner
 from activeloc_ros.solver.policy import Policy
 from activeloc_ros.solver.policy_file import load_policy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -60,13 +81,13 @@ from nav_msgs.msg import Path
 import numpy as np
 from rclpy.node import Node
 from rclpy.task import Future
+from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 RETRY_PERIOD_S = 0.1
-# Outcome statuses the planner reads, and the results among them that count as a miss.
-OUTCOME_STATUS_NAMES = (StatusName.STEREO_SENSOR, StatusName.KF)
-MISS_RESULTS = (SensorResult.MISS, SensorResult.ERROR, KfResult.REJECTED)
+# The kf's results of an event, and whether each is a measurement.
+KF_OUTCOMES = {KfResult.FUSED: True, KfResult.NEGATIVE: False, KfResult.REJECTED: False}
 
 
 class PlannerNode(Node):
@@ -99,10 +120,16 @@ class PlannerNode(Node):
               'new goals.', bounds=(0.01, 3600.0))
             p('tick_hz', 50.0, 'Rate of the state-machine timer.', bounds=(1.0, 1000.0),
               read_only=True)
+            noise = p('noise_mode', 'gaussian', "The sensor's noise mode (its detection model) "
+                      'for the search views.', choices=NOISE_MODES, read_only=True)
+            dropout = p('dropout', 0.0, "The sensor's dropout, for the search views.",
+                        bounds=(0.0, 1.0), read_only=True)
             mission = load_mission(mission_arg)
             if policy is None and kind == 'dp' or policy_file:
                 policy = self._load_policy(policy_file, mission)
             self.planner = make_planner(kind, mission, policy, seed=seed)
+            if self.planner.search is None:
+                self.planner.search = SearchPlanner(mission, noise, dropout)
         except BaseException:
             # Refused at start: leave nothing in the graph (this half-built node's
             # parameter services and /rosout, /parameter_events publishers).
@@ -113,11 +140,17 @@ class PlannerNode(Node):
 
         self.state = PlannerState.WAITING
         self.pose = None  # (position (2,), yaw, wall time received)
-        self.estimates = [None] * len(self.names)  # (x, P) per target
-        self.estimate_stamps = [-math.inf] * len(self.names)
-        self.estimate_arrivals = [-math.inf] * len(self.names)
+        n = len(self.names)
+        self.estimates = [None] * n  # (x, P) per target
+        self.estimate_stamps = [-1] * n  # ns
+        self.estimate_arrivals = [-math.inf] * n
+        self.clouds = [None] * n  # (samples (N, 2), weights (N,)) or None, per target
+        self.cloud_stamps = [-1] * n  # ns; -1: no cloud received yet
+        self.searched_at_request = False  # the observed target's cloud was not empty
+        self.outcome = None  # (measured, event stamp ns or None, cloud due) of the kf
+        self.sensor_hit = False  # the sensor reported a hit for the current observation
         self.goal = None  # Action
-        self.goal_sent_at = 0.0
+        self.arrival = ArrivalCheck()
         self.observe_sent_at = 0.0
         self.retry_at = None  # when to repeat a request the sensor could not serve yet
         self.decisions = 0
@@ -140,6 +173,8 @@ class PlannerNode(Node):
             self.create_subscription(
                 PoseWithCovarianceStamped, estimate_topic(name),
                 lambda msg, i=i: self._on_estimate(i, msg), ESTIMATE_QOS)
+            self.create_subscription(PointCloud2, belief_topic(name),
+                                     lambda msg, i=i: self._on_belief(i, msg), BELIEF_QOS)
         self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
                                  DIAGNOSTICS_QOS)
         self.timer = self.create_timer(1.0 / self.get_parameter('tick_hz').value, self._tick)
@@ -174,6 +209,7 @@ class PlannerNode(Node):
             self._reject('robot_pose', str(exc))
             return
         self.pose = (position, yaw, time.monotonic())
+        self.arrival.pose(position, yaw)
 
     def _on_estimate(self, i: int, msg: PoseWithCovarianceStamped) -> None:
         name = self.names[i]
@@ -187,35 +223,79 @@ class PlannerNode(Node):
         except (ValueError, FilterInputError) as exc:
             self._reject(f'estimate of {name}', str(exc))
             return
-        stamp = stamp_to_seconds(msg.header.stamp)
+        stamp = stamp_to_nanoseconds(msg.header.stamp)
         if stamp < self.estimate_stamps[i]:
-            self._reject(f'estimate of {name}', f'stamp {stamp:.9f} is older than the last '
-                                                f'one ({self.estimate_stamps[i]:.9f})')
+            self._reject(f'estimate of {name}', f'stamp {stamp * 1e-9:.9f} is older than the '
+                                                f'last one ({self.estimate_stamps[i] * 1e-9:.9f})')
             return
         self.estimates[i] = (x, cov)
         self.estimate_stamps[i] = stamp
         self.estimate_arrivals[i] = time.monotonic()
-        if self.state == PlannerState.OBSERVING and self.goal.target == i:
-            self._finish_observation(True)
+        self._check_outcome()
+
+    def _on_belief(self, i: int, msg: PointCloud2) -> None:
+        name = self.names[i]
+        try:
+            cloud = cloud_to_numpy(msg, FRAME_ID)
+        except ValueError as exc:
+            self._reject(f'belief of {name}', str(exc))
+            return
+        stamp = stamp_to_nanoseconds(msg.header.stamp)
+        if stamp < self.cloud_stamps[i]:
+            self._reject(f'belief of {name}', f'stamp {stamp * 1e-9:.9f} is older than the '
+                                              f'last one ({self.cloud_stamps[i] * 1e-9:.9f})')
+            return
+        self.clouds[i] = cloud
+        self.cloud_stamps[i] = stamp
+        self._check_outcome()
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        if self.state != PlannerState.OBSERVING:
+        if self.state != PlannerState.OBSERVING or self.outcome is not None:
             return
         for status in msg.status:
-            if status.name not in OUTCOME_STATUS_NAMES:
+            if status.name not in (StatusName.STEREO_SENSOR, StatusName.KF):
                 continue
             values = status_values(status)
             if values.get(StatusKey.TARGET) != self.names[self.goal.target]:
                 continue
             result = values.get(StatusKey.RESULT)
-            if status.name == StatusName.STEREO_SENSOR and result == SensorResult.ERROR and \
-                    values.get(StatusKey.REASON) == SensorReason.NO_ROBOT_POSE:
-                self.retry_at = time.monotonic() + RETRY_PERIOD_S  # not a miss: ask again
-                continue
-            # The sensor saw nothing, or the filter refused what it saw (e.g. the gate).
-            if result in MISS_RESULTS:
-                self._finish_observation(False)
+            if status.name == StatusName.STEREO_SENSOR:
+                if result != SensorResult.ERROR:  # the kf's status says what it did with it
+                    self.sensor_hit = self.sensor_hit or result == SensorResult.HIT
+                    continue
+                if values.get(StatusKey.REASON) == SensorReason.NO_ROBOT_POSE:
+                    self.retry_at = time.monotonic() + RETRY_PERIOD_S  # not a miss: ask again
+                    continue
+                self._finish_observation(False)  # refused: no picture, nothing for the kf
                 return
+            if result not in KF_OUTCOMES:
+                continue
+            stamp = None  # a rejection changes nothing: decide at once
+            if result != KfResult.REJECTED:
+                try:
+                    stamp = text_to_nanoseconds(values.get(StatusKey.STAMP))
+                except ValueError as exc:
+                    self.get_logger().warning(f'kf status without a usable stamp ({exc}): '
+                                              'deciding without waiting for its estimate')
+            # The kf publishes the cloud of an event if the belief was, or is, a sample set.
+            cloud = self.searched_at_request or \
+                values.get(StatusKey.PHASE) == BeliefPhase.SEARCH
+            self.outcome = (KF_OUTCOMES[result], stamp, cloud)
+            self._check_outcome()
+            return
+
+    def _check_outcome(self) -> None:
+        """Finish the observation once the kf's outcome and what it published are in."""
+        if self.state != PlannerState.OBSERVING or self.outcome is None:
+            return
+        measured, stamp, cloud = self.outcome
+        if stamp is not None:
+            i = self.goal.target
+            if self.estimate_stamps[i] < stamp:
+                return  # the estimate of this event is still on its way
+            if cloud and self.cloud_stamps[i] < stamp:
+                return  # so is its cloud
+        self._finish_observation(measured)
 
     # --- state machine --------------------------------------------------------------------
     def _tick(self) -> None:
@@ -225,17 +305,20 @@ class PlannerNode(Node):
         if self.state == PlannerState.WAITING:
             self._try_decide(now)
         elif self.state == PlannerState.DRIVING:
-            position = self.pose[0] if self.pose else None
-            tol = self.get_parameter('goal_tolerance_m').value
-            if position is not None and self.pose[2] >= self.goal_sent_at and \
-                    float(np.linalg.norm(position - self.goal.position)) <= tol:
+            if self.arrival.arrived(self.get_parameter('goal_tolerance_m').value, now):
                 self._observe(now)
         elif self.state == PlannerState.OBSERVING:
             if now - self.observe_sent_at > self.get_parameter('observe_timeout_s').value:
+                i = self.goal.target
+                # Without the kf's status: a hit whose estimate came (a rejection publishes
+                # none) is a measurement; anything else a miss.
+                measured = self.outcome[0] if self.outcome is not None else \
+                    self.sensor_hit and self.estimate_arrivals[i] > self.observe_sent_at
                 self.get_logger().warning(
-                    f'no outcome for observation of {self.names[self.goal.target]}; '
-                    'counting a miss')
-                self._finish_observation(False)
+                    f'observation of {self.names[i]}: no complete outcome in time (kf status '
+                    f'{"in" if self.outcome else "missing"}); counting a '
+                    f'{"measurement" if measured else "miss"}')
+                self._finish_observation(measured)
             elif self.retry_at is not None and now >= self.retry_at:
                 self.retry_at = None
                 self.observe_pub.publish(String(data=self.names[self.goal.target]))
@@ -256,9 +339,13 @@ class PlannerNode(Node):
         if missing:
             self._blocked(f'waiting for estimates of {", ".join(missing)}')
             return
+        missing = [n for n, s in zip(self.names, self.cloud_stamps) if s < 0]
+        if missing:
+            self._blocked(f'waiting for beliefs of {", ".join(missing)}')
+            return
         self._last_block = ''
         tic = time.perf_counter()
-        action = self.planner.next_action(self.pose[0], self.estimates)
+        action = self.planner.next_action(self.pose[0], self.estimates, self.clouds)
         self.latencies.append(time.perf_counter() - tic)
         self.decisions += 1
         if action is None:
@@ -270,7 +357,7 @@ class PlannerNode(Node):
                 self.done.set_result(self.planner.done_reason)
             return
         self.goal = action
-        self.goal_sent_at = time.monotonic()
+        self.arrival.start(action.position, action.heading, self.pose[:2])
         stamp = self.get_clock().now().to_msg()
         self.goal_pub.publish(pose2d_to_pose_stamped(action.position, action.heading, stamp,
                                                      FRAME_ID))
@@ -283,10 +370,13 @@ class PlannerNode(Node):
         self.path.append(self.pose[0].copy())
         self.observe_sent_at = now
         self.retry_at = None
+        self.outcome, self.sensor_hit = None, False
+        self.searched_at_request = self.clouds[self.goal.target] is not None
         self.state = PlannerState.OBSERVING
         self.observe_pub.publish(String(data=self.names[self.goal.target]))
 
     def _finish_observation(self, measured: bool) -> None:
+        self.outcome = None
         self.planner.report(measured)
         self.outcomes.append(measured)
         self.state = PlannerState.WAITING

@@ -17,11 +17,18 @@ Topics (relative names, QoS from :mod:`activeloc_ros.nodes.interface`):
 * publishes ``targets/<name>/measurement`` (geometry_msgs/PoseWithCovarianceStamped, frame
   ``map``, stamp = the stamp of the pose it was taken from, or now if that stamp is zero;
   covariance layout as in :mod:`activeloc_ros.nodes.conversions`);
+* publishes ``targets/<name>/miss`` (geometry_msgs/PoseStamped, frame ``map``, reliable,
+  depth 10) for every picture of that target that measured nothing (not visible, dropout,
+  or a measured disparity below d_min): the rig pose it was taken from, x, y and
+  quaternion as received on ``robot_pose``, with the same stamp as a measurement would
+  have. A miss is information (README, "Misses are information"): the kf node fuses it.
+  A refused observation (``error``) took no picture and publishes no miss;
 * publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray, one status per array).
 
 Diagnostics contract. Every ``observe_target`` message gets exactly ONE status named
 ``stereo_sensor`` (hardware_id = the node's fully qualified name), published after the
-measurement (on a hit), with these keys, all values strings, in this order:
+measurement (on a hit) or the miss message (on a miss), with these keys, all values strings,
+in this order:
 
 ==============  ==========================================================================
 key             value
@@ -60,16 +67,18 @@ import time
 from typing import Optional
 
 from activeloc_ros.direct_loop import dropout_stream, noise_streams
+from activeloc_ros.estimation.detection import MODES as NOISE_MODES
 from activeloc_ros.estimation.stereo import StereoModel
 from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes.conversions import (
-    numpy_to_pose_cov, pose_stamped_to_pose2d, stamp_is_zero, stamp_to_seconds,
+    numpy_to_pose_cov, pose_stamped_to_pose2d, restamped_pose, stamp_is_zero,
+    stamp_to_seconds,
 )
 from activeloc_ros.nodes.diagnostics import StatusPublisher
 from activeloc_ros.nodes.interface import (
-    FRAME_ID, MEASUREMENT_QOS, measurement_topic, NodeName, OBSERVE_TARGET_QOS,
-    OBSERVE_TARGET_TOPIC, ROBOT_POSE_QOS, ROBOT_POSE_TOPIC, SensorReason, SensorResult,
-    StatusKey, StatusName,
+    FRAME_ID, MEASUREMENT_QOS, measurement_topic, MISS_QOS, miss_topic, NodeName,
+    OBSERVE_TARGET_QOS, OBSERVE_TARGET_TOPIC, ROBOT_POSE_QOS, ROBOT_POSE_TOPIC, SensorReason,
+    SensorResult, StatusKey, StatusName,
 )
 from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.runner import run_node
@@ -79,7 +88,6 @@ import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import String
 
-NOISE_MODES = ('gaussian', 'pixel')
 # Level and message of a stereo_sensor status, by result.
 RESULT_LEVELS = {
     SensorResult.HIT: (DiagnosticStatus.OK, 'measurement'),
@@ -123,7 +131,7 @@ class StereoSensorNode(Node):
                 self._truth[target.name] = np.array(target.prior_mean, dtype=float)
             else:
                 self._truth[target.name] = np.array(target.true_position, dtype=float)
-        self._pose = None  # (centre (2,), heading, stamp) of the latest valid robot_pose
+        self._pose = None  # (centre (2,), heading, stamp, msg) of the latest valid robot_pose
         self._observations = 0
         self._pending = collections.deque()  # (target, observation, wall time) to measure
 
@@ -132,6 +140,8 @@ class StereoSensorNode(Node):
             name: self.create_publisher(PoseWithCovarianceStamped, measurement_topic(name),
                                         MEASUREMENT_QOS)
             for name in self._truth}
+        self._miss_pubs = {name: self.create_publisher(PoseStamped, miss_topic(name), MISS_QOS)
+                           for name in self._truth}
         self._pose_sub = self.create_subscription(PoseStamped, ROBOT_POSE_TOPIC,
                                                   self._on_pose, ROBOT_POSE_QOS)
         self._observe_sub = self.create_subscription(String, OBSERVE_TARGET_TOPIC,
@@ -159,7 +169,7 @@ class StereoSensorNode(Node):
         except ValueError as exc:
             self._reject_pose(str(exc))
             return
-        self._pose = (centre, heading, msg.header.stamp)
+        self._pose = (centre, heading, msg.header.stamp, msg)
         while self._pending:
             self._measure(*self._pending.popleft()[:2])
 
@@ -187,26 +197,27 @@ class StereoSensorNode(Node):
             self._measure(*self._pending.popleft()[:2])
 
     def _measure(self, name: str, observation: int) -> None:
-        centre, heading, stamp = self._pose
+        centre, heading, stamp, pose_msg = self._pose
         if stamp_is_zero(stamp):
             stamp = self.get_clock().now().to_msg()
         stamp_text = repr(stamp_to_seconds(stamp))
         truth = self._truth[name]
         dropped = self._dropout_rng.random() < self.get_parameter('dropout').value
+        miss = None  # (reason, detail) of a picture that measured nothing
         if not bool(self._model.visible(truth, centre, heading)):
-            self._publish_result(name, SensorResult.MISS, SensorReason.NOT_VISIBLE,
-                                 stamp_text, '', observation)
-            return
-        if dropped:
-            self._publish_result(name, SensorResult.MISS, SensorReason.DROPOUT, stamp_text,
-                                 '', observation)
-            return
-        mode = self.get_parameter('noise_mode').value
-        measured = self._model.simulate(truth, centre, heading, self._noise_rngs[name],
-                                        mode=mode)
-        if measured is None:
-            self._publish_result(name, SensorResult.MISS, SensorReason.NOT_VISIBLE, stamp_text,
-                                 'measured disparity below min_disparity_px (pixel noise)',
+            miss = SensorReason.NOT_VISIBLE, ''
+        elif dropped:
+            miss = SensorReason.DROPOUT, ''
+        else:
+            mode = self.get_parameter('noise_mode').value
+            measured = self._model.simulate(truth, centre, heading, self._noise_rngs[name],
+                                            mode=mode)
+            if measured is None:
+                miss = (SensorReason.NOT_VISIBLE,
+                        'measured disparity below min_disparity_px (pixel noise)')
+        if miss is not None:
+            self._miss_pubs[name].publish(restamped_pose(pose_msg, stamp, FRAME_ID))
+            self._publish_result(name, SensorResult.MISS, miss[0], stamp_text, miss[1],
                                  observation)
             return
         y, cov = measured
@@ -222,7 +233,7 @@ class StereoSensorNode(Node):
         self._status.publish(StatusName.STEREO_SENSOR, level, message, [
             (StatusKey.TARGET, name), (StatusKey.RESULT, result), (StatusKey.REASON, reason),
             ('observation', self._observations if observation is None else observation),
-            ('stamp', stamp_text), ('detail', detail)])
+            (StatusKey.STAMP, stamp_text), ('detail', detail)])
 
     def _reject_pose(self, reason: str) -> None:
         self.get_logger().warning(f'robot_pose rejected: {reason}', throttle_duration_sec=5.0)
