@@ -219,12 +219,7 @@ class TargetBelief:
         Raises FilterInputError for a non-finite pose, leaving the belief unchanged.
         """
         centre = check_vector('rig centre', centre)
-        try:
-            heading = float(heading)
-        except (TypeError, ValueError):
-            raise FilterInputError(f'heading must be a number, got {heading!r}') from None
-        if not math.isfinite(heading):
-            raise FilterInputError(f'heading must be finite, got {heading!r}')
+        heading = float(check_vector('heading', [heading], 1)[0])
         self.n_negative += 1
         if self.samples is not None:
             probability = self.samples.miss(centre, heading)

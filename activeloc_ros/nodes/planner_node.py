@@ -223,15 +223,22 @@ class PlannerNode(Node):
         except (ValueError, FilterInputError) as exc:
             self._reject(f'estimate of {name}', str(exc))
             return
-        stamp = stamp_to_nanoseconds(msg.header.stamp)
-        if stamp < self.estimate_stamps[i]:
-            self._reject(f'estimate of {name}', f'stamp {stamp * 1e-9:.9f} is older than the '
-                                                f'last one ({self.estimate_stamps[i] * 1e-9:.9f})')
+        stamp = self._stamp_not_older(f'estimate of {name}', msg, self.estimate_stamps[i])
+        if stamp is None:
             return
         self.estimates[i] = (x, cov)
         self.estimate_stamps[i] = stamp
         self.estimate_arrivals[i] = time.monotonic()
         self._check_outcome()
+
+    def _stamp_not_older(self, what: str, msg, last: int) -> Optional[int]:
+        """Return msg's stamp (ns), or None (rejected, counted) if it is older than `last`."""
+        stamp = stamp_to_nanoseconds(msg.header.stamp)
+        if stamp < last:
+            self._reject(what, f'stamp {stamp * 1e-9:.9f} is older than the last one '
+                               f'({last * 1e-9:.9f})')
+            return None
+        return stamp
 
     def _on_belief(self, i: int, msg: PointCloud2) -> None:
         name = self.names[i]
@@ -240,10 +247,8 @@ class PlannerNode(Node):
         except ValueError as exc:
             self._reject(f'belief of {name}', str(exc))
             return
-        stamp = stamp_to_nanoseconds(msg.header.stamp)
-        if stamp < self.cloud_stamps[i]:
-            self._reject(f'belief of {name}', f'stamp {stamp * 1e-9:.9f} is older than the '
-                                              f'last one ({self.cloud_stamps[i] * 1e-9:.9f})')
+        stamp = self._stamp_not_older(f'belief of {name}', msg, self.cloud_stamps[i])
+        if stamp is None:
             return
         self.clouds[i] = cloud
         self.cloud_stamps[i] = stamp
