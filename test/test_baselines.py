@@ -138,7 +138,12 @@ def ref(mission):
     return Reference(mission)
 
 
-def test_greedy_takes_the_best_view_of_any_open_target(mission, ref):
+@pytest.mark.parametrize('rho, least', [(0.02, 8), (0.1, 3)])
+def test_greedy_takes_the_best_view_of_any_open_target(rho, least):
+    # at rho = 0.1 most of these cases stop at once, and those that move weigh distance
+    # heavily, so a wrong weight on either term shows
+    mission = two_targets(rho=rho)
+    ref = Reference(mission)
     rng = np.random.default_rng(7)
     checked = stops = 0
     for _ in range(12):
@@ -159,7 +164,7 @@ def test_greedy_takes_the_best_view_of_any_open_target(mission, ref):
         assert action.heading == pytest.approx(heading, abs=1e-12)
         assert action.radius == pytest.approx(ref.radii[v])
         checked += 1
-    assert checked >= 8
+    assert checked >= least and stops + checked == 12
 
 
 def test_greedy_skips_targets_no_longer_open(mission, ref):

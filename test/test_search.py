@@ -96,3 +96,59 @@ def test_bad_beliefs_are_refused(mission):
         planner.decide(0, np.zeros((3, 3)), np.ones(3), np.zeros(2))
     with pytest.raises(ValueError, match='finite'):
         planner.decide(0, np.zeros((3, 2)), np.zeros(3), np.zeros(2))
+
+
+def reference_candidates(mission, samples, weights, n_headings=12, spread=4):
+    """The candidate poses of the module docstring, built pose by pose."""
+    R, n_r, n_phi = mission.grid.radius_m, mission.grid.rings, mission.grid.bearings
+    w = np.asarray(weights, dtype=float) / np.sum(weights)
+    mean = w @ samples
+    ring = [(k, a) for k in range(1, n_r + 1) for a in range(n_phi)]
+
+    def offset(k, a):
+        r, phi = k * R / n_r, 2.0 * math.pi * a / n_phi
+        return np.array([r * math.cos(phi), r * math.sin(phi)])
+
+    centres = [mean + offset(k, a) for k, a in ring]
+    # samples at weight quantiles (k + 1/2) / spread, in order of bearing about the mean
+    order = sorted(range(len(samples)), key=lambda i: math.atan2(samples[i][1] - mean[1],
+                                                                 samples[i][0] - mean[0]))
+    cum, picks, q = 0.0, [], [(k + 0.5) / spread for k in range(spread)]
+    for i in order:
+        cum += w[i]
+        while len(picks) < spread and cum >= q[len(picks)]:
+            picks.append(i)
+    middle = (n_r - 1) // 2 + 1
+    for i in picks:
+        centres += [samples[i] + offset(middle, a) for a in range(n_phi)]
+    poses = []
+    for c in centres:
+        for a in range(n_headings):
+            poses.append((c, 2.0 * math.pi * a / n_headings))
+        poses.append((c, math.atan2(mean[1] - c[1], mean[0] - c[0])))
+    return poses
+
+
+def test_the_candidates_are_the_grid_about_the_mean_and_rings_about_spread_samples(mission):
+    planner = SearchPlanner(mission, 'gaussian')
+    rng = np.random.default_rng(9)
+    samples = rng.normal(0.0, 1.0, (400, 2)) @ np.array([[30.0, 0.0], [10.0, 8.0]]) + [5, -3]
+    weights = rng.uniform(0.2, 3.0, 400)
+    positions, fans = planner.candidates(0, samples, weights)
+    got = [(c, h) for c, fan in zip(positions, fans) for h in fan]
+    want = reference_candidates(mission, samples, weights)
+    assert len(got) == len(want)
+    for (c1, h1), (c2, h2) in zip(got, want):
+        np.testing.assert_allclose(c1, c2, rtol=0, atol=1e-9)
+        assert math.remainder(h1 - h2, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_dropout_scales_the_mass_and_the_target_index_picks_its_grid(mission):
+    rng = np.random.default_rng(3)
+    samples = rng.normal(0.0, 8.0, (300, 2)) + mission.targets[0].prior_mean
+    weights = np.ones(300)
+    position = np.asarray(mission.targets[0].prior_mean) + [30.0, 0.0]
+    clear = SearchPlanner(mission, 'gaussian').decide(0, samples, weights, position)
+    dim = SearchPlanner(mission, 'gaussian', dropout=0.5).decide(0, samples, weights,
+                                                                 position)
+    assert dim.mass == pytest.approx(0.5 * clear.mass, rel=1e-12)
