@@ -99,7 +99,7 @@ def test_bad_beliefs_are_refused(mission):
 
 
 def reference_candidates(mission, samples, weights, n_headings=12, spread=4):
-    """The candidate poses of the module docstring, built pose by pose."""
+    """Return the candidate poses of the module docstring, built pose by pose."""
     R, n_r, n_phi = mission.grid.radius_m, mission.grid.rings, mission.grid.bearings
     w = np.asarray(weights, dtype=float) / np.sum(weights)
     mean = w @ samples
