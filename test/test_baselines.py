@@ -196,6 +196,7 @@ def test_a_miss_of_a_searched_target_takes_the_search_view(mission, kind):
     second = planner.next_action(position, estimates, beliefs)
     view = planner.search.decide(first.target, samples[first.target], np.ones(300), position)
     assert second.target == first.target and second.note.startswith('search')
+    assert second.search is True and first.search is False
     np.testing.assert_array_equal(second.position, view.position)
     assert second.heading == view.heading
     # a measurement, or a belief handed over to its filter, leaves the search phase
