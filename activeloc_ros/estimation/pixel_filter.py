@@ -407,16 +407,19 @@ ESTIMATORS = {'world': None, 'pixel': 'batch', 'pixel_iekf': 'iekf'}
 
 
 def make_target_filter(estimator: str, x, P, sensor: SensorConfig,
-                       gate: Optional[float] = None):
+                       gate: Optional[float] = None,
+                       max_rejections: Optional[int] = MAX_CONSECUTIVE_REJECTIONS):
     """
     Build one target's filter by estimator name (see :data:`ESTIMATORS`).
 
     'world' gives the world-frame :class:`~activeloc_ros.estimation.kalman.StaticTargetKF`
     (fed (y, Q) with ``update``); the others a :class:`PixelStereoFilter` (fed the
-    triangulated point and the rig pose with ``update_point``).
+    triangulated point and the rig pose with ``update_point``). `max_rejections` is both
+    filters' lock-out recovery bound (None: never restart).
     """
     if estimator not in ESTIMATORS:
         raise ValueError(f'estimator must be one of {tuple(ESTIMATORS)}, got {estimator!r}')
     if ESTIMATORS[estimator] is None:
-        return StaticTargetKF(x, P, gate=gate)
-    return PixelStereoFilter(x, P, sensor, gate=gate, method=ESTIMATORS[estimator])
+        return StaticTargetKF(x, P, gate=gate, max_rejections=max_rejections)
+    return PixelStereoFilter(x, P, sensor, gate=gate, method=ESTIMATORS[estimator],
+                             max_rejections=max_rejections)

@@ -26,7 +26,8 @@ from typing import Optional, Tuple
 
 from activeloc_ros.estimation.detection import check_dropout, check_mode, detection_probability
 from activeloc_ros.estimation.kalman import (
-    check_cov, check_vector, FilterInputError, REINIT_INFLATION, StaticTargetKF,
+    check_cov, check_vector, FilterInputError, MAX_CONSECUTIVE_REJECTIONS, REINIT_INFLATION,
+    StaticTargetKF,
 )
 from activeloc_ros.estimation.pixel_filter import make_target_filter, PixelStereoFilter
 from activeloc_ros.estimation.sample_belief import (
@@ -104,11 +105,13 @@ class TargetBelief:
     :param gate: the filter's chi-square gate, or None.
     :param seed: seed of the sample belief's own Generator.
     :param dropout: probability in [0, 1] that a visible target yields nothing.
+    :param max_rejections: the filter's lock-out recovery bound (None: never restart).
     """
 
     def __init__(self, x0, P0, sensor, mode: str, estimator: str = 'world',
                  gate: Optional[float] = None, seed=0, n_samples: int = DEFAULT_N_SAMPLES,
-                 dropout: float = 0.0, tight_trace: float = TIGHT_TRACE_M2):
+                 dropout: float = 0.0, tight_trace: float = TIGHT_TRACE_M2,
+                 max_rejections: Optional[int] = MAX_CONSECUTIVE_REJECTIONS):
         x0 = check_vector('prior mean', x0)
         P0 = check_cov('prior covariance', P0)
         self.sensor = sensor
@@ -116,20 +119,33 @@ class TargetBelief:
         self.mode = check_mode(mode)
         self.estimator = estimator
         self.gate = gate
+        self.max_rejections = max_rejections
         self.dropout = check_dropout(dropout)
         self.n_negative = 0
         self.n_reopened = 0
         self._seed = seed
         self._n_samples = n_samples
         self._tight_trace = tight_trace
-        self.filter = None
         self.samples: Optional[SampleBelief] = None
-        make_target_filter(estimator, x0, P0, sensor, gate)  # reject a bad estimator now
-        if float(np.trace(P0)) < tight_trace:
-            self.filter = make_target_filter(estimator, x0, P0, sensor, gate)
-        else:
-            self.samples = SampleBelief(x0, P0, sensor, mode, n_samples=n_samples, seed=seed,
-                                        dropout=self.dropout, tight_trace=tight_trace)
+        self.filter = self._new_filter(x0, P0)  # also refuses a bad estimator name
+        if not float(np.trace(P0)) < tight_trace:
+            self._new_samples(x0, P0)
+
+    def _new_filter(self, x, P):
+        """Return the mission's filter started at N(x, P) (the belief holds it from now)."""
+        self.samples = None
+        self.filter = make_target_filter(self.estimator, x, P, self.sensor, self.gate,
+                                         self.max_rejections)
+        return self.filter
+
+    def _new_samples(self, x, P) -> None:
+        """Start the sample set at N(x, P); each re-opening draws from a stream of its own."""
+        seed = self._seed if not self.n_reopened else \
+            [*np.atleast_1d(self._seed).tolist(), self.n_reopened]
+        self.samples = SampleBelief(x, P, self.sensor, self.mode, n_samples=self._n_samples,
+                                    seed=seed, dropout=self.dropout,
+                                    tight_trace=self._tight_trace)
+        self.filter = None
 
     # --- state -----------------------------------------------------------------------
     @property
@@ -178,9 +194,7 @@ class TargetBelief:
                 return self._restart_from(y, Q, str(err))
             if not self.samples.is_tight():
                 return BeliefUpdate(FUSED)
-            x, P = self.samples.mean, self.samples.cov
-            self.filter = make_target_filter(self.estimator, x, P, self.sensor, self.gate)
-            self.samples = None
+            self._new_filter(self.samples.mean, self.samples.cov)
             return BeliefUpdate(FUSED, handed_over=True)
         if isinstance(self.filter, StaticTargetKF):
             result = self.filter.update(y, Q)
@@ -200,17 +214,13 @@ class TargetBelief:
         """
         P = REINIT_INFLATION * Q
         self.n_reopened += 1
-        if float(np.trace(P)) < self._tight_trace:
-            self.filter = make_target_filter(self.estimator, y, P, self.sensor, self.gate)
-            self.samples = None
-            return BeliefUpdate(FUSED, f'restarted from the measurement ({why})',
-                                handed_over=True, reinitialised=True)
-        self.samples = SampleBelief(y, P, self.sensor, self.mode, n_samples=self._n_samples,
-                                    seed=[*np.atleast_1d(self._seed).tolist(),
-                                          self.n_reopened],
-                                    dropout=self.dropout, tight_trace=self._tight_trace)
+        tight = float(np.trace(P)) < self._tight_trace
+        if tight:
+            self._new_filter(y, P)
+        else:
+            self._new_samples(y, P)
         return BeliefUpdate(FUSED, f'restarted from the measurement ({why})',
-                            reinitialised=True)
+                            handed_over=tight, reinitialised=True)
 
     def miss(self, centre, heading) -> BeliefUpdate:
         """
@@ -249,13 +259,7 @@ class TargetBelief:
                     self._set_filter(x_new, P_new)
                     return BeliefUpdate(NEGATIVE)
         self.n_reopened += 1
-        P_open = REINIT_INFLATION * P + REOPEN_SIGMA_M ** 2 * np.eye(2)
-        self.samples = SampleBelief(x, P_open, self.sensor, self.mode,
-                                    n_samples=self._n_samples,
-                                    seed=[*np.atleast_1d(self._seed).tolist(),
-                                          self.n_reopened],
-                                    dropout=self.dropout, tight_trace=self._tight_trace)
-        self.filter = None
+        self._new_samples(x, REINIT_INFLATION * P + REOPEN_SIGMA_M ** 2 * np.eye(2))
         self.samples.miss(centre, heading)
         return BeliefUpdate(NEGATIVE, f'miss of probability {total:.3g} under the filter: '
                             f'search re-opened', reinitialised=True)

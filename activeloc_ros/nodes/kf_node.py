@@ -170,18 +170,15 @@ class KalmanFilterNode(Node):
                  bounds=(0, 2 ** 31 - 1), read_only=True)
         mission = load_mission(mission_name)
         gate = self._gate_threshold()
-        self._max_rejections = max_rej or None
         self._beliefs = {
             t.name: TargetBelief(t.prior_mean, t.prior_cov, mission.sensor, noise, model, gate,
-                                 seed=belief_seed(seed, i), dropout=dropout)
+                                 seed=belief_seed(seed, i), dropout=dropout,
+                                 max_rejections=max_rej or None)
             for i, t in enumerate(mission.targets)}
-        for belief in self._beliefs.values():
-            self._limit_rejections(belief)
         self._check_depth = model == 'pixel' or noise == 'pixel'
         names = list(self._beliefs)
         self._fused = dict.fromkeys(names, 0)
         self._rejected = dict.fromkeys(names, 0)
-        self._negative = dict.fromkeys(names, 0)
         self._last_reason = dict.fromkeys(names, '')
         self._last_stamp = dict.fromkeys(names, -1)  # of the last event, ns
 
@@ -226,7 +223,7 @@ class KalmanFilterNode(Node):
     @property
     def negative_counts(self):
         """Return the number of misses fused so far, by target name."""
-        return dict(self._negative)
+        return {name: b.n_negative for name, b in self._beliefs.items()}
 
     @property
     def pose_count(self) -> int:
@@ -256,11 +253,6 @@ class KalmanFilterNode(Node):
                 belief.gate = gate  # the filter a hand-over builds
                 if belief.filter is not None:
                     belief.filter.gate = gate
-
-    def _limit_rejections(self, belief: TargetBelief) -> None:
-        """Give a belief's filter (once there is one) the node's lock-out recovery bound."""
-        if belief.filter is not None:
-            belief.filter.max_rejections = self._max_rejections
 
     # --- callbacks ------------------------------------------------------------------------
     def _check_stamp(self, name: str, stamp, what: str = 'stamp') -> bool:
@@ -346,7 +338,6 @@ class KalmanFilterNode(Node):
         except FilterInputError as exc:
             self._reject(name, KfCategory.POSE, f'miss pose unusable: {exc}', stamp)
             return
-        self._negative[name] += 1
         self._event(name, stamp, searching, update, KfResult.NEGATIVE)
 
     def _on_pose(self, msg: PoseStamped) -> None:
@@ -389,7 +380,6 @@ class KalmanFilterNode(Node):
         belief = self._beliefs[name]
         self._last_stamp[name] = stamp_to_nanoseconds(stamp)
         if update.handed_over:
-            self._limit_rejections(belief)
             self.get_logger().info(f'{name}: belief tight, handed over to the filter')
         if update.reinitialised or (update.reason and update.result != FUSED):
             self.get_logger().warning(f'{name}: {update.reason}')
@@ -424,7 +414,7 @@ class KalmanFilterNode(Node):
             ('fused', self._fused[name]), ('rejected', self._rejected[name]),
             ('last_reason', self._last_reason[name]),
             ('mahalanobis2', '' if mahalanobis2 is None else float(mahalanobis2)),
-            ('trace', float(np.trace(belief.P))), ('negative', self._negative[name]),
+            ('trace', float(np.trace(belief.P))), ('negative', belief.n_negative),
             (StatusKey.STAMP, stamp_to_text(stamp)),
             (StatusKey.PHASE, BeliefPhase(belief.phase))])
 
