@@ -169,11 +169,6 @@ class TargetBelief:
             return None
         return self.samples.samples, self.samples.weights
 
-    @property
-    def searched_out(self) -> bool:
-        """Return True once a miss was impossible under the sample belief."""
-        return self.samples is not None and self.samples.searched_out
-
     # --- updates ---------------------------------------------------------------------
     def detect(self, y, Q, centre, heading) -> BeliefUpdate:
         """
