@@ -249,60 +249,73 @@ def test_mission_with_four_node_processes_over_dds(tmp_path):
                                                                     seed=5)
     assert expected.completed
     common = {'mission': mission_path}
-    with h.claimed_domain() as domain, h.children() as procs, \
-            h.fresh_context(domain_id=domain) as ctx:
-        probe = h.make_probe(ctx)
-        pose_pub = probe.create_publisher(PoseStamped, interface.ROBOT_POSE_TOPIC,
-                                          interface.ROBOT_POSE_QOS)
-        with h.spinning(ctx, probe) as executor:
-            for script, params in [('stereo_sensor_node', dict(common, seed=5)),
-                                   ('kf_node', dict(common, seed=5)),
-                                   ('planner_node', dict(common, policy_file=policy_path))]:
-                procs.append(h.Child(script, h.ros_args(**params), domain, tmp_path))
-            # The filter runs (its latched priors reach the probe); planner and sensor
-            # answer a robot_pose in the wrong frame (planner/input, stereo_sensor/input), so
-            # their diagnostics reach the probe; the probe's goal_pose and diagnostics
-            # readers have matched the planner's and all three nodes' writers. Without a
-            # robot pose nothing moves yet.
-            bad_pose = pose2d_to_pose_stamped([0.0, 0.0], 0.0, None, 'odom')
-            readers = {sub.topic_name: sub for sub in probe.subscriptions}
+    for attempt in range(3):
+        with h.claimed_domain() as domain, h.children() as procs, \
+                h.fresh_context(domain_id=domain) as ctx:
+            probe = h.make_probe(ctx)
+            pose_pub = probe.create_publisher(PoseStamped, interface.ROBOT_POSE_TOPIC,
+                                              interface.ROBOT_POSE_QOS)
+            with h.spinning(ctx, probe) as executor:
+                for script, params in [('stereo_sensor_node', dict(common, seed=5)),
+                                       ('kf_node', dict(common, seed=5)),
+                                       ('planner_node', dict(common, policy_file=policy_path))]:
+                    procs.append(h.Child(script, h.ros_args(**params), domain, tmp_path))
+                # The filter runs (its latched priors reach the probe); planner and sensor
+                # answer a robot_pose in the wrong frame (planner/input, stereo_sensor/input), so
+                # their diagnostics reach the probe; the probe's goal_pose and diagnostics
+                # readers have matched the planner's and all three nodes' writers. Without a
+                # robot pose nothing moves yet.
+                bad_pose = pose2d_to_pose_stamped([0.0, 0.0], 0.0, None, 'odom')
+                readers = {sub.topic_name: sub for sub in probe.subscriptions}
 
-            def ready():
-                pose_pub.publish(bad_pose)
-                return bool(probe.named('planner/input') and probe.named('stereo_sensor/input')
-                            and all(probe.estimates[n] for n in h.NAMES)
-                            and readers['/goal_pose'].get_publisher_count() >= 1
-                            and readers['/diagnostics'].get_publisher_count() >= 3)
+                def ready():
+                    pose_pub.publish(bad_pose)
+                    return bool(probe.named('planner/input') and probe.named('stereo_sensor/input')
+                                and all(probe.estimates[n] for n in h.NAMES)
+                                and readers['/goal_pose'].get_publisher_count() >= 1
+                                and readers['/diagnostics'].get_publisher_count() >= 3)
 
-            assert h.wait_until(executor, probe, ready, timeout=30.0, period=0.1), \
-                [(c.tag, c.process.poll(), c.stderr()[-500:]) for c in procs]
-            assert not probe.goals, 'the planner must wait for a robot pose'
-            procs.append(h.Child('robot_sim_node', h.ros_args(
-                **common, time_scale=1000.0, publish_rate_hz=100.0), domain, tmp_path))
-            assert h.wait_until(executor, probe, probe.complete, timeout=60.0), (
-                probe.planner_states()[-3:], [(c.tag, c.stderr()[-800:]) for c in procs])
-            final = [v for v in probe.planner_states() if v['state'] == 'complete'][-1]
+                assert h.wait_until(executor, probe, ready, timeout=30.0, period=0.1), \
+                    [(c.tag, c.process.poll(), c.stderr()[-500:]) for c in procs]
+                assert not probe.goals, 'the planner must wait for a robot pose'
+                procs.append(h.Child('robot_sim_node', h.ros_args(
+                    **common, time_scale=1000.0, publish_rate_hz=100.0), domain, tmp_path))
+                assert h.wait_until(executor, probe, probe.complete, timeout=60.0), (
+                    probe.planner_states()[-3:], [(c.tag, c.stderr()[-800:]) for c in procs])
+                final = [v for v in probe.planner_states() if v['state'] == 'complete'][-1]
 
-            # A late-joining subscriber gets each latched estimate: the final one.
-            late = {}
-            from rclpy.node import Node
-            reader = Node('late_reader', context=ctx)
-            executor.add_node(reader)
-            try:
-                for name in h.NAMES:
-                    reader.create_subscription(
-                        PoseWithCovarianceStamped, interface.estimate_topic(name),
-                        lambda msg, name=name: late.setdefault(name, msg), interface.ESTIMATE_QOS)
-                assert h.wait_until(executor, reader, lambda: len(late) == len(h.NAMES))
-            finally:
-                executor.remove_node(reader)
-                reader.destroy_node()
-            sensor = [v for _, v in probe.named('stereo_sensor')]
+                # A late-joining subscriber gets each latched estimate: the final one.
+                late = {}
+                from rclpy.node import Node
+                reader = Node('late_reader', context=ctx)
+                executor.add_node(reader)
+                try:
+                    for name in h.NAMES:
+                        reader.create_subscription(
+                            PoseWithCovarianceStamped, interface.estimate_topic(name),
+                            lambda msg, name=name: late.setdefault(name, msg),
+                            interface.ESTIMATE_QOS)
+                    assert h.wait_until(executor, reader, lambda: len(late) == len(h.NAMES))
+                finally:
+                    executor.remove_node(reader)
+                    reader.destroy_node()
+                sensor = [v for _, v in probe.named('stereo_sensor')]
 
-        codes = {c.tag: c.stop(signal.SIGINT) for c in procs}
-    assert codes == dict.fromkeys(codes, 0), {c.tag: c.stderr()[-1500:] for c in procs}
-    for child in procs:
-        assert 'Traceback' not in child.stderr(), (child.tag, child.stderr())
+            codes = {c.tag: c.stop(signal.SIGINT) for c in procs}
+        assert codes == dict.fromkeys(codes, 0), {c.tag: c.stderr()[-1500:] for c in procs}
+        for child in procs:
+            assert 'Traceback' not in child.stderr(), (child.tag, child.stderr())
+        # The kf matches every measurement to the robot_pose of its stamp. If its robot_pose
+        # reader matched robot_sim's writer only after the pose of the first picture (seen
+        # about once in 5 runs), that measurement is refused (category pose), the planner
+        # re-plans, and the run is not the in-process one: start the processes again.
+        lost = [v for _, v in probe.named('kf')
+                if v['result'] == 'rejected' and v['category'] == 'pose']
+        if not lost:
+            break
+        print(f'attempt {attempt}: the kf lost a measurement to discovery: {lost}')
+    else:
+        raise AssertionError(f'the kf lost a measurement to discovery in 3 runs: {lost}')
 
     # The same mission as in-process: counters, every goal, every observation's outcome.
     assert final['failed'] == ''
