@@ -17,12 +17,17 @@ a DiagnosticStatus, so what is published is exactly the documented string.
 
 from enum import Enum
 
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 # --- frame and topics ---------------------------------------------------------------------
 FRAME_ID = 'map'
 
 ROBOT_POSE_TOPIC = 'robot_pose'
+# robot_sim's ground truth (same stamps as robot_pose): the simulated sensor takes its
+# pictures from it, while robot_pose carries what the robot believes (pose noise).
+TRUE_POSE_TOPIC = 'sim/true_pose'
 GOAL_POSE_TOPIC = 'goal_pose'
 OBSERVE_TARGET_TOPIC = 'observe_target'
 PLANNER_PATH_TOPIC = 'planner/path'
@@ -50,6 +55,13 @@ def belief_topic(target_name: str) -> str:
     return f'targets/{target_name}/belief'
 
 
+ROBOT_POSE_TYPES = {
+    'PoseStamped': PoseStamped,  # no covariance: parameter pose_stddev applies
+    'Odometry': Odometry,  # nav_msgs, as robot bases and simulators publish
+    'PoseWithCovarianceStamped': PoseWithCovarianceStamped,  # as AMCL publishes amcl_pose
+}
+"""Values of parameter ``robot_pose_type``: the message type of ``robot_pose``."""
+
 BELIEF_FIELDS = ('x', 'y', 'weight')
 """Fields of a belief cloud (sensor_msgs/PointCloud2), each one float64, in this order."""
 
@@ -70,6 +82,7 @@ def latched() -> QoSProfile:
 
 
 ROBOT_POSE_QOS = reliable(10)
+TRUE_POSE_QOS = reliable(10)
 GOAL_POSE_QOS = latched()
 OBSERVE_TARGET_QOS = reliable(10)
 MEASUREMENT_QOS = reliable(10)
@@ -187,3 +200,4 @@ class RobotSimEvent(WireText):
     GOAL_ACCEPTED = 'goal_accepted'
     GOAL_REJECTED = 'goal_rejected'
     GOAL_REACHED = 'goal_reached'
+    GOAL_ABORTED = 'goal_aborted'

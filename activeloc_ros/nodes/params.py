@@ -14,7 +14,7 @@ refused with the old value kept and a reason of the form ``parameter <name> must
 
 from dataclasses import dataclass
 import math
-from typing import Any, Optional, Sequence, Tuple
+from typing import Any, Callable, Optional, Sequence, Tuple
 
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult,
@@ -27,6 +27,7 @@ class _Rule:
     bounds: Optional[Tuple[float, float]]
     choices: Optional[Tuple[Any, ...]]
     read_only: bool
+    check: Optional[Callable[[Any], str]] = None
 
 
 def _refuse(reason: str) -> SetParametersResult:
@@ -48,13 +49,16 @@ class NodeParameters:
 
     def declare(self, name: str, default, description: str, *,
                 bounds: Optional[Tuple[float, float]] = None,
-                choices: Optional[Sequence] = None, read_only: bool = False):
+                choices: Optional[Sequence] = None, read_only: bool = False,
+                check: Optional[Callable[[Any], str]] = None):
         """
         Declare a parameter with its descriptor and return its (possibly overridden) value.
 
         :param bounds: inclusive (low, high); an integer range for an int default, a
             floating-point range otherwise.
         :param choices: the values allowed (named in ``additional_constraints``).
+        :param check: returns why a value is refused ('' if it is not), for rules a
+            descriptor cannot say (the elements of an array).
         :raises InvalidParameterValueException: the initial value breaks a rule.
         """
         descriptor = ParameterDescriptor(description=description, read_only=read_only)
@@ -70,7 +74,7 @@ class NodeParameters:
             choices = tuple(choices)
             descriptor.additional_constraints = \
                 'one of ' + ', '.join(repr(c) for c in choices)
-        self._rules[name] = _Rule(bounds, choices, read_only)
+        self._rules[name] = _Rule(bounds, choices, read_only, check)
         return self._node.declare_parameter(name, default, descriptor).value
 
     def validate(self, parameters) -> SetParametersResult:
@@ -100,4 +104,8 @@ class NodeParameters:
                 return f'parameter {name} must be in [{low!r}, {high!r}], got {value!r}'
         if rule.choices is not None and value not in rule.choices:
             return f'parameter {name} must be one of {rule.choices}, got {value!r}'
+        if rule.check is not None:
+            reason = rule.check(value)
+            if reason:
+                return f'parameter {name} {reason}'
         return ''
