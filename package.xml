@@ -8,7 +8,9 @@
     (local and global) dynamic-programming planner, stereo sensor model, Kalman filter and
     robot simulator as rclpy nodes, plus an offline policy precompute CLI.
   </description>
-  <maintainer email="maintainers@activeloc.invalid">activeloc_ros maintainers</maintainer>
+  <!-- Nobody maintains this package. The address is in the reserved .invalid domain
+       (RFC 2606): it reaches no one and is not a contact. -->
+  <maintainer email="unmaintained@activeloc-ros.invalid">unmaintained</maintainer>
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>

@@ -17,7 +17,11 @@ setup(
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
-        ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
+        # Mission presets (config/*.yaml) and the RViz config; the nodes' ROS parameter
+        # files go to config/params/, apart, so they are never taken for missions.
+        ('share/' + package_name + '/config',
+         sorted(glob('config/*.yaml')) + ['config/activeloc.rviz']),
+        ('share/' + package_name + '/config/params', sorted(glob('config/params/*.yaml'))),
     ],
     python_requires='>=3.10',
     install_requires=[
@@ -51,8 +55,10 @@ setup(
         ],
     },
     zip_safe=True,
-    maintainer='activeloc_ros maintainers',
-    maintainer_email='maintainers@activeloc.invalid',
+    # Nobody maintains this package: the name says so, and the address is in the reserved
+    # .invalid domain (RFC 2606), so it cannot be mistaken for a contact (or reach anyone).
+    maintainer='unmaintained',
+    maintainer_email='unmaintained@activeloc-ros.invalid',
     description='Active target localization with a mobile stereo camera, as ROS 2 nodes.',
     license='Apache-2.0',
     entry_points={

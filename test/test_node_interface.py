@@ -6,7 +6,7 @@ robot_sim, stereo_sensor and kf in a namespace publish and subscribe the topics 
 measurement, the belief clouds and the estimates go round through them (the kf's beliefs
 checked bit for bit against a TargetBelief fed the same); bad parameters are refused at run time
 (also through the parameter service) and at start, in-process and from each console
-script (exit 2, one line on stderr); ``config/nodes.yaml`` loads. In-process tests build
+script (exit 2, one line on stderr); ``config/params/nodes.yaml`` loads. In-process tests build
 the nodes and a probe (conftest ``basic_probe``) in a fresh rclpy Context on one executor
 and wait on futures with deadlines (no sleeps); console scripts run as child processes in
 a ROS domain of their own; DDS stays on this host (``conftest.py``).
@@ -274,7 +274,7 @@ def test_invalid_initial_parameters_fail_loudly(context, basic_mission):
 
 
 def test_nodes_yaml_params_file_loads(context):
-    params_file = h.REPO_ROOT / 'config' / 'nodes.yaml'
+    params_file = h.REPO_ROOT / 'config' / 'params' / 'nodes.yaml'
     settings = yaml.safe_load(params_file.read_text(encoding='utf-8'))
     cli = ['--ros-args', '--params-file', str(params_file)]
     nodes = []

@@ -26,6 +26,7 @@ from activeloc_ros.mission.fields import type_name
 from activeloc_ros.mission.model import MAX_TARGETS, Mission, TARGET_NAME_RE
 from activeloc_ros.mission.presets import (
     DEFAULT_PRESET, is_preset_name, list_presets, PACKAGE_NAME, preset_dirs, preset_path,
+    ros_parameter_file_reason,
 )
 from activeloc_ros.mission.units import fov_rad_to_deg
 from activeloc_ros.mission.yaml_io import dump_yaml, parse_yaml, read_yaml_file
@@ -78,6 +79,9 @@ def mission_from_dict(data: dict, source: str) -> Mission:
     if not isinstance(data, dict):
         raise MissionError(source, '', 'must be a YAML mapping at the top level, got '
                                        f'{type_name(data)}')
+    parameter_file = ros_parameter_file_reason(data)
+    if parameter_file:  # say so, rather than 'robot_sim: unknown key'
+        raise MissionError(source, '', parameter_file)
     try:
         mission = schema.build(Mission, data)
     except FieldError as exc:

@@ -1,18 +1,70 @@
-"""Preset missions: where their YAML files are looked up, by name."""
+"""
+Preset missions: where their YAML files are looked up, by name.
+
+A preset is a mission YAML file directly in a ``config`` directory (``config/<name>.yaml``).
+ROS 2 parameter files for the nodes live apart, in ``config/params/`` (installed to
+``share/activeloc_ros/config/params/``), so they are never listed or loaded as missions; a
+parameter file given as a mission anyway (a path, or a stale copy in an old install's
+``config/``) is refused by name (:func:`ros_parameter_file_reason`).
+"""
 
 import os
 import pathlib
 import re
 import site
 import sys
-from typing import List, Optional
+from typing import Any, List, Optional
 
 from activeloc_ros.mission.errors import MissionError
+from activeloc_ros.mission.yaml_io import read_yaml_file
 
 DEFAULT_PRESET = 'hex10'
 PACKAGE_NAME = 'activeloc_ros'
+ROS_PARAMETERS_KEY = 'ros__parameters'
+"""The key under which a ROS 2 parameter file holds a node's parameters."""
+PARAMS_SUBDIR = 'params'
+"""The folder of ``config/`` that holds the nodes' ROS 2 parameter files, not presets."""
 
 _PRESET_NAME_RE = re.compile(r'^[A-Za-z0-9][A-Za-z0-9_-]*$')
+_MAX_NAMESPACE_DEPTH = 16  # rcl allows namespaces as nested keys; a mission is not this deep
+
+
+def ros_parameter_sections(data: Any) -> List[str]:
+    """
+    Return the node keys under which `data` (parsed YAML) holds ``ros__parameters``.
+
+    A ROS 2 parameter file maps node names (``robot_sim``, ``/**``, ``/ns/kf``), possibly
+    nested as namespaces (``ns: {kf: {ros__parameters: ...}}``), to a mapping with the key
+    ``ros__parameters``. The keys are returned joined by '/', in file order; [] if `data`
+    has none (every mission).
+    """
+    sections = []
+
+    def visit(mapping: dict, path: List[str]) -> None:
+        if len(path) > _MAX_NAMESPACE_DEPTH:
+            return
+        for key, value in mapping.items():
+            if not isinstance(value, dict):
+                continue
+            if ROS_PARAMETERS_KEY in value:
+                sections.append('/'.join([*path, str(key)]))
+            else:
+                visit(value, [*path, str(key)])
+
+    if isinstance(data, dict):
+        visit(data, [])
+    return sections
+
+
+def ros_parameter_file_reason(data: Any) -> str:
+    """Return why parsed YAML `data` is a ROS 2 parameter file, not a mission; '' if not."""
+    sections = ros_parameter_sections(data)
+    if not sections:
+        return ''
+    shown = ', '.join(sections[:6]) + (', ...' if len(sections) > 6 else '')
+    return (f'is a ROS 2 parameter file ({ROS_PARAMETERS_KEY} under {shown}), not a mission: '
+            'pass it to the nodes with --ros-args --params-file FILE; for a mission give a '
+            'preset name (activeloc config list) or a mission YAML file')
 
 
 def _source_tree_config_dir() -> Optional[pathlib.Path]:
@@ -67,11 +119,25 @@ def preset_dirs() -> List[pathlib.Path]:
     return result
 
 
+def _is_parameter_file(path: pathlib.Path) -> bool:
+    """Return True if the YAML file `path` is a ROS 2 parameter file (not a mission)."""
+    try:
+        return bool(ros_parameter_sections(read_yaml_file(path, str(path))))
+    except MissionError:
+        return False  # unreadable: still listed, and loading it says what is wrong
+
+
 def list_presets() -> List[str]:
-    """Return the sorted names of all presets found in :func:`preset_dirs`."""
+    """
+    Return the sorted names of all presets found in :func:`preset_dirs`.
+
+    ROS 2 parameter files are left out, so that a stale ``config/nodes.yaml`` of an older
+    install is not offered as a mission.
+    """
     names = set()
     for directory in preset_dirs():
-        names.update(p.stem for p in directory.glob('*.yaml') if p.is_file())
+        names.update(p.stem for p in directory.glob('*.yaml')
+                     if p.is_file() and not _is_parameter_file(p))
     return sorted(names)
 
 

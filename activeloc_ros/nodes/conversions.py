@@ -402,10 +402,13 @@ def make_status(name: str, level: DiagnosticLevel, message: str,
                 values: Iterable[Tuple[str, object]] = (),
                 hardware_id: str = '') -> DiagnosticStatus:
     """
-    Build a DiagnosticStatus; every value is converted with str() (floats with repr).
+    Build a DiagnosticStatus; every value becomes plain text, none is refused.
 
     Enum members (the ``str`` enums of :mod:`activeloc_ros.nodes.interface`) become their
-    plain value, in the name, message and hardware_id as in keys and values.
+    plain value, in the name, message and hardware_id as in keys and values. Numbers, numpy
+    scalars and 0-d arrays included, become plain number text that float() (or int()) reads
+    back exactly: floats their repr ('88.875', 'nan'), integers their digits; booleans are
+    'true'/'false'; sequences '[a, b]' (see :func:`_value_text`).
 
     :param level: DiagnosticStatus.OK/WARN/ERROR/STALE (bytes) or the int 0..3.
     :param values: (key, value) pairs, kept in order.
@@ -420,10 +423,30 @@ def make_status(name: str, level: DiagnosticLevel, message: str,
 
 
 def _value_text(value) -> str:
+    """
+    Return the plain text of a status value; every value gets one, none is refused.
+
+    Numbers come out as Python would print a plain number, whatever their type: numpy
+    scalars and 0-d arrays are unwrapped first, since repr(np.float64(x)) is
+    'np.float64(x)' under numpy 2 (and np.float64 is a float subclass, so it must not reach
+    repr as it is). Floats use repr (the shortest text that float() reads back to the same
+    double, 'nan', 'inf'), integers str, booleans 'true'/'false' (as ROS parameters and
+    YAML write them). Sequences (list, tuple, arrays) become '[a, b, ...]' of their items.
+    """
     if isinstance(value, Enum):
         value = value.value
-    if isinstance(value, float):
-        return repr(value)
+    if isinstance(value, np.ndarray):
+        value = value.item() if value.ndim == 0 else value.tolist()
+    elif isinstance(value, np.generic):
+        value = value.item()  # numpy scalar -> the Python bool, int, float, complex or str
+    if isinstance(value, (bool, np.bool_)):
+        return 'true' if value else 'false'
+    if isinstance(value, (float, np.floating)):  # np.longdouble stays numpy after item()
+        return repr(float(value))
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))  # int(): an IntEnum or other int subclass prints its number
+    if isinstance(value, (list, tuple)):
+        return '[' + ', '.join(_value_text(item) for item in value) + ']'
     return str(value)
 
 

@@ -4,7 +4,8 @@ The one status publisher of the nodes: one DiagnosticStatus per array on ``diagn
 Every status a node publishes goes through :meth:`StatusPublisher.publish`: hardware_id is
 the node's fully qualified name, the array is stamped with the node clock's now, and the
 name, message, keys and values are plain strings (enum members of
-:mod:`activeloc_ros.nodes.interface` become their values, floats their repr; see
+:mod:`activeloc_ros.nodes.interface` become their values; numbers, numpy scalars included,
+plain number text that float() reads back exactly; see
 :func:`activeloc_ros.nodes.conversions.make_status`).
 """
 

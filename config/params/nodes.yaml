@@ -1,4 +1,6 @@
-# Parameters of the activeloc_ros nodes, for `--ros-args --params-file config/nodes.yaml`.
+# Parameters of the activeloc_ros nodes, for
+# `--ros-args --params-file config/params/nodes.yaml` (installed to
+# share/activeloc_ros/config/params/nodes.yaml). Not a mission: missions are config/*.yaml.
 # Keys are node names without a namespace (they match /robot_sim, /stereo_sensor, /kf); for
 # nodes started in a namespace use '/<ns>/robot_sim:' or '/**/robot_sim:'.
 # Reference: the module docstrings of activeloc_ros/nodes/*_node.py.
@@ -18,6 +20,9 @@ stereo_sensor:
     seed: 0                        # read-only, >= 0
     dropout: 0.0                   # [0, 1] probability of no measurement when visible
     fresh_pose_timeout_s: 0.5      # [0, 60] wait for a robot_pose newer than the request
+    # robot_pose_type: PoseStamped # read-only: PoseStamped | Odometry | PoseWithCovarianceStamped
+    # camera_mount: [0.0, 0.0, 0.0]  # read-only [x, y, yaw] of the rig in the base frame
+    # pose_stddev: [0.0, 0.0, 0.0]   # [x, y, yaw] used where robot_pose has no covariance
 
 kf:
   ros__parameters:
@@ -31,6 +36,9 @@ kf:
     noise_mode: gaussian           # read-only: the stereo_sensor's (its detection model: what a miss says)
     dropout: 0.0                   # read-only [0, 1]: the stereo_sensor's
     seed: 0                        # read-only, >= 0: seed of the sample beliefs
+    # robot_pose_type: PoseStamped # read-only: PoseStamped | Odometry | PoseWithCovarianceStamped
+    # camera_mount: [0.0, 0.0, 0.0]  # read-only [x, y, yaw] of the rig in the base frame
+    # pose_stddev: [0.0, 0.0, 0.0]   # [x, y, yaw] used where robot_pose has no covariance
 
 planner:
   ros__parameters:
@@ -38,9 +46,13 @@ planner:
     policy_file: ''                # read-only: .npz from `activeloc precompute`; '' = solve at start
     planner: dp                    # read-only: dp | greedy | nearest | random
     seed: 0                        # read-only, seed of the random baseline
-    goal_tolerance_m: 0.05         # [1e-4, 10] arrival tolerance
+    goal_tolerance_m: 0.25         # [1e-4, 10] m arrival tolerance (Nav2's default)
+    yaw_tolerance_rad: 0.25        # [1e-4, 3.2] rad arrival heading tolerance (Nav2's default)
     observe_timeout_s: 5.0         # [0.01, 600] wall seconds before an observation counts as a miss
     stale_timeout_s: 5.0           # [0.01, 3600] no goal while robot_pose is older than this
     tick_hz: 50.0                  # read-only [1, 1000] state-machine rate
     noise_mode: gaussian           # read-only: the stereo_sensor's, for the search views
     dropout: 0.0                   # read-only [0, 1]: the stereo_sensor's, for the search views
+    # robot_pose_type: PoseStamped # read-only: PoseStamped | Odometry | PoseWithCovarianceStamped
+    # camera_mount: [0.0, 0.0, 0.0]  # read-only [x, y, yaw] of the rig in the base frame
+    # pose_stddev: [0.0, 0.0, 0.0]   # [x, y, yaw] used where robot_pose has no covariance
