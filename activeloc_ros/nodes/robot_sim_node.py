@@ -1,34 +1,79 @@
 """
 Kinematic robot simulator: node ``robot_sim``.
 
-Motion model (deliberately simple): the robot drives in a straight line towards the latest
-accepted goal at ``max_speed_mps`` (simulated metres per simulated second) with its yaw along
-the direction of travel; once the remaining distance fits in one step it snaps to the goal
-position and takes the goal's yaw. Simulated time runs ``time_scale`` times faster than the
-steady (wall) clock, measured between timer ticks, so missions can run faster than real
-time. Header stamps are the node clock's time (ROS time), not simulated time.
+Motion model (deliberately simple): the robot drives in a straight line towards the end point
+of the latest accepted goal at ``max_speed_mps`` (simulated metres per simulated second) with
+its yaw along the direction of travel; once the remaining distance fits in one step it snaps
+to the end point. Simulated time runs ``time_scale`` times faster than the steady (wall)
+clock, measured between timer ticks, so missions can run faster than real time. Header
+stamps are the node clock's time (ROS time), not simulated time.
+
+Imperfect navigation (both off by default, so the robot then ends exactly on every goal):
+
+* ``stop_short_m``: each goal ends a uniform random distance in [0, stop_short_m] short of
+  the goal along the drive, never past it (a goal closer than that ends where the robot
+  is), with the goal's yaw;
+* ``abort_probability``: each accepted goal is aborted with this probability at a uniform
+  random fraction of its drive; the robot stops there (yaw: its direction of travel) and
+  reports ``goal_aborted``. A new goal (even the same pose sent again) is accepted as usual.
+
+Pose noise (all off by default, so robot_pose is then the true pose bit for bit). The
+published robot_pose is the true pose plus an offset over (x, y, yaw) in ``frame_id``:
+
+    offset = pose_bias + b + diag(pose_noise_stddev) z,  b ~ N(0, diag(pose_bias_stddev^2))
+
+where b is drawn once per run (a constant, per-mission localisation error) and z ~ N(0, I)
+afresh on every publication (white noise). Messages that carry a covariance (Odometry,
+PoseWithCovarianceStamped) carry diag(declared_pose_stddev^2) in rows and columns x, y, yaw
+of the 6x6, whatever the real error is: declare less than the truth to study an
+overconfident localiser. The true pose is published too, on ``sim/true_pose`` with the same
+header stamp as the robot_pose of that tick (and just before it), so that the simulated
+sensor takes its picture from the truth while the planner and filter use what the robot
+believes.
+
+Randomness: one ``seed`` gives three independent streams (numpy SeedSequence.spawn): the
+bias, the white noise (one draw of 3 per publication) and the navigation (one draw of 3 per
+accepted goal). So, whatever the timing of the ticks, the same seed and the same sequence of
+goals give the same bias, stops and aborts; the white noise depends on the tick count too.
 
 Topics (relative names, QoS from :mod:`activeloc_ros.nodes.interface`):
 
-* publishes ``robot_pose`` (geometry_msgs/PoseStamped, frame ``frame_id``) at
-  ``publish_rate_hz``;
+* publishes ``robot_pose`` at ``publish_rate_hz``, of type ``robot_pose_type``:
+  geometry_msgs/PoseStamped, nav_msgs/Odometry (child_frame_id ``base_link``; twist = the
+  commanded velocity in the base frame, simulated m/s: linear.x is the distance driven in
+  the last tick over its simulated duration, linear.y and angular.z are 0) or
+  geometry_msgs/PoseWithCovarianceStamped; frame ``frame_id``;
+* publishes ``sim/true_pose`` (geometry_msgs/PoseStamped, reliable, volatile, depth 10);
 * subscribes ``goal_pose`` (geometry_msgs/PoseStamped, reliable, transient local, depth 1);
 * publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray), one status per goal event,
   name ``robot_sim``, key ``event``:
 
-  - ``goal_accepted`` (OK, message 'goal accepted'): keys x, y, yaw;
+  - ``goal_accepted`` (OK, message 'goal accepted'): keys x, y, yaw of the goal;
   - ``goal_rejected`` (WARN, message 'goal rejected'): keys reason, frame_id; the previous
     goal is kept. A goal is rejected if its frame_id is not ``frame_id`` or a coordinate or
     the quaternion is not finite (or the quaternion is zero);
-  - ``goal_reached`` (OK, message 'goal reached'): keys x, y, yaw.
+  - ``goal_reached`` (OK, message 'goal reached'): keys x, y, yaw of the true pose actually
+    reached (the goal itself unless it stopped short);
+  - ``goal_aborted`` (WARN, message 'goal aborted'): keys x, y, yaw of the true pose where
+    the robot stopped, and reason.
 
 Parameters: ``mission`` (read-only, preset name or YAML path; gives the start pose and the
 default speed), ``start`` (read-only, [x, y, yaw]; default the mission's robot.start and
 robot.start_yaw), ``max_speed_mps`` (> 0; default the mission's), ``time_scale``
-([0.1, 1e4]), ``publish_rate_hz`` (read-only), ``frame_id`` (read-only, 'map').
-``max_speed_mps`` and ``time_scale`` may change at run time.
+([0.1, 1e4]), ``publish_rate_hz`` (read-only), ``frame_id`` (read-only, 'map'),
+``robot_pose_type`` (read-only, PoseStamped | Odometry | PoseWithCovarianceStamped),
+``seed`` (read-only, [0, 2^31 - 1]), ``pose_noise_stddev`` ([x, y, yaw] m, m, rad >= 0;
+default zeros), ``pose_bias_stddev`` (read-only, [x, y, yaw] >= 0; default zeros),
+``pose_bias`` ([x, y, yaw], any finite numbers; default zeros), ``declared_pose_stddev``
+([x, y, yaw] >= 0; default the initial pose_noise_stddev), ``stop_short_m`` ([0, 1000];
+default 0) and ``abort_probability`` ([0, 1]; default 0). The list parameters are 3 finite
+floats (write 0.0, not 0: an integer list is another parameter type). Everything but the
+read-only ones may change at run time; a change of pose_noise_stddev does not change
+declared_pose_stddev (set both), and stop_short_m and abort_probability apply from the next
+accepted goal.
 """
 
+from dataclasses import dataclass
 import math
 import time
 
@@ -37,19 +82,74 @@ from activeloc_ros.nodes.conversions import pose2d_to_pose_stamped, pose_stamped
 from activeloc_ros.nodes.diagnostics import StatusPublisher
 from activeloc_ros.nodes.interface import (
     FRAME_ID, GOAL_POSE_QOS, GOAL_POSE_TOPIC, NodeName, ROBOT_POSE_QOS, ROBOT_POSE_TOPIC,
-    RobotSimEvent, StatusKey, StatusName,
+    ROBOT_POSE_TYPES, RobotSimEvent, StatusKey, StatusName, TRUE_POSE_QOS, TRUE_POSE_TOPIC,
 )
 from activeloc_ros.nodes.params import NodeParameters
+from activeloc_ros.nodes.pose_input import robot_pose_message
 from activeloc_ros.nodes.runner import run_node
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
 import numpy as np
 from rclpy.node import Node
+
+ZEROS3 = [0.0, 0.0, 0.0]
+
+
+def triple_problem(value, nonnegative: bool) -> str:
+    """
+    Return why `value` is not a valid [x, y, yaw] list ('' if it is one).
+
+    :param nonnegative: the list holds standard deviations (each >= 0).
+    """
+    what = '3 finite numbers >= 0' if nonnegative else '3 finite numbers'
+    try:
+        v = np.asarray(list(value), dtype=float)
+    except (TypeError, ValueError):
+        return f'must be {what} [x, y, yaw], got {value!r}'
+    if v.shape != (3,) or not np.all(np.isfinite(v)) or (nonnegative and np.any(v < 0.0)):
+        return f'must be {what} [x, y, yaw], got {v.tolist()!r}'
+    return ''
+
+
+def _stddev_problem(value) -> str:
+    return triple_problem(value, nonnegative=True)
+
+
+def _offset_problem(value) -> str:
+    return triple_problem(value, nonnegative=False)
+
+
+def drive_end(position, goal, short: float) -> np.ndarray:
+    """
+    Return where a drive from `position` (2,) to `goal` (2,) ends when it stops `short` m early.
+
+    The end is on the segment: ``goal - short * u`` with u the unit vector of the drive, or
+    ``position`` itself if the goal is no farther than `short`. ``short == 0`` gives `goal`
+    exactly (a copy), bit for bit.
+    """
+    goal = np.array(goal, dtype=float)
+    delta = goal - position
+    distance = float(np.hypot(delta[0], delta[1]))
+    if short <= 0.0 or distance == 0.0:
+        return goal
+    remaining = max(0.0, distance - short)  # D_end = max(0, D - s)
+    return position + delta * (remaining / distance)
+
+
+@dataclass
+class Drive:
+    """An accepted goal as the simulator executes it."""
+
+    goal: np.ndarray  # (2,) the goal position
+    goal_yaw: float
+    end: np.ndarray  # (2,) where the robot stops: the goal, short of it or the abort point
+    abort_reason: str  # '' unless this drive is aborted at `end`
 
 
 class RobotSimNode(Node):
     """
-    Integrate a point robot towards the latest goal and publish its pose.
+    Integrate a point robot towards the latest goal and publish its (noisy) pose.
 
     :param kwargs: forwarded to :class:`rclpy.node.Node` (context, parameter_overrides,
         cli_args, namespace, ...).
@@ -76,13 +176,44 @@ class RobotSimNode(Node):
                  'wall-clock Hz.', bounds=(0.1, 1000.0), read_only=True)
         self._frame_id = p('frame_id', FRAME_ID, 'Frame of robot_pose; goals in any other '
                            'frame are rejected.', read_only=True)
+        self._pose_type = p('robot_pose_type', 'PoseStamped', 'Message type of robot_pose: '
+                            'PoseStamped, Odometry (nav_msgs) or PoseWithCovarianceStamped.',
+                            choices=tuple(ROBOT_POSE_TYPES), read_only=True)
+        seed = p('seed', 0, 'Seed of the pose bias, the white pose noise and the navigation '
+                 'draws (stop short, abort).', bounds=(0, 2 ** 31 - 1), read_only=True)
+        noise_stddev = p('pose_noise_stddev', list(ZEROS3), 'White Gaussian noise added to '
+                         'every robot_pose, standard deviations [x, y, yaw] (m, m, rad).',
+                         check=_stddev_problem)
+        bias_stddev = p('pose_bias_stddev', list(ZEROS3), 'Standard deviations [x, y, yaw] '
+                        '(m, m, rad) of a constant pose bias drawn once per run with the '
+                        'seed.', check=_stddev_problem, read_only=True)
+        p('pose_bias', list(ZEROS3), 'Explicit constant bias [x, y, yaw] (m, m, rad) added '
+          'to every robot_pose.', check=_offset_problem)
+        p('declared_pose_stddev', [float(s) for s in noise_stddev], 'Standard deviations '
+          '[x, y, yaw] (m, m, rad) of the covariance put in robot_pose messages that carry '
+          'one (default: pose_noise_stddev).', check=_stddev_problem)
+        p('stop_short_m', 0.0, 'Each goal ends a uniform random distance in [0, stop_short_m] '
+          'short of the goal along the drive.', bounds=(0.0, 1000.0))
+        p('abort_probability', 0.0, 'Probability that an accepted goal is aborted at a '
+          'uniform random fraction of its drive.', bounds=(0.0, 1.0))
+
+        # Independent streams from one seed: the navigation draws depend only on the goals,
+        # not on how many ticks (white-noise draws) happened in between.
+        bias_seq, noise_seq, nav_seq = np.random.SeedSequence(seed).spawn(3)
+        # b ~ N(0, diag(s_b^2)), drawn once
+        self._drawn_bias = np.asarray(bias_stddev, dtype=float) * \
+            np.random.default_rng(bias_seq).standard_normal(3)
+        self._noise_rng = np.random.default_rng(noise_seq)
+        self._nav_rng = np.random.default_rng(nav_seq)
 
         self._position = np.array(start[:2], dtype=float)
         self._yaw = float(start[2])
-        self._goal = None  # (position (2,), yaw) of the latest accepted goal
-        self._goal_reached = False
+        self._drive = None  # the Drive of the latest accepted goal, until it ends
+        self._speed = 0.0  # distance driven in the last tick / its simulated duration
 
-        self._pose_pub = self.create_publisher(PoseStamped, ROBOT_POSE_TOPIC, ROBOT_POSE_QOS)
+        self._true_pub = self.create_publisher(PoseStamped, TRUE_POSE_TOPIC, TRUE_POSE_QOS)
+        self._pose_pub = self.create_publisher(ROBOT_POSE_TYPES[self._pose_type],
+                                               ROBOT_POSE_TOPIC, ROBOT_POSE_QOS)
         self._status = StatusPublisher(self)
         self._goal_sub = self.create_subscription(PoseStamped, GOAL_POSE_TOPIC, self._on_goal,
                                                   GOAL_POSE_QOS)
@@ -90,7 +221,8 @@ class RobotSimNode(Node):
         self._timer = self.create_timer(1.0 / rate, self._on_timer)
         self.get_logger().info(
             f'mission {mission.name!r}: start ({self._position[0]:.3f}, '
-            f'{self._position[1]:.3f}, yaw {self._yaw:.3f}) in {self._frame_id!r}')
+            f'{self._position[1]:.3f}, yaw {self._yaw:.3f}) in {self._frame_id!r}; '
+            f'robot_pose is {self._pose_type}, seed {seed}')
 
     # --- callbacks ------------------------------------------------------------------------
     def _on_goal(self, msg: PoseStamped) -> None:
@@ -103,38 +235,89 @@ class RobotSimNode(Node):
         except ValueError as exc:
             self._reject_goal(str(exc), msg.header.frame_id)
             return
-        self._goal = (position, yaw)
-        self._goal_reached = False
+        self._drive = self._plan_drive(position, yaw)
         self._publish_status(DiagnosticStatus.OK, 'goal accepted', RobotSimEvent.GOAL_ACCEPTED,
-                             [('x', position[0]), ('y', position[1]), ('yaw', yaw)])
+                             [('x', float(position[0])), ('y', float(position[1])),
+                              ('yaw', float(yaw))])
 
     def _on_timer(self) -> None:
         now = time.monotonic()
         dt = (now - self._last_tick) * self.get_parameter('time_scale').value
         self._last_tick = now
-        if self._goal is not None and not self._goal_reached:
+        self._speed = 0.0
+        if self._drive is not None:
             self._advance(dt)
-        self._pose_pub.publish(pose2d_to_pose_stamped(
-            self._position, self._yaw, self.get_clock().now().to_msg(), self._frame_id))
+        stamp = self.get_clock().now().to_msg()
+        # The truth first, so a subscriber of both has it when the believed pose arrives.
+        self._true_pub.publish(pose2d_to_pose_stamped(
+            self._position, self._yaw, stamp, self._frame_id))
+        self._pose_pub.publish(self._robot_pose(stamp))
 
     # --- helpers --------------------------------------------------------------------------
+    def _plan_drive(self, goal, goal_yaw: float) -> Drive:
+        """Draw how the drive to a new goal ends (stop short, abort) and return it."""
+        u_short, u_abort, u_fraction = self._nav_rng.random(3)  # always 3: a stable stream
+        short = float(u_short) * self.get_parameter('stop_short_m').value  # s ~ U[0, s_max]
+        end = drive_end(self._position, goal, short)
+        reason = ''
+        probability = self.get_parameter('abort_probability').value
+        if u_abort < probability:  # u ~ U[0, 1): P(abort) = p exactly, never at p = 0
+            fraction = float(u_fraction)
+            end = self._position + (end - self._position) * fraction
+            reason = (f'simulated navigation failure (abort_probability {probability:g}) '
+                      f'after {100.0 * fraction:.0f} % of the drive')
+        return Drive(np.array(goal, dtype=float), float(goal_yaw), end, reason)
+
     def _advance(self, dt: float) -> None:
-        """Move up to max_speed * dt along the straight line to the goal."""
-        goal_position, goal_yaw = self._goal
-        delta = goal_position - self._position
+        """Move up to max_speed * dt along the straight line to the drive's end."""
+        drive = self._drive
+        delta = drive.end - self._position
         distance = float(np.hypot(delta[0], delta[1]))
-        step = self.get_parameter('max_speed_mps').value * dt
-        if distance <= step:
-            self._position = goal_position.copy()
-            self._yaw = goal_yaw
-            self._goal_reached = True
-            self._publish_status(DiagnosticStatus.OK, 'goal reached',
-                                 RobotSimEvent.GOAL_REACHED,
-                                 [('x', goal_position[0]), ('y', goal_position[1]),
-                                  ('yaw', goal_yaw)])
+        speed = self.get_parameter('max_speed_mps').value
+        step = speed * dt
+        if distance > step:
+            self._position = self._position + delta * (step / distance)
+            self._yaw = math.atan2(delta[1], delta[0])  # face the direction of travel
+            self._speed = speed
             return
-        self._position = self._position + delta * (step / distance)
-        self._yaw = math.atan2(delta[1], delta[0])  # face the direction of travel
+        self._position = drive.end.copy()
+        if dt > 0.0:
+            self._speed = distance / dt
+        self._drive = None
+        if drive.abort_reason:  # stopped on the way: the yaw stays that of the travel
+            if distance > 0.0:
+                self._yaw = math.atan2(delta[1], delta[0])
+            self.get_logger().warning(f'goal aborted: {drive.abort_reason}')
+            self._publish_status(DiagnosticStatus.WARN, 'goal aborted',
+                                 RobotSimEvent.GOAL_ABORTED,
+                                 [*self._pose_values(), (StatusKey.REASON, drive.abort_reason)])
+            return
+        self._yaw = drive.goal_yaw
+        self._publish_status(DiagnosticStatus.OK, 'goal reached', RobotSimEvent.GOAL_REACHED,
+                             self._pose_values())
+
+    def _pose_values(self):
+        return [('x', float(self._position[0])), ('y', float(self._position[1])),
+                ('yaw', float(self._yaw))]
+
+    def _robot_pose(self, stamp):
+        """Return the robot_pose message of this tick: the truth plus the pose offset."""
+        # offset = pose_bias + b + diag(s_white) z, z ~ N(0, I) drawn on every tick
+        z = self._noise_rng.standard_normal(3)
+        offset = np.asarray(self.get_parameter('pose_bias').value, dtype=float) + \
+            self._drawn_bias + \
+            np.asarray(self.get_parameter('pose_noise_stddev').value, dtype=float) * z
+        position, yaw = self._position, self._yaw
+        if np.any(offset):  # else the truth itself, bit for bit
+            position = position + offset[:2]
+            yaw = yaw + float(offset[2])
+        declared = np.asarray(self.get_parameter('declared_pose_stddev').value, dtype=float)
+        msg = robot_pose_message(self._pose_type, position, yaw, np.diag(declared ** 2),
+                                 stamp, self._frame_id)
+        if isinstance(msg, Odometry):
+            # The commanded velocity in the base frame: forward along the heading it drove.
+            msg.twist.twist.linear.x = float(self._speed)
+        return msg
 
     def _reject_goal(self, reason: str, frame_id: str) -> None:
         self.get_logger().warning(f'goal rejected: {reason}')
