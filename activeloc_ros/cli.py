@@ -137,6 +137,12 @@ def _register_sim(subparsers):
     parser.add_argument('--estimator', choices=('world', 'pixel'), default=None,
                         help="kf node's measurement model (default: pixel for pixel noise, "
                              'world for gaussian)')
+    parser.add_argument('--stop-short', type=float, default=0.0, metavar='M',
+                        help='imperfect robot: stop up to M metres short of each goal '
+                             '(default: 0)')
+    parser.add_argument('--abort', type=float, default=0.0, metavar='P',
+                        help='imperfect robot: give a goal up mid-way with probability P '
+                             '(default: 0)')
     parser.add_argument('--quiet', action='store_true', help='no progress output')
     parser.set_defaults(func=_cmd_sim)
 
@@ -150,11 +156,16 @@ def _cmd_sim(args) -> int:
         raise MissionError('--time-scale', '', f'must be in [0.1, 1e4], got {args.time_scale}')
     if args.seed < 0:
         raise MissionError('--seed', '', f'must be >= 0, got {args.seed}')
+    if not 0.0 <= args.abort <= 1.0:
+        raise MissionError('--abort', '', f'must be in [0, 1], got {args.abort}')
+    if not 0.0 <= args.stop_short <= 1000.0:
+        raise MissionError('--stop-short', '', f'must be in [0, 1000], got {args.stop_short}')
     try:
         summary = run_sim(args.mission, args.policy, args.out, seed=args.seed,
                           noise=args.noise, planner=args.planner, time_scale=args.time_scale,
                           timeout_s=args.timeout, progress=not args.quiet,
-                          dropout=args.dropout, estimator=args.estimator)
+                          dropout=args.dropout, estimator=args.estimator,
+                          stop_short=args.stop_short, abort=args.abort)
     except PolicyFileError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return EXIT_USAGE

@@ -41,12 +41,19 @@ class _Stop(Exception):
 def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str,
             seed: int = 0, noise: str = 'pixel', planner: str = 'dp',
             time_scale: float = 200.0, timeout_s: float = 600.0, progress: bool = True,
-            dropout: float = 0.0, estimator: Optional[str] = None) -> dict:
+            dropout: float = 0.0, estimator: Optional[str] = None, stop_short: float = 0.0,
+            abort: float = 0.0) -> dict:
     """
     Run one mission through the real nodes in this process and write its outputs.
 
+    The planner is built unconfigured (``autostart`` false) and driven through its
+    lifecycle here: configure (with the policy loaded above), then activate.
+
     :param estimator: the kf node's measurement_model, 'world' or 'pixel'; default: the
         one made for the noise mode ('pixel' for pixel noise, 'world' for gaussian).
+    :param stop_short: robot_sim's ``stop_short_m`` (an imperfect robot stops up to this
+        far short of each goal).
+    :param abort: robot_sim's ``abort_probability`` (of giving a goal up mid-way).
 
     :return: the summary dictionary (also written to out_dir/summary.json).
     """
@@ -63,6 +70,7 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.lifecycle import TransitionCallbackReturn
     from rclpy.parameter import Parameter
 
     t0 = time.perf_counter()
@@ -122,7 +130,9 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
     try:
         robot = RobotSimNode(context=ctx, parameter_overrides=[
             mission_param, Parameter('time_scale', value=float(time_scale)),
-            Parameter('publish_rate_hz', value=100.0)])
+            Parameter('publish_rate_hz', value=100.0), Parameter('seed', value=int(seed)),
+            Parameter('stop_short_m', value=float(stop_short)),
+            Parameter('abort_probability', value=float(abort))])
         sensor = StereoSensorNode(context=ctx, parameter_overrides=[
             mission_param, Parameter('noise_mode', value=noise),
             Parameter('seed', value=int(seed)), Parameter('dropout', value=float(dropout))])
@@ -135,8 +145,11 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
         plan = PlannerNode(policy=policy, context=ctx, parameter_overrides=[
             mission_param, Parameter('planner', value=planner),
             Parameter('seed', value=int(seed)), Parameter('noise_mode', value=noise),
-            Parameter('dropout', value=float(dropout))])
+            Parameter('dropout', value=float(dropout)), Parameter('autostart', value=False)])
         nodes = [robot, sensor, kf, plan]
+        if plan.trigger_configure() != TransitionCallbackReturn.SUCCESS:
+            raise ValueError(plan.configure_error)
+        plan.trigger_activate()
         executor = SingleThreadedExecutor(context=ctx)
         for node in nodes:
             executor.add_node(node)

@@ -4,13 +4,14 @@ Shared helpers of the ROS test modules (not a test module).
 * a small two-target mission (rings 3, bearings 6, radius 12 m; the default stereo sensor
   sees 36 m, so every view is in range) whose true positions can be drawn per seed from
   the priors, and its policy (the solve takes a few milliseconds);
-* in-process runs of the four real nodes on one executor in a fresh Context;
+* in-process runs of the four real nodes on one executor in a fresh Context (or spun in a
+  background thread, for clients in another Context);
 * a probe node recording what the nodes publish, with ``wait_until`` (a future completed
   by a timer; ``spin_until_future_complete`` with a deadline, no sleeps);
 * child processes of the nodes' console scripts (``python -m`` when the scripts are not
   installed), stopped by signalling their group;
 * node inputs built field by field (a measurement may hold NaN), stamps of a node's clock,
-  and the error PlannerNode raises for a bad policy file;
+  and the reason PlannerNode's configure fails with for a bad policy file;
 * ROS_DOMAIN_IDs claimed host-wide for the duration of a test
   (:func:`ros_isolation.claimed_domain`).
 
@@ -156,6 +157,24 @@ def spinning(ctx, *nodes):
                 node.destroy_node()
 
 
+@contextlib.contextmanager
+def spinning_in_thread(ctx, *nodes):
+    """
+    Spin `nodes` on an executor of `ctx` in a background thread while the block runs.
+
+    For a client in another Context on the main thread (the nodes' lifecycle services).
+    """
+    import threading
+    with spinning(ctx, *nodes) as executor:
+        thread = threading.Thread(target=executor.spin, name='nodes-executor', daemon=True)
+        thread.start()
+        try:
+            yield executor
+        finally:
+            executor.shutdown()
+            thread.join(timeout=10.0)
+
+
 def wait_until(executor, node, predicate, timeout=TIMEOUT, period=0.01):
     """
     Spin `executor` until predicate() holds or `timeout` passes; return whether it held.
@@ -185,9 +204,12 @@ def spin_for(executor, node, seconds):
     wait_until(executor, node, lambda: time.monotonic() >= end, timeout=seconds + 5.0)
 
 
-def make_probe(ctx, targets=NAMES, name='probe', latched_goal=True):
+def make_probe(ctx, targets=NAMES, name='probe', latched_goal=True, pose_type='PoseStamped'):
     """
     Return a node that records goal_pose, robot_pose, estimates and diagnostics.
+
+    `pose_type`: the message type of robot_pose (one participant cannot hold two types
+    of one topic).
 
     Attributes: goals, poses, estimates[name], statuses (DiagnosticStatus list); method
     named(status_name) -> [(status, values dict)].
@@ -203,7 +225,8 @@ def make_probe(ctx, targets=NAMES, name='probe', latched_goal=True):
             if latched_goal:
                 self.create_subscription(PoseStamped, interface.GOAL_POSE_TOPIC, self.goals.append,
                                          interface.GOAL_POSE_QOS)
-            self.create_subscription(PoseStamped, interface.ROBOT_POSE_TOPIC, self.poses.append,
+            self.create_subscription(interface.ROBOT_POSE_TYPES[pose_type],
+                                     interface.ROBOT_POSE_TOPIC, self.poses.append,
                                      interface.ROBOT_POSE_QOS)
             self.create_subscription(DiagnosticArray, interface.DIAGNOSTICS_TOPIC,
                                      lambda msg: self.statuses.extend(msg.status),
@@ -226,7 +249,7 @@ def make_probe(ctx, targets=NAMES, name='probe', latched_goal=True):
 
 
 def build_nodes(ctx, mission_path, policy, seed=0, dropout=0.0, time_scale=1000.0,
-                noise='gaussian', planner_params=(), kf_params=()):
+                noise='gaussian', planner_params=(), kf_params=(), robot_params=()):
     """Return [robot, sensor, kf, planner] built on `ctx` (not yet spinning)."""
     from activeloc_ros.nodes.kf_node import KalmanFilterNode
     from activeloc_ros.nodes.planner_node import PlannerNode
@@ -238,7 +261,7 @@ def build_nodes(ctx, mission_path, policy, seed=0, dropout=0.0, time_scale=1000.
     try:
         nodes.append(RobotSimNode(context=ctx, parameter_overrides=[
             mission, Parameter('time_scale', value=float(time_scale)),
-            Parameter('publish_rate_hz', value=100.0)]))
+            Parameter('publish_rate_hz', value=100.0), *robot_params]))
         nodes.append(StereoSensorNode(context=ctx, parameter_overrides=[
             mission, Parameter('seed', value=int(seed)), Parameter('noise_mode', value=noise),
             Parameter('dropout', value=float(dropout))]))
@@ -309,27 +332,65 @@ def now_stamp(node, offset=0.0):
 
 
 def planner_error(mission_path, policy_path):
-    """Return the message of the error PlannerNode raises for this policy file."""
+    """
+    Return the reason PlannerNode's configure fails with for this policy file.
+
+    The node (autostart: configure at construction) stays up and unconfigured, with none of
+    the mission's publishers in the graph.
+    """
     from activeloc_ros.nodes.planner_node import PlannerNode
-    from activeloc_ros.solver.policy_file import PolicyFileError
-    import pytest
     from rclpy.node import Node
     from rclpy.parameter import Parameter
     with fresh_context() as ctx:
         probe = Node('graph_probe', context=ctx)
+        plan = PlannerNode(context=ctx, parameter_overrides=[
+            Parameter('mission', value=mission_path),
+            Parameter('policy_file', value=policy_path)])
         try:
-            with pytest.raises(PolicyFileError) as info:
-                PlannerNode(context=ctx, parameter_overrides=[
-                    Parameter('mission', value=mission_path),
-                    Parameter('policy_file', value=policy_path)])
+            assert plan.run is None and plan.configure_error
+            assert lifecycle_label(plan) == 'unconfigured'
             with spinning(ctx, probe) as executor:
                 spin_for(executor, probe, 0.2)
-                assert 'planner' not in probe.get_node_names()
+                assert 'planner' in probe.get_node_names()
                 for topic in PLANNER_TOPICS:
-                    assert not probe.get_publishers_info_by_topic(topic), topic
+                    if topic != '/diagnostics':
+                        assert not probe.get_publishers_info_by_topic(topic), topic
         finally:
-            probe.destroy_node()
-    return str(info.value)
+            plan.destroy_node()
+    return plan.configure_error
+
+
+def lifecycle_label(node):
+    """Return the label of a lifecycle node's current state ('unconfigured', 'active', ...)."""
+    return node._state_machine.current_state[1]
+
+
+def _lifecycle_call(executor, node, service, srv_type, request, timeout):
+    client = node.create_client(srv_type, service)
+    try:
+        assert wait_until(executor, node, client.service_is_ready, timeout=timeout), service
+        future = client.call_async(request)
+        executor.spin_until_future_complete(future, timeout_sec=timeout)
+        assert future.done(), f'{service}: no answer within {timeout} s'
+        return future.result()
+    finally:
+        node.destroy_client(client)
+
+
+def lifecycle_get(executor, node, target, timeout=TIMEOUT):
+    """Return the state label of lifecycle node `target` (e.g. '/planner') from get_state."""
+    from lifecycle_msgs.srv import GetState
+    return _lifecycle_call(executor, node, f'{target}/get_state', GetState,
+                           GetState.Request(), timeout).current_state.label
+
+
+def lifecycle_change(executor, node, target, transition, timeout=TIMEOUT):
+    """Request `transition` ('configure', 'activate', ...) of `target`; return its success."""
+    from lifecycle_msgs.srv import ChangeState
+    request = ChangeState.Request()
+    request.transition.label = transition
+    return _lifecycle_call(executor, node, f'{target}/change_state', ChangeState, request,
+                           timeout).success
 
 
 # --- child processes --------------------------------------------------------------------
@@ -442,7 +503,8 @@ def chi2_band(n_values, dof=2, level=0.95):
 
 __all__ = ['Child', 'NAMES', 'NODE_NAMES', 'PLANNER_TOPICS', 'PRIOR_A', 'REPO_ROOT',
            'SMALL_MISSION', 'TIMEOUT', 'build_nodes', 'chi2_band', 'children', 'claimed_domain',
-           'command', 'estimate_of', 'fresh_context', 'make_probe', 'measurement',
-           'mission_and_policy', 'mission_dict', 'mission_result', 'nees', 'now_stamp',
-           'planner_error', 'ros_args', 'run_in_process', 'spin_for', 'spinning',
-           'wait_until', 'write_mission', 'write_policy']
+           'command', 'estimate_of', 'fresh_context', 'lifecycle_change', 'lifecycle_get',
+           'lifecycle_label', 'make_probe', 'measurement', 'mission_and_policy', 'mission_dict',
+           'mission_result', 'nees', 'now_stamp', 'planner_error', 'ros_args', 'run_in_process',
+           'spin_for', 'spinning', 'spinning_in_thread', 'wait_until', 'write_mission',
+           'write_policy']

@@ -12,7 +12,7 @@ from activeloc_ros.nodes.conversions import (
 )
 from activeloc_ros.nodes.planner_node import PlannerNode
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseWithCovarianceStamped
 import mission_harness as h
 import numpy as np
 from rclpy.parameter import Parameter
@@ -23,11 +23,13 @@ from std_msgs.msg import String
 class PlannerBench:
     """A planner node fed by a probe that plays robot_sim (poses) and kf (estimates, clouds)."""
 
-    def __init__(self, ctx, mission_path, policy, planner_params=()):
+    def __init__(self, ctx, mission_path, policy, planner_params=(), pose_type='PoseStamped'):
         self.planner = PlannerNode(policy=policy, context=ctx, parameter_overrides=[
-            Parameter('mission', value=mission_path), *planner_params])
-        self.probe = h.make_probe(ctx)
-        self.pose_pub = self.probe.create_publisher(PoseStamped, interface.ROBOT_POSE_TOPIC,
+            Parameter('mission', value=mission_path),
+            Parameter('robot_pose_type', value=pose_type), *planner_params])
+        self.probe = h.make_probe(ctx, pose_type=pose_type)
+        self.pose_pub = self.probe.create_publisher(interface.ROBOT_POSE_TYPES[pose_type],
+                                                    interface.ROBOT_POSE_TOPIC,
                                                     interface.ROBOT_POSE_QOS)
         self.estimate_pubs = {n: self.probe.create_publisher(
             PoseWithCovarianceStamped, interface.estimate_topic(n), interface.ESTIMATE_QOS)

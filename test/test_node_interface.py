@@ -295,8 +295,9 @@ def test_nodes_yaml_params_file_loads(context):
             node.destroy_node()
 
 
+# The planner's mission and policy files are checked by its configure transition: a bad one
+# leaves it up and unconfigured (test_planner_node.py); its bad parameters still exit 2.
 BAD_STARTS = [
-    ('planner_node', {'policy_file': 'no_such_policy.npz'}, 'policy file not found'),
     ('planner_node', {'planner': 'psychic'}, 'parameter planner must be one of'),
     ('kf_node', {'gate_probability': 1.5}, 'gate_probability'),
     ('robot_sim_node', {'start': '[0.0, .nan, 0.0]'}, 'parameter start must be 3 finite'),
@@ -306,7 +307,7 @@ BAD_STARTS = [
     ('kf_node', {'dropout': 1.5}, 'dropout'),
     ('planner_node', {'noise_mode': 'sobel'}, 'noise_mode'),
 ] + [(script, {'mission': 'no/such/mission.yaml'}, 'no/such/mission.yaml: file does not exist')
-     for script in ('planner_node', 'kf_node', 'robot_sim_node', 'stereo_sensor_node')]
+     for script in ('kf_node', 'robot_sim_node', 'stereo_sensor_node')]
 
 
 def test_nodes_refuse_bad_start_parameters_with_one_clear_line(tmp_path):

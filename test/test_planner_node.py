@@ -1,8 +1,9 @@
 """
 The planner node (``nodes/planner_node.py``): policy files, inputs and parameters.
 
-Every kind of bad policy file (conftest ``bad_policy``) makes the node fail at start,
-in-process and as the ``planner_node`` console script, before it publishes anything;
+Every kind of bad policy file (conftest ``bad_policy``) fails the node's configure, in-process
+and as the ``planner_node`` console script (autostart), before it publishes anything, and
+leaves it up and unconfigured (the lifecycle transitions: ``test_planner_node_lifecycle.py``);
 non-finite, wrong-frame or stale robot poses and bad or older estimates or belief clouds
 publish no goal and say why on ``diagnostics``; after a miss of a searched target the next
 goal is the search view of the kf's cloud, taken only once the kf's estimate and cloud of
@@ -14,6 +15,7 @@ with deadlines; DDS stays on this host (``conftest.py``).
 """
 
 import math
+import signal
 
 from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes import interface
@@ -31,6 +33,7 @@ from nav_msgs.msg import Path
 import numpy as np
 from planner_bench import good_pose, PlannerBench
 import pytest
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
@@ -41,25 +44,38 @@ NAN, INF = math.nan, math.inf
 
 
 # --- policy files ----------------------------------------------------------------------------
-def test_planner_node_refuses_bad_policy_file_before_publishing(bad_policy):
+def test_planner_node_fails_configure_for_a_bad_policy_file_before_publishing(bad_policy):
     mission_path, policy_path, words = bad_policy
     message = h.planner_error(mission_path, policy_path)
     assert isinstance(PolicyFileError(message), ValueError)
     assert policy_path in message and words in message, message
 
 
-def test_planner_console_script_refuses_every_bad_policy_file(tmp_path, every_bad_policy):
+def test_planner_console_script_stays_unconfigured_for_every_bad_policy_file(
+        tmp_path, every_bad_policy):
+    """Autostart with a bad file: the failure logged, the node up and unconfigured, exit 0."""
     cases = every_bad_policy
-    with h.claimed_domain() as domain, h.children() as procs:
-        for case, (mission_path, policy_path, _) in cases.items():
-            procs.append(h.Child('planner_node', h.ros_args(
-                mission=mission_path, policy_file=policy_path), domain, tmp_path, tag=case))
-        codes = {child.tag: child.process.wait(timeout=90.0) for child in procs}
+    with h.claimed_domain() as domain, h.children() as procs, \
+            h.fresh_context(domain_id=domain) as ctx:
+        for k, (case, (mission_path, policy_path, _)) in enumerate(cases.items()):
+            args = h.ros_args(mission=mission_path, policy_file=policy_path)
+            procs.append(h.Child('planner_node', args + ['-r', f'__ns:=/case{k}'], domain,
+                                 tmp_path, tag=case))
+        client = Node('lifecycle_client', context=ctx)
+        with h.spinning(ctx, client) as executor:
+            for k, child in enumerate(procs):
+                _, policy_path, words = cases[child.tag]
+                assert h.wait_until(executor, client, lambda: 'configure failed' in
+                                    child.stderr(), timeout=90.0), (child.tag, child.stderr())
+                stderr = child.stderr()
+                assert words in stderr and policy_path in stderr, (child.tag, stderr)
+                assert child.process.poll() is None, (child.tag, stderr)
+                state = h.lifecycle_get(executor, client, f'/case{k}/planner')
+                assert state == 'unconfigured', (child.tag, state)
+        codes = {child.tag: child.stop(signal.SIGINT) for child in procs}
     for child in procs:
-        _, policy_path, words = cases[child.tag]
         stderr = child.stderr()
-        assert codes[child.tag] == 2, (child.tag, codes[child.tag], stderr)
-        assert words in stderr and policy_path in stderr, (child.tag, stderr)
+        assert codes[child.tag] == 0, (child.tag, codes[child.tag], stderr)
         assert 'Traceback' not in stderr, (child.tag, stderr)
 
 
@@ -177,10 +193,14 @@ PLANNER_REFUSED = [
     ('observe_timeout_s', -INF), ('stale_timeout_s', 0.0), ('stale_timeout_s', NAN),
     ('stale_timeout_s', 4000.0), ('mission', 'hex10'), ('policy_file', 'other.npz'),
     ('planner', 'greedy'), ('seed', 3), ('tick_hz', 10.0), ('noise_mode', 'pixel'),
-    ('dropout', 0.5),
+    ('dropout', 0.5), ('yaw_tolerance_rad', 0.0), ('yaw_tolerance_rad', 4.0),
+    ('yaw_tolerance_rad', NAN), ('goal_stall_s', 0.0), ('goal_stall_s', INF),
+    ('max_goal_attempts', 0), ('max_goal_attempts', 2.5), ('autostart', False),
+    ('robot_pose_type', 'Odometry'), ('camera_mount', [0.1, 0.0, 0.0]),
+    ('pose_stddev', [0.1, -0.1, 0.0]),
 ]
 PLANNER_READ_ONLY = ('mission', 'policy_file', 'planner', 'seed', 'tick_hz', 'noise_mode',
-                     'dropout')
+                     'dropout', 'autostart', 'robot_pose_type', 'camera_mount')
 KF_REFUSED = [
     ('max_future_s', -1.0), ('max_future_s', NAN), ('max_future_s', 2e6),
     ('max_consecutive_rejections', 3), ('gate_probability', NAN), ('noise_mode', 'pixel'),
@@ -203,6 +223,10 @@ def test_planner_and_kf_refuse_bad_parameter_updates(small, refused):
                 refused(kf, name, value)
             # Valid updates go through.
             for node, name, value in [(bench.planner, 'goal_tolerance_m', 0.1),
+                                      (bench.planner, 'yaw_tolerance_rad', 0.1),
+                                      (bench.planner, 'goal_stall_s', 5.0),
+                                      (bench.planner, 'max_goal_attempts', 2),
+                                      (bench.planner, 'pose_stddev', [0.1, 0.1, 0.01]),
                                       (bench.planner, 'observe_timeout_s', 2.0),
                                       (kf, 'max_future_s', 0.5)]:
                 assert node.set_parameters([Parameter(name, value=value)])[0].successful
