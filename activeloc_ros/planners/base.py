@@ -7,10 +7,12 @@ is told whether that observation produced a measurement. It never touches ROS: t
 node converts messages and publishes.
 """
 
+import dataclasses
 from dataclasses import dataclass
 import math
-from typing import List, Optional, Sequence, Tuple
+from typing import Callable, List, Optional, Sequence, Tuple
 
+from activeloc_ros.persistence import StateReader, to_json
 import numpy as np
 
 Estimate = Tuple[np.ndarray, np.ndarray]  # (x (2,), P (2, 2))
@@ -150,6 +152,73 @@ class Planner:
     def grid_positions(self, target: int, centre) -> np.ndarray:
         """Return the world positions (V, 2) of target's views around `centre`."""
         raise NotImplementedError
+
+    # --- crash-safe state (activeloc_ros.persistence) -------------------------------------
+    def state(self) -> dict:
+        """
+        Return the planner's mission progress as a JSON tree (restore() continues it).
+
+        ``{"type": name, "n_targets", "max_misses", "targets": [TargetLog fields], "last":
+        Action fields | null, "last_measured", "done", "done_reason", "own": {...}}``;
+        `own` holds what a subclass keeps (:meth:`_own_state`). The search planner keeps
+        nothing between decisions, and the beliefs are the kf's.
+        """
+        last = self.last
+        return to_json({
+            'type': self.name, 'n_targets': len(self.targets), 'max_misses': self.max_misses,
+            'targets': [dataclasses.asdict(t) for t in self.targets],
+            'last': None if last is None else {
+                'target': last.target, 'position': np.asarray(last.position).tolist(),
+                'heading': last.heading, 'view': last.view,
+                'radius': None if math.isnan(last.radius) else last.radius,
+                'note': last.note, 'search': last.search},
+            'last_measured': self.last_measured, 'done': self.done,
+            'done_reason': self.done_reason, 'own': self._own_state(),
+        }, 'planner')
+
+    def restore(self, state, where: str = 'planner') -> None:
+        """
+        Continue the mission from `state` (of :meth:`state`): the same remaining actions.
+
+        Validated whole before anything changes: raises StateError (a ValueError) naming
+        the field for a malformed state, or one of another planner or mission size.
+        """
+        r = StateReader(state, where)
+        m = len(self.targets)
+        r.same('type', self.name, f'this planner ({self.name!r})')
+        r.same('n_targets', m, 'this mission')
+        r.same('max_misses', self.max_misses, 'this planner')
+        targets = []
+        for t in r.readers('targets', m):
+            misses = t.integer('misses', 0)
+            targets.append(TargetLog(
+                status=t.text('status', (OPEN, CLOSED, FAILED)),
+                measurements=t.integer('measurements', 0), misses=misses,
+                consecutive_misses=t.integer('consecutive_misses', 0, misses),
+                reason=t.text('reason')))
+        last = None
+        if not r.is_null('last'):
+            a = r.sub('last')
+            radius = a.number('radius', optional=True)
+            last = Action(target=a.integer('target', 0, m - 1),
+                          position=a.numbers('position', (2,)),
+                          heading=a.number('heading'), view=a.integer('view', -1),
+                          radius=math.nan if radius is None else radius, note=a.text('note'),
+                          search=a.flag('search'))
+        last_measured, done, done_reason = r.flag('last_measured'), r.flag('done'), \
+            r.text('done_reason')
+        apply_own = self._restore_own(r.sub('own'))
+        self.targets, self.last, self.last_measured = targets, last, last_measured
+        self.done, self.done_reason = done, done_reason
+        apply_own()
+
+    def _own_state(self) -> dict:
+        """Return what this planner keeps beyond the base's fields (JSON-able)."""
+        return {}
+
+    def _restore_own(self, reader: StateReader) -> Callable[[], None]:
+        """Validate `reader`'s fields (of _own_state); return the function that sets them."""
+        return lambda: None
 
 
 def facing(position, target) -> float:

@@ -22,11 +22,12 @@ target fails when it is searched out, or after `max_misses` misses in a row.
 """
 
 import math
-from typing import List, Optional
+from typing import Callable, List, Optional
 
 from activeloc_ros.estimation.kalman import fuse_cov
 from activeloc_ros.estimation.stereo import StereoModel
 from activeloc_ros.mission.model import Mission
+from activeloc_ros.persistence import restore_rng, rng_state, StateReader
 from activeloc_ros.planners.base import Action, CLOSED, facing, FAILED, OPEN, Planner
 from activeloc_ros.solver.covspace import CovarianceSet
 from activeloc_ros.solver.grid import ViewGrid
@@ -199,6 +200,24 @@ class NearestFirstPlanner(_GridPlanner):
             return self._start_target(position, estimates)
         return self._next_view(position, estimates)
 
+    def _own_state(self) -> dict:
+        """Return the current target, its remaining ring views and the views taken."""
+        return {'current': self.current, 'queue': list(self.queue), 'taken': self.taken}
+
+    def _restore_own(self, reader: StateReader) -> Callable[[], None]:
+        m = len(self.targets)
+        current = reader.integer('current', 0, m - 1, optional=True)
+        # a failed target's leftover views stay queued until the next target is chosen
+        n_views = max(g.n_views for g in self.grids) if current is None else \
+            self.grids[current].n_views
+        queue = [StateReader.check_int(v, reader.path(f'queue[{k}]'), 0, n_views - 1)
+                 for k, v in enumerate(reader.items('queue', max_length=self.n_views))]
+        taken = reader.integer('taken', 0)
+
+        def apply() -> None:
+            self.current, self.queue, self.taken = current, queue, taken
+        return apply
+
 
 class RandomPlanner(NearestFirstPlanner):
     """Targets in random order, `views_per_target` uniformly random views each."""
@@ -220,3 +239,16 @@ class RandomPlanner(NearestFirstPlanner):
         self.queue = [int(v) for v in self.rng.integers(0, self.grids[i].n_views,
                                                         self.n_views)]
         return self._next_view(position, estimates)
+
+    def _own_state(self) -> dict:
+        """Return the nearest-first fields and the state of the planner's Generator."""
+        return {**super()._own_state(), 'rng': rng_state(self.rng)}
+
+    def _restore_own(self, reader: StateReader) -> Callable[[], None]:
+        apply_rng = restore_rng(reader, 'rng', self.rng)
+        apply_rest = super()._restore_own(reader)
+
+        def apply() -> None:
+            apply_rng()
+            apply_rest()
+        return apply

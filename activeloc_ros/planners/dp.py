@@ -10,8 +10,9 @@ target the search phase of :class:`~activeloc_ros.planners.base.Planner` takes o
 """
 
 from dataclasses import dataclass
-from typing import List, Optional, Sequence, Tuple
+from typing import Callable, List, Optional, Sequence, Tuple
 
+from activeloc_ros.persistence import StateReader
 from activeloc_ros.planners.base import (
     Action, CLOSED, Estimate, facing, FAILED, OPEN, Planner,
 )
@@ -207,3 +208,25 @@ class DPPlanner(Planner):
         keep = np.r_[True, views[1:] != views[:-1]]
         centre = np.asarray(estimates[i][0])
         return [centre + loc.views[v] for v in views[keep]]
+
+    # --- crash-safe state -----------------------------------------------------------
+    def _own_state(self) -> dict:
+        """Return v (the open targets' bits), the current (target, entry), step and stuck."""
+        return {'v': self.v, 'current': None if self.current is None else list(self.current),
+                'step': self.step, 'stuck': self.stuck}
+
+    def _restore_own(self, reader: StateReader) -> Callable[[], None]:
+        m = len(self.targets)
+        v = reader.integer('v', 0, (1 << m) - 1)
+        current = None
+        if not reader.is_null('current'):
+            pair = reader.items('current', 2)
+            current = (StateReader.check_int(pair[0], reader.path('current[0]'), 0, m - 1),
+                       StateReader.check_int(pair[1], reader.path('current[1]'), 0,
+                                             len(self.entry_views) - 1))
+        step = reader.integer('step', 0, self.horizon)
+        stuck = reader.integer('stuck', 0, STUCK_LIMIT - 1)
+
+        def apply() -> None:
+            self.v, self.current, self.step, self.stuck = v, current, step, stuck
+        return apply
