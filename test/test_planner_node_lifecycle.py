@@ -170,9 +170,17 @@ def test_with_use_sim_time_the_observe_timeout_counts_clock_time(small):
             sim['t'] = 100.4
             h.spin_for(executor, bench.probe, 0.3)
             assert bench.planner.outcomes == []
-            sim['t'] = 100.6  # now 0.5 s of /clock time have passed
+            sim['t'] = 100.6  # now 0.5 s of /clock time have passed: no answer, ask again
+            assert h.wait_until(executor, bench.probe, lambda: len(bench.observed) == 2)
+            assert bench.planner.outcomes == []
+            sim['t'] = 101.2  # the second request timed out: the third and last
+            assert h.wait_until(executor, bench.probe, lambda: len(bench.observed) == 3)
+            h.spin_for(executor, bench.probe, 0.3)
+            assert bench.planner.outcomes == []
+            sim['t'] = 101.8  # the last timed out too: a miss
             assert h.wait_until(executor, bench.probe, lambda: bench.planner.outcomes)
             assert bench.planner.outcomes == [False]
+            assert len(bench.observed) == 3
 
 
 # --- goals given up --------------------------------------------------------------------------

@@ -26,7 +26,8 @@ from activeloc_ros.nodes.conversions import (
 )
 from activeloc_ros.nodes.interface import (
     BELIEF_QOS, belief_topic, BeliefPhase, DIAGNOSTICS_QOS, DIAGNOSTICS_TOPIC, ESTIMATE_QOS,
-    estimate_topic, FRAME_ID, KfResult, SensorReason, SensorResult, StatusKey, StatusName,
+    estimate_topic, FRAME_ID, KF_STATUS_QOS, KF_STATUS_TOPIC, KfResult, SensorReason,
+    SensorResult, StatusKey, StatusName,
 )
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped
@@ -64,6 +65,10 @@ class PlannerInputs:
         self.searched_at_request = False  # the observed target's cloud was not empty
         self.outcome = None  # (measured, event stamp ns or None, cloud due) of the kf
         self.sensor_hit = False  # the sensor reported a hit for the current observation
+        self.sensor_heard = False  # the sensor answered the current observation at all
+        # The estimate stamp of the observed target at the request: a kf event of the
+        # observation is newer (a restored or repeated status of an older one is not).
+        self.request_stamp = -1
         self.subscriptions = []
         for i, name in enumerate(self.names):
             self.subscriptions.append(node.create_subscription(
@@ -74,6 +79,9 @@ class PlannerInputs:
                 BELIEF_QOS))
         self.subscriptions.append(node.create_subscription(
             DiagnosticArray, DIAGNOSTICS_TOPIC, on_diagnostics, DIAGNOSTICS_QOS))
+        # The kf's latched last events: an outcome published while this node was down.
+        self.subscriptions.append(node.create_subscription(
+            DiagnosticArray, KF_STATUS_TOPIC, on_diagnostics, KF_STATUS_QOS))
 
     def destroy(self) -> None:
         """Destroy the subscriptions."""
@@ -154,8 +162,9 @@ class PlannerInputs:
     # --- observation outcomes ------------------------------------------------------------
     def start_observation(self, i: int) -> None:
         """Forget the last observation's outcome; note whether target i is searched."""
-        self.outcome, self.sensor_hit = None, False
+        self.outcome, self.sensor_hit, self.sensor_heard = None, False, False
         self.searched_at_request = self.clouds[i] is not None
+        self.request_stamp = self.estimate_stamps[i]
 
     def observation_result(self, msg: DiagnosticArray, target: str) -> str:
         """
@@ -172,6 +181,7 @@ class PlannerInputs:
                 continue
             result = values.get(StatusKey.RESULT)
             if status.name == StatusName.STEREO_SENSOR:
+                self.sensor_heard = True
                 if result != SensorResult.ERROR:  # the kf's status says what it did with it
                     self.sensor_hit = self.sensor_hit or result == SensorResult.HIT
                     continue
@@ -180,14 +190,17 @@ class PlannerInputs:
                 return 'error'
             if result not in KF_OUTCOMES:
                 continue
-            stamp = None  # a rejection changes nothing: decide at once
-            if result != KfResult.REJECTED:
-                try:
-                    stamp = text_to_nanoseconds(values.get(StatusKey.STAMP))
-                except ValueError as exc:
-                    self.node.get_logger().warning(
-                        f'kf status without a usable stamp ({exc}): deciding without waiting '
-                        f'for its estimate')
+            try:
+                stamp = text_to_nanoseconds(values.get(StatusKey.STAMP))
+            except ValueError as exc:
+                stamp = None
+                self.node.get_logger().warning(
+                    f'kf status without a usable stamp ({exc}): deciding without waiting '
+                    f'for its estimate')
+            if stamp is not None and stamp <= self.request_stamp:
+                continue  # an event from before the request (kf/status, a restart)
+            if result == KfResult.REJECTED:
+                stamp = None  # a rejection changes nothing: decide at once
             # The kf publishes the cloud of an event if the belief was, or is, a sample set.
             cloud = self.searched_at_request or \
                 values.get(StatusKey.PHASE) == BeliefPhase.SEARCH

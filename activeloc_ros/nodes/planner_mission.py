@@ -46,6 +46,7 @@ import time
 from typing import List, Optional, Tuple
 
 from activeloc_ros.estimation.rig_pose import base_from_rig, rig_from_base
+from activeloc_ros.nodes import planner_state
 from activeloc_ros.nodes.arrival import ArrivalCheck
 from activeloc_ros.nodes.conversions import (
     pose2d_to_pose_stamped, stamp_to_nanoseconds, status_values,
@@ -57,6 +58,7 @@ from activeloc_ros.nodes.interface import (
 )
 from activeloc_ros.nodes.markers import mission_markers
 from activeloc_ros.nodes.planner_inputs import PlannerInputs
+from activeloc_ros.persistence import StateError
 from activeloc_ros.planners.base import Action, FAILED
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
@@ -68,6 +70,8 @@ from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 RETRY_PERIOD_S = 0.1
+MAX_REQUESTS = 3
+"""Requests of one picture that the sensor never answered before it counts as a miss."""
 
 
 @dataclass
@@ -100,9 +104,10 @@ class MissionRun:
     :param mount: [x, y, yaw] of the rig in the base frame.
     :param status: the node's StatusPublisher.
     :param reject: reject(what, reason): the node's report of a refused input.
+    :param state_file: the planner's state file ('' for none): :mod:`.planner_state`.
     """
 
-    def __init__(self, node, mission, planner, mount, status, reject):
+    def __init__(self, node, mission, planner, mount, status, reject, state_file=''):
         self.node, self.mission, self.planner = node, mission, planner
         self.mount = list(mount)
         self.names = [t.name for t in mission.targets]
@@ -116,6 +121,8 @@ class MissionRun:
         self.resume = False  # a goal was cancelled by deactivate: re-send it on activate
         self.observe_sent_at = 0.0
         self.retry_at = None  # when to repeat a request the sensor could not serve yet
+        self.requests = 0  # requests of the current picture
+        self.state_file = state_file
         self._last_block = ''
         self.goal_pub = node.create_lifecycle_publisher(PoseStamped, GOAL_POSE_TOPIC,
                                                         GOAL_POSE_QOS)
@@ -158,16 +165,65 @@ class MissionRun:
     def _now(self) -> float:
         return self.node.get_clock().now().nanoseconds * 1e-9
 
+    # --- state file --------------------------------------------------------------------
+    def save(self) -> None:
+        """Write the state file (if any): called at every change of phase."""
+        if self.state_file:
+            planner_state.save(self.state_file, self.mission, self.planner, self.state,
+                               self.inputs.request_stamp, self.inputs.searched_at_request)
+
+    def restore(self) -> None:
+        """Go on from the state file, if there is one it accepts (:mod:`.planner_state`)."""
+        if not self.state_file:
+            return
+        log = self.node.get_logger()
+        try:
+            fields = planner_state.load(self.state_file, self.mission, self.planner)
+        except StateError as exc:
+            log.error(f'state file refused, starting fresh: {exc}')
+            return
+        if fields is None:
+            log.info(f'no state file {self.state_file} yet: starting fresh')
+            return
+        s = self.state
+        s.phase, s.goal_base = fields['phase'], fields['goal_base']
+        s.goal = self.planner.last
+        s.goal_attempts, s.decisions = fields['goal_attempts'], fields['decisions']
+        s.path = [row.copy() for row in fields['path']]
+        s.outcomes = [bool(v) for v in fields['outcomes']]
+        s.latencies = [float(v) for v in fields['latencies']]
+        if s.phase == PlannerState.DRIVING:
+            self.resume = True  # sent again once active with a robot pose
+        elif s.phase == PlannerState.OBSERVING:
+            self.inputs.start_observation(s.goal.target)
+            self.inputs.request_stamp = fields['request_stamp']
+            self.inputs.searched_at_request = fields['searched_at_request']
+            self.observe_sent_at, self.requests = self._now(), 1
+        elif s.phase == PlannerState.COMPLETE:
+            self.done.set_result(self.planner.done_reason)
+            self._publish_state(self.planner.done_reason)
+        logs = self.planner.targets
+        log.info(f'restored from {self.state_file}: {s.phase}, {s.decisions} decisions, '
+                 f'{sum(t.measurements for t in logs)} measurements, '
+                 f'{sum(t.misses for t in logs)} misses')
+
     # --- lifecycle ---------------------------------------------------------------------
     def activate(self) -> None:
         """Start (or resume) commanding: re-send a cancelled goal, or decide."""
         self.active = True
-        if self.state.phase == PlannerState.DRIVING and self.resume:
-            self.resume = False
-            self.state.goal_attempts = 0
-            self._send_goal(self._now())
-        else:  # the next tick decides (WAITING) or goes on
-            self._last_block = ''
+        self._last_block = ''
+        self._resume_goal()  # else the next tick decides (WAITING) or goes on
+
+    def _resume_goal(self) -> bool:
+        """Re-send a goal cancelled (or restored) while driving; False while no pose."""
+        if not self.resume or self.state.phase != PlannerState.DRIVING:
+            return True
+        if self.inputs.pose is None:
+            return False
+        self.resume = False
+        self.state.goal_attempts = 0
+        self._send_goal(self._now())
+        return True
 
     def deactivate(self) -> None:
         """Pause: no new goal; cancel the current one with the robot's current base pose."""
@@ -239,6 +295,17 @@ class MissionRun:
     def _tick_observing(self, now: float) -> None:
         if now - self.observe_sent_at > self._param('observe_timeout_s'):
             i = self.state.goal.target
+            if self.active and self.inputs.outcome is None and not self.inputs.sensor_heard \
+                    and self.requests < MAX_REQUESTS:
+                # No word from the sensor at all: the request was lost (the sensor was down,
+                # or this node restarted before sending it). Ask again.
+                self.requests += 1
+                self.observe_sent_at = now
+                self.node.get_logger().warning(
+                    f'observation of {self.names[i]}: no answer from the sensor; asking again '
+                    f'(request {self.requests} of {MAX_REQUESTS})')
+                self.observe_pub.publish(String(data=self.names[i]))
+                return
             measured = self.inputs.timeout_outcome(i, self.observe_sent_at)
             self.node.get_logger().warning(
                 f'observation of {self.names[i]}: no complete outcome in time (kf status '
@@ -250,6 +317,8 @@ class MissionRun:
             self.observe_pub.publish(String(data=self.names[self.state.goal.target]))
 
     def _tick_driving(self, now: float) -> None:
+        if not self._resume_goal():
+            return
         tol, ytol = self._param('goal_tolerance_m'), self._param('yaw_tolerance_rad')
         if self.arrival.arrived(tol, ytol, now):
             self._observe(now)
@@ -294,6 +363,7 @@ class MissionRun:
         self.state.decisions += 1
         if action is None:
             self.state.phase = PlannerState.COMPLETE
+            self.save()
             self._publish_state(self.planner.done_reason)
             self._publish_markers()
             self.node.get_logger().info(f'mission complete: {self.planner.done_reason}')
@@ -304,6 +374,7 @@ class MissionRun:
         self.state.goal_base = base_from_rig(action.position, action.heading, self.mount)
         self.state.goal_attempts = 0
         self.state.phase = PlannerState.DRIVING
+        self.save()  # before the goal goes out: a restart sends it again
         stamp = self._send_goal(now)
         self._publish_path(stamp)
         self._publish_markers()
@@ -326,8 +397,10 @@ class MissionRun:
         self.state.path.append(self.inputs.pose.centre.copy())
         self.observe_sent_at = now
         self.retry_at = None
+        self.requests = 1
         self.inputs.start_observation(self.state.goal.target)
         self.state.phase = PlannerState.OBSERVING
+        self.save()  # before the request: a restart waits for its outcome or asks again
         self.observe_pub.publish(String(data=self.names[self.state.goal.target]))
 
     def _finish_observation(self, measured: bool) -> None:
@@ -335,6 +408,7 @@ class MissionRun:
         self.planner.report(measured)
         self.state.outcomes.append(measured)
         self.state.phase = PlannerState.WAITING
+        self.save()
         self._try_decide(self._now())
 
     # --- outputs -----------------------------------------------------------------------

@@ -107,6 +107,8 @@ class PlannerNode(LifecycleNode):
               'the search views.', choices=NOISE_MODES, read_only=True)
             p('dropout', 0.0, "The sensor's dropout, for the search views.",
               bounds=(0.0, 1.0), read_only=True)
+            p('state_file', '', 'State file (JSON) written at every change of phase and '
+              'restored at configure; empty: none.', read_only=True)
             autostart = p('autostart', True, 'Configure and activate at start (as a Nav2 '
                           'lifecycle manager would).', read_only=True)
             self.status = StatusPublisher(self)
@@ -138,7 +140,8 @@ class PlannerNode(LifecycleNode):
             if planner.search is None:
                 planner.search = SearchPlanner(mission, param('noise_mode'), param('dropout'))
             self.run = MissionRun(self, mission, planner, self.pose_input.mount, self.status,
-                                  self._reject)
+                                  self._reject, param('state_file'))
+            self.run.restore()
         except Exception as exc:
             self.configure_error = str(exc)
             self.get_logger().error(f'configure failed: {exc}')
