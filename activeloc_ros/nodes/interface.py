@@ -31,6 +31,8 @@ TRUE_POSE_TOPIC = 'sim/true_pose'
 GOAL_POSE_TOPIC = 'goal_pose'
 OBSERVE_TARGET_TOPIC = 'observe_target'
 PLANNER_PATH_TOPIC = 'planner/path'
+# The kf's last event of every target, latched: what a restarted planner missed.
+KF_STATUS_TOPIC = 'kf/status'
 PLANNER_MARKERS_TOPIC = 'planner/markers'
 DIAGNOSTICS_TOPIC = 'diagnostics'
 
@@ -90,6 +92,7 @@ MISS_QOS = reliable(10)
 ESTIMATE_QOS = latched()
 BELIEF_QOS = latched()
 PLANNER_PATH_QOS = latched()
+KF_STATUS_QOS = latched()
 PLANNER_MARKERS_QOS = latched()
 # 'default' in the README's interface table: the rmw default profile (reliable, volatile,
 # keep last 10).
