@@ -6,12 +6,21 @@ measurement -> estimate -> next decision) in one Python loop, so benchmarks over
 seeds are fast. Random streams: one numpy Generator per target, seeded from
 (seed, target index), so a target's n-th measurement draws the same noise whatever the
 planner does elsewhere; truths are the mission's or drawn by the caller.
+
+Pose noise (optional, :class:`PoseNoise`): the robot reaches each commanded view exactly
+(the TRUE rig pose, from which the picture is taken: visibility, dropout, pixels), while the
+filters are given the BELIEVED pose, truth + bias + white noise, as the nodes are
+(``sim/true_pose`` against ``robot_pose``): the measured point is expressed in the world
+with the believed pose, a miss is fused at it, and each detection carries the pose
+covariance the filters are told (default: the white noise's). The bias is constant over a
+mission; both come from streams of their own (:func:`pose_noise_streams`), so the other
+streams draw exactly what they draw without pose noise.
 """
 
 from dataclasses import dataclass, field
 import math
 import time
-from typing import Callable, List, Optional, Union
+from typing import Callable, List, Optional, Sequence, Tuple, Union
 
 from activeloc_ros.estimation.kalman import chi2_gate, FilterInputError
 from activeloc_ros.estimation.stereo import StereoModel
@@ -31,6 +40,63 @@ def noise_streams(seed: int, n: int) -> List[np.random.Generator]:
 def dropout_stream(seed: int) -> np.random.Generator:
     """Return the Generator of sensor dropout draws (one draw per observation)."""
     return np.random.default_rng([int(seed), 1 << 30])
+
+
+def pose_noise_streams(seed: int) -> Tuple[np.random.Generator, np.random.Generator]:
+    """Return the Generators of (white pose noise: 3 normals per picture, the bias: 3 once)."""
+    return (np.random.default_rng([int(seed), (1 << 30) + 1]),
+            np.random.default_rng([int(seed), (1 << 30) + 2]))
+
+
+def _three(name: str, value) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f'{name} must be 3 finite numbers [x, y, yaw], got {value!r}')
+    return arr
+
+
+@dataclass(frozen=True)
+class PoseNoise:
+    """
+    Rig pose noise of a direct-loop mission: believed = true + bias + white, over (x, y, yaw).
+
+    :param white_stddev: [sigma_x m, sigma_y m, sigma_yaw rad] of independent noise drawn
+        for every picture.
+    :param bias_stddev: standard deviations of the constant per-mission bias, drawn once
+        per mission from its own stream (ignored when `bias` is given).
+    :param bias: the bias [x, y, yaw] itself (world-frame x, y), instead of a draw.
+    :param told_cov: pose covariance (3, 3) the filters are told with every detection;
+        None: diag(white_stddev^2), the white noise matched. Zeros: told nothing (the pose
+        taken as exact).
+    """
+
+    white_stddev: Sequence[float] = (0.0, 0.0, 0.0)
+    bias_stddev: Sequence[float] = (0.0, 0.0, 0.0)
+    bias: Optional[Sequence[float]] = None
+    told_cov: Optional[Sequence[Sequence[float]]] = None
+
+    def __post_init__(self):
+        for name in ('white_stddev', 'bias_stddev'):
+            value = _three(name, getattr(self, name))
+            if np.any(value < 0.0):
+                raise ValueError(f'{name} must be >= 0, got {value.tolist()}')
+        if self.bias is not None:
+            _three('bias', self.bias)
+        if self.told_cov is not None:
+            from activeloc_ros.estimation.rig_pose import check_pose_cov
+            check_pose_cov(self.told_cov)
+
+    def told(self) -> Optional[np.ndarray]:
+        """Return the pose covariance (3, 3) the filters are told, None if it is zero."""
+        cov = np.diag(_three('white_stddev', self.white_stddev) ** 2) \
+            if self.told_cov is None else np.asarray(self.told_cov, dtype=float)
+        return cov if np.any(cov) else None
+
+    def mission_bias(self, rng: np.random.Generator) -> np.ndarray:
+        """Return the mission's bias (3,): the given one, or 3 normals of `rng` scaled."""
+        if self.bias is not None:
+            return _three('bias', self.bias)
+        return rng.standard_normal(3) * _three('bias_stddev', self.bias_stddev)
 
 
 def draw_truths(mission: Mission, seed: int, max_sigma: float = 1.5, *,
@@ -124,7 +190,8 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
                 truths: Optional[np.ndarray] = None, max_steps: int = 10000,
                 gate_probability: Optional[float] = 0.999, dropout: float = 0.0,
                 on_step: Optional[Callable[[int], None]] = None,
-                estimator: str = 'world') -> MissionResult:
+                estimator: str = 'world',
+                pose_noise: Optional[PoseNoise] = None) -> MissionResult:
     """
     Run one mission to completion with the direct loop.
 
@@ -140,6 +207,7 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
     :param estimator: 'world' (StaticTargetKF on (y, Q)) or a pixel-space estimator of
         :data:`activeloc_ros.estimation.pixel_filter.ESTIMATORS` ('pixel', ...), fed the pixels
         recovered from the triangulated point and the rig pose.
+    :param pose_noise: rig pose noise (module docstring); None: exact poses.
     """
     t0 = time.perf_counter()
     truths = mission_truths(mission) if truths is None else np.asarray(truths, dtype=float)
@@ -152,6 +220,11 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
                for i, t in enumerate(mission.targets)]
     if planner.search is None:
         planner.search = SearchPlanner(mission, noise, dropout)
+    white_rng, bias_rng = pose_noise_streams(seed)
+    if pose_noise is not None:
+        white = _three('white_stddev', pose_noise.white_stddev)
+        bias = pose_noise.mission_bias(bias_rng)
+        told = pose_noise.told()
     position = np.array(mission.robot.start, dtype=float)
     path = [position.copy()]
     distance, steps, latencies, searches = 0.0, 0, [], []
@@ -171,15 +244,23 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
         path.append(position.copy())
         steps += 1
         i = action.target
+        # the believed rig pose: truth + bias + white noise (the truth without pose noise)
+        centre, heading, pose_cov = position, action.heading, None
+        if pose_noise is not None:
+            error = bias + white_rng.standard_normal(3) * white
+            centre, heading = position + error[:2], float(action.heading + error[2])
+            pose_cov = told
         dropped = drop_rng.random() < dropout
         meas = None if dropped and stereo.visible(truths[i], position, action.heading) else \
-            stereo.simulate(truths[i], position, action.heading, rngs[i], mode=noise)
+            stereo.simulate(truths[i], position, action.heading, rngs[i], mode=noise,
+                            believed=(centre, heading))
         fused = False
         if meas is None:
-            filters[i].miss(position, action.heading)  # a miss is a measurement too
+            filters[i].miss(centre, heading)  # a miss is a measurement too
         else:
             try:
-                fused = filters[i].detect(meas[0], meas[1], position, action.heading).accepted
+                fused = filters[i].detect(meas[0], meas[1], centre, heading,
+                                          pose_cov).accepted
             except FilterInputError:
                 fused = False
         planner.report(fused)
@@ -191,5 +272,6 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
     return result
 
 
-__all__ = ['CLOSED', 'FAILED', 'OPEN', 'MissionResult', 'TargetResult', 'draw_truths',
-           'dropout_stream', 'mission_truths', 'noise_streams', 'run_mission']
+__all__ = ['CLOSED', 'FAILED', 'OPEN', 'MissionResult', 'PoseNoise', 'TargetResult',
+           'draw_truths', 'dropout_stream', 'mission_truths', 'noise_streams',
+           'pose_noise_streams', 'run_mission']

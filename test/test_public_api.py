@@ -20,7 +20,7 @@ SIGNATURES = {
     'cached_policy': ['mission', 'log'],
     'make_planner': ['kind', 'mission', 'policy', 'seed', 'views_per_target', 'max_misses'],
     'run_mission': ['mission', 'planner', 'seed', 'noise', 'truths', 'max_steps',
-                    'gate_probability', 'dropout', 'on_step', 'estimator'],
+                    'gate_probability', 'dropout', 'on_step', 'estimator', 'pose_noise'],
     'draw_truths': ['mission', 'seed', 'max_sigma', 'mode'],
 }
 # Parameters added after the first release are keyword-only, so positional calls keep working.

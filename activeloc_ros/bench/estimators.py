@@ -8,17 +8,24 @@ prior), the same DP policy (``cached_policy``) and the same noise streams. Repor
 estimator, over the final estimates of every target of every seed: the NEES e^T P^-1 e
 (e = estimate - truth; chi-square(2) for a consistent filter: median 1.386, mean 2), the
 mean with its chi-square 95 % band (n targets: n * mean NEES ~ chi2(2n)), the fractions
-beyond the 95 % and 99.9 % ellipses, lost targets (error > 1 m), the final error,
-measurements and misses per target.
+beyond the 95 % and 99.9 % ellipses (with a Clopper-Pearson 95 % interval for the 99.9 %
+one), lost targets (error > 1 m), the final error, measurements and misses per target.
+
+Pose noise (``--pose-noise SX,SY,SYAW``: white, per picture; ``--pose-bias-stddev``: a
+constant bias per mission; ``--pose-told``: the standard deviations the filters are told,
+default the white noise's; ``--pose-told-bias``: tell the bias's variance too, as extra
+white noise) runs every mission with :class:`~activeloc_ros.direct_loop.PoseNoise`: the
+picture from the true pose, the filters given the believed one.
 """
 
 import json
 import math
 from pathlib import Path
 import sys
+import time
 from typing import List, Optional, Sequence
 
-from activeloc_ros.direct_loop import draw_truths, run_mission
+from activeloc_ros.direct_loop import draw_truths, PoseNoise, run_mission
 from activeloc_ros.estimation.pixel_filter import ESTIMATORS
 from activeloc_ros.mission.config import load_mission
 from activeloc_ros.mission.scenarios import parse_truths
@@ -41,6 +48,8 @@ COLUMNS = (
     ('nees_mean_band', 'chi2 95 % band of the mean', '[{:.2f}, {:.2f}]'),
     ('beyond_95', '> 95 % ellipse', '{:.1%}'),
     ('beyond_999', '> 99.9 % ellipse', '{:.1%}'),
+    ('beyond_999_ci', '95 % CI of > 99.9 %', '[{:.1%}, {:.1%}]'),
+    ('nees_mean_ci', '95 % CI of the NEES mean', '[{:.2f}, {:.2f}]'),
     ('nees_median_measured', 'NEES median, measured targets', '{:.3f}'),
     ('beyond_999_measured', '> 99.9 %, measured targets', '{:.1%}'),
     ('lost', 'lost (> 1 m)', '{:d}'),
@@ -52,6 +61,14 @@ COLUMNS = (
 )
 
 
+def binomial_interval(k: int, n: int, level: float = 0.95) -> List[float]:
+    """Return the Clopper-Pearson interval [low, high] of a proportion k / n."""
+    alpha = 1.0 - level
+    low = 0.0 if k == 0 else float(stats.beta.ppf(alpha / 2.0, k, n - k + 1))
+    high = 1.0 if k == n else float(stats.beta.ppf(1.0 - alpha / 2.0, k + 1, n - k))
+    return [low, high]
+
+
 def summarize(rows: Sequence[dict]) -> dict:
     """
     Reduce per-target rows (keys nees, error_m, measurements, misses, status) to the summary.
@@ -60,13 +77,17 @@ def summarize(rows: Sequence[dict]) -> dict:
     of the prior (chi2(2) with full truths, below 2.25 with truncated ones, K^2 with
     offset:K). The band of the mean
     NEES: n * mean ~ chi2(2n) for n independent chi2(2) values, so its central 95 %
-    interval is [chi2.ppf(0.025, 2n), chi2.ppf(0.975, 2n)] / n.
+    interval is [chi2.ppf(0.025, 2n), chi2.ppf(0.975, 2n)] / n. The CI of the mean is
+    the normal one, mean +- 1.96 sd / sqrt(n) (targets taken as independent; a pose bias
+    shared by a mission's targets makes it too narrow).
     """
     nees = np.array([r['nees'] for r in rows], dtype=float)
     err = np.array([r['error_m'] for r in rows], dtype=float)
     n = int(nees.size)
     measured = np.array([r['nees'] for r in rows if r['measurements'] > 0], dtype=float)
     band = [float(stats.chi2.ppf(0.025, 2 * n) / n), float(stats.chi2.ppf(0.975, 2 * n) / n)]
+    half = 1.96 * float(np.std(nees, ddof=1)) / math.sqrt(n) if n > 1 else math.inf
+    beyond = int(np.sum(nees > CHI2_999))
     return {
         'targets': n,
         'nees_median': float(np.median(nees)),
@@ -75,6 +96,8 @@ def summarize(rows: Sequence[dict]) -> dict:
         'mean_in_band': bool(band[0] <= np.mean(nees) <= band[1]),
         'beyond_95': float(np.mean(nees > CHI2_95)),
         'beyond_999': float(np.mean(nees > CHI2_999)),
+        'beyond_999_ci': binomial_interval(beyond, n),
+        'nees_mean_ci': [float(np.mean(nees)) - half, float(np.mean(nees)) + half],
         'measured_targets': int(measured.size),
         'nees_median_measured': float(np.median(measured)) if measured.size else math.nan,
         'beyond_999_measured': float(np.mean(measured > CHI2_999)) if measured.size
@@ -91,11 +114,12 @@ def summarize(rows: Sequence[dict]) -> dict:
 def run(mission_arg, seeds: int, noise: str = 'pixel',
         estimators: Sequence[str] = DEFAULT_ESTIMATORS,
         gate_probability: Optional[float] = 0.999, progress: bool = True, *,
-        truths: str = 'full') -> dict:
+        truths: str = 'full', pose_noise: Optional[PoseNoise] = None) -> dict:
     """
     Run every estimator in closed loop over seeds 0..seeds-1; return the JSON report.
 
     :param truths: truth mode (``full``, ``truncated`` or ``offset:K``).
+    :param pose_noise: rig pose noise of every mission (None: exact poses).
     """
     for est in estimators:
         if est not in ESTIMATORS:
@@ -107,7 +131,7 @@ def run(mission_arg, seeds: int, noise: str = 'pixel',
     report = {'mission': mission.name, 'mission_sha256': mission.sha256, 'seeds': seeds,
               'noise': noise, 'truths': mode, 'planner': 'dp',
               'gate_probability': gate_probability, 'lost_error_m': LOST_ERROR_M,
-              'results': []}
+              'pose_noise': describe_pose_noise(pose_noise), 'results': []}
     bar = None
     if progress:
         from tqdm import tqdm
@@ -115,17 +139,19 @@ def run(mission_arg, seeds: int, noise: str = 'pixel',
                    leave=False, delay=1.0)
     for est in estimators:
         rows = []
+        tic = time.perf_counter()
         for seed in range(seeds):
             result = run_mission(mission, make_planner('dp', mission, policy), seed=seed,
                                  noise=noise, truths=drawn[seed],
-                                 gate_probability=gate_probability, estimator=est)
+                                 gate_probability=gate_probability, estimator=est,
+                                 pose_noise=pose_noise)
             rows.extend({'seed': seed, 'target': t.name, 'nees': t.nees, 'error_m': t.error_m,
                          'measurements': t.measurements, 'misses': t.misses,
                          'status': t.status} for t in result.targets)
             if bar is not None:
                 bar.update(1)
         report['results'].append({'estimator': est, 'summary': summarize(rows),
-                                  'targets': rows})
+                                  'wall_seconds': time.perf_counter() - tic, 'targets': rows})
     if bar is not None:
         bar.close()
     return report
@@ -197,11 +223,64 @@ def plot_nees(report: dict, out_png) -> None:
     plt.close(fig)
 
 
+def describe_pose_noise(pose_noise: Optional[PoseNoise]) -> Optional[dict]:
+    """Return the pose noise as JSON-ready numbers (None: exact poses)."""
+    if pose_noise is None:
+        return None
+    told = pose_noise.told()
+    return {'white_stddev': [float(v) for v in pose_noise.white_stddev],
+            'bias_stddev': [float(v) for v in pose_noise.bias_stddev],
+            'bias': None if pose_noise.bias is None else [float(v) for v in pose_noise.bias],
+            'told_cov': None if told is None else told.tolist()}
+
+
+def _triple(text: str) -> List[float]:
+    """Return 'SX,SY,SYAW' as 3 finite numbers >= 0; an argparse error if it is not."""
+    import argparse
+    try:
+        values = [float(v) for v in text.split(',')]
+    except ValueError:
+        values = []
+    if len(values) != 3 or not all(math.isfinite(v) and v >= 0.0 for v in values):
+        raise argparse.ArgumentTypeError(f'expected SX,SY,SYAW (3 numbers >= 0: m, m, rad), '
+                                         f'got {text!r}')
+    return values
+
+
+def add_pose_arguments(parser) -> None:
+    """Add the pose noise options of `activeloc bench estimators` to an argparse parser."""
+    parser.add_argument('--pose-noise', type=_triple, metavar='SX,SY,SYAW',
+                        help='white rig pose noise per picture: standard deviations (m, m, '
+                             'rad); the filters are told it unless --pose-told says otherwise')
+    parser.add_argument('--pose-bias-stddev', type=_triple, metavar='SX,SY,SYAW',
+                        help='a constant pose bias per mission drawn with these standard '
+                             'deviations (its own seeded stream)')
+    parser.add_argument('--pose-told', type=_triple, metavar='SX,SY,SYAW',
+                        help='pose standard deviations the filters are told (default: '
+                             '--pose-noise; 0,0,0: the pose taken as exact)')
+    parser.add_argument('--pose-told-bias', action='store_true',
+                        help='also tell the filters the bias variance, as white noise')
+
+
+def pose_noise_from_args(args) -> Optional[PoseNoise]:
+    """Return the PoseNoise of the parsed options (None: no pose noise option given)."""
+    white = args.pose_noise or [0.0, 0.0, 0.0]
+    bias = args.pose_bias_stddev or [0.0, 0.0, 0.0]
+    if args.pose_noise is None and args.pose_bias_stddev is None and args.pose_told is None:
+        return None
+    told = np.array(white if args.pose_told is None else args.pose_told) ** 2
+    if args.pose_told_bias:
+        told = told + np.array(bias) ** 2
+    return PoseNoise(white_stddev=white, bias_stddev=bias, told_cov=np.diag(told).tolist())
+
+
 def main(mission_arg, seeds: int, noise: str, out: Path,
          estimators: Sequence[str] = DEFAULT_ESTIMATORS,
-         gate_probability: Optional[float] = 0.999, *, truths: str = 'full') -> int:
+         gate_probability: Optional[float] = 0.999, *, truths: str = 'full',
+         pose_noise: Optional[PoseNoise] = None) -> int:
     """Run the comparison; print the table; write JSON, markdown and the NEES plot to `out`."""
-    report = run(mission_arg, seeds, noise, estimators, gate_probability, truths=truths)
+    report = run(mission_arg, seeds, noise, estimators, gate_probability, truths=truths,
+                 pose_noise=pose_noise)
     table = markdown(report)
     verdicts = verdict(report)
     gate = 'off' if gate_probability is None else f'{gate_probability:g}'
@@ -209,6 +288,13 @@ def main(mission_arg, seeds: int, noise: str, out: Path,
               f"{report['truths']}, DP policy, gate {gate}; "
               f'NEES chi2(2) median {CHI2_MEDIAN_2DOF:.3f}, mean 2')
     stem = f"estimators_{report['mission']}_{noise}"
+    if pose_noise is not None:
+        described = report['pose_noise']
+        told = np.sqrt(np.diag(described['told_cov'])) if described['told_cov'] else np.zeros(3)
+        header += (f"; pose noise white {described['white_stddev']}, bias stddev "
+                   f"{described['bias_stddev']}, told stddev {told.tolist()}")
+        stem += '_pose_' + '_'.join(','.join(f'{v:g}' for v in values) for values in (
+            described['white_stddev'], described['bias_stddev'], told))
     out.mkdir(parents=True, exist_ok=True)
     (out / f'{stem}.json').write_text(json.dumps(report, indent=1) + '\n')
     (out / f'{stem}.md').write_text(f'{header}\n\n{table}\n\n' + ''.join(

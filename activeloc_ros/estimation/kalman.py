@@ -15,6 +15,7 @@ from typing import Optional
 from activeloc_ros.mission.spd import (
     is_positive_definite, NotPositiveDefiniteError, NotSymmetricError, symmetrized_spd,
 )
+from activeloc_ros.persistence import StateError, StateReader, to_json
 import numpy as np
 
 
@@ -194,6 +195,53 @@ class StaticTargetKF:
         self.n_fused += 1
         self.consecutive_rejections = 0
         return UpdateResult(True, m2)
+
+    # --- crash-safe state (activeloc_ros.persistence) -------------------------------------
+    def state(self) -> dict:
+        """Return the filter's state as a JSON tree (restore() continues from it exactly)."""
+        return to_json({
+            'type': 'world_kf', 'gate': self.gate, 'max_rejections': self.max_rejections,
+            'inflation': self.inflation, 'x': self.x.tolist(), 'P': self.P.tolist(),
+            'n_fused': self.n_fused, 'consecutive_rejections': self.consecutive_rejections,
+            'n_reinitialised': self.n_reinitialised,
+        }, 'world_kf')
+
+    def restore(self, state, where: str = 'filter') -> None:
+        """
+        Continue from `state` (of :meth:`state`), validated whole before anything changes.
+
+        Raises StateError (a ValueError) naming the field for a malformed state, or one
+        written by a filter configured otherwise (gate, lock-out bound, inflation).
+        """
+        r = StateReader(state, where)
+        r.same('type', 'world_kf', 'this filter (a world-frame KF)')
+        r.same('gate', self.gate)
+        r.same('max_rejections', self.max_rejections)
+        r.same('inflation', self.inflation)
+        x, P = r.numbers('x', (2,)), state_cov(r, 'P')
+        n_fused = r.integer('n_fused', 0)
+        bound = None if self.max_rejections is None else self.max_rejections - 1
+        consecutive = r.integer('consecutive_rejections', 0, bound)
+        n_reinitialised = r.integer('n_reinitialised', 0)
+        self.x, self.P = x, P
+        self.n_fused, self.consecutive_rejections = n_fused, consecutive
+        self.n_reinitialised = n_reinitialised
+
+
+def state_cov(reader: StateReader, key: str, optional: bool = False) -> Optional[np.ndarray]:
+    """
+    Return the covariance (2, 2) in field `key` of a state, exactly as stored.
+
+    It must pass :func:`check_cov` (symmetric, positive definite, bounded); unlike
+    check_cov the stored bits are kept, so a restored filter continues bit for bit.
+    """
+    P = reader.numbers(key, (2, 2), optional)
+    if P is not None:
+        try:
+            check_cov(reader.path(key), P)
+        except FilterInputError as exc:
+            raise StateError(str(exc)) from None
+    return P
 
 
 def kf_update(x, P, y, Q):

@@ -33,17 +33,25 @@ seeds, pixel noise) 62 % of its final estimates were beyond their 99.9 % ellipse
 
 A triangulated stereo point y and the rig pose give back the pixels exactly:
 ``pixels_from_point(stereo, y, c, h) = project(world_to_camera(y, c, h))``.
+
+Rig pose uncertainty (``update_point(..., pose_cov=S)``, S (3, 3) over (c_x, c_y, h)): the
+pixel noise of that measurement becomes R = sigma^2 I + J_u S J_u^T, J_u = d u / d(c, h)
+at the prior estimate (:func:`~activeloc_ros.estimation.rig_pose.pixel_pose_jacobian`),
+and every sum over measurements above weighs its residual with R^-1 instead of
+1 / sigma^2. Without it (None) the updates are exactly the ones above.
 """
 
 import math
 from typing import List, Optional, Tuple
 
 from activeloc_ros.estimation.kalman import (
-    check_cov, check_vector, FilterInputError, MAX_CONSECUTIVE_REJECTIONS, StaticTargetKF,
-    UpdateResult,
+    check_cov, check_vector, FilterInputError, MAX_CONSECUTIVE_REJECTIONS, state_cov,
+    StaticTargetKF, UpdateResult,
 )
+from activeloc_ros.estimation.rig_pose import check_pose_cov, pixel_pose_covariance
 from activeloc_ros.estimation.stereo import rotation, StereoModel, world_to_camera
 from activeloc_ros.mission.model import SensorConfig
+from activeloc_ros.persistence import StateError, StateReader, to_json
 import numpy as np
 
 METHODS = ('batch', 'iekf')
@@ -51,7 +59,8 @@ METHODS = ('batch', 'iekf')
 MIN_DEPTH_M = 1e-6
 """Points with a camera depth Z at or below this (m) count as behind the camera."""
 
-Measurement = Tuple[np.ndarray, np.ndarray, float]  # (z (2,), centre (2,), heading)
+# (z (2,), centre (2,), heading, pixel covariance R (2, 2) or None for sigma^2 I)
+Measurement = Tuple[np.ndarray, np.ndarray, float, Optional[np.ndarray]]
 
 
 def pixels_from_point(stereo: StereoModel, y, centre, heading) -> np.ndarray:
@@ -161,34 +170,55 @@ class PixelStereoFilter:
         """Recover (u_L, u_R) (2,) from a triangulated world point y (2,) and the rig pose."""
         return pixels_from_point(self.stereo, y, centre, heading)
 
-    def innovation(self, z, centre, heading) -> Tuple[np.ndarray, np.ndarray]:
+    def innovation(self, z, centre, heading, R=None) -> Tuple[np.ndarray, np.ndarray]:
         """
-        Return (nu (2,), S (2, 2)) at the prior: nu = z - h(x), S = H P H^T + sigma^2 I.
+        Return (nu (2,), S (2, 2)) at the prior: nu = z - h(x), S = H P H^T + R.
 
-        Both are NaN when the prior mean is behind the camera.
+        R (2, 2) is the pixel noise covariance, sigma^2 I if None. Both are NaN when the
+        prior mean is behind the camera.
         """
         uv, H, _ = self.measure(self.x, centre, heading)
-        S = H @ self.P @ H.T + self.sigma ** 2 * np.eye(2)  # S = H P H^T + R
+        R = self.sigma ** 2 * np.eye(2) if R is None else R
+        S = H @ self.P @ H.T + R  # S = H P H^T + R
         return np.asarray(z, dtype=float) - uv, 0.5 * (S + S.T)
 
     # --- updates --------------------------------------------------------------------------
-    def update_point(self, y, centre, heading) -> UpdateResult:
+    def update_point(self, y, centre, heading, pose_cov=None) -> UpdateResult:
         """
         Fuse a triangulated world point y (2,) seen from (centre (2,), heading).
 
-        Raises FilterInputError, leaving the state unchanged, for non-finite inputs and for
-        a point behind the camera of that pose (no stereo pair triangulates there).
+        :param pose_cov: covariance (3, 3) of that rig pose over (c_x, c_y, h), or None
+            (exact): R = sigma^2 I + J_u S J_u^T at y (module docstring).
+
+        Raises FilterInputError, leaving the state unchanged, for non-finite inputs, a bad
+        pose covariance and a point behind the camera of that pose (no stereo pair
+        triangulates there).
         """
         y = check_vector('measurement', y)
         centre = check_vector('rig centre', centre)
         heading = _check_heading(heading)
         if not world_to_camera(y, centre, heading)[1] > MIN_DEPTH_M:
             raise FilterInputError('measurement is behind the camera of its rig pose')
-        return self.update_pixels(self.pixels_from_point(y, centre, heading), centre, heading)
+        R = None
+        if pose_cov is not None:
+            try:
+                S = check_pose_cov(pose_cov)
+            except ValueError as exc:
+                raise FilterInputError(str(exc)) from None
+            # R = sigma^2 I + J_u S J_u^T, J_u at the prior estimate (at y if it is behind
+            # the camera): J_u's position part scales with 1 / depth, and a far y's depth
+            # can be off by half
+            at = self.x if world_to_camera(self.x, centre, heading)[1] > MIN_DEPTH_M else y
+            R = self.sigma ** 2 * np.eye(2) + pixel_pose_covariance(self.stereo, at, centre,
+                                                                    heading, S)
+        return self.update_pixels(self.pixels_from_point(y, centre, heading), centre, heading,
+                                  R)
 
-    def update_pixels(self, z, centre, heading) -> UpdateResult:
+    def update_pixels(self, z, centre, heading, R=None) -> UpdateResult:
         """
         Fuse the pixel columns z = (u_L, u_R) (2,) seen from (centre (2,), heading).
+
+        :param R: pixel noise covariance (2, 2) of this measurement (None: sigma^2 I).
 
         Raises FilterInputError for a malformed or non-finite z, centre or heading (the
         state is left unchanged). Returns accepted=False, without changing the state, when
@@ -200,12 +230,14 @@ class PixelStereoFilter:
         z = check_vector('pixels', z)
         centre = check_vector('rig centre', centre)
         heading = _check_heading(heading)
+        if R is not None:
+            R = check_cov('pixel covariance', R)
         self.iterations = 0
-        nu, S = self.innovation(z, centre, heading)
+        nu, S = self.innovation(z, centre, heading, R)
         if not np.all(np.isfinite(S)):
             return UpdateResult(False, math.nan, 'prior mean behind the camera')
         m2 = float(nu @ np.linalg.solve(S, nu))  # d^2 = nu^T S^-1 nu
-        new = (z, centre, heading)
+        new = (z, centre, heading, R)
         if self.gate is not None and m2 > self.gate:
             self.consecutive_rejections += 1
             if self.max_rejections is not None and \
@@ -270,32 +302,87 @@ class PixelStereoFilter:
         self._x0, self._P0 = self.x.copy(), self.P.copy()
         self._history = []
 
+    # --- crash-safe state (activeloc_ros.persistence) -------------------------------------
+    def state(self) -> dict:
+        """Return the filter's state as a JSON tree (restore() continues from it exactly)."""
+        return to_json({
+            'type': 'pixel_filter', 'method': self.method, 'gate': self.gate,
+            'max_iterations': self.max_iterations, 'step_tol': self.step_tol,
+            'max_batch': self.max_batch, 'max_rejections': self.max_rejections,
+            'sigma': self.sigma, 'x': self.x.tolist(), 'P': self.P.tolist(),
+            'initial_x': self._initial[0].tolist(), 'initial_P': self._initial[1].tolist(),
+            'prior_x': self._x0.tolist(), 'prior_P': self._P0.tolist(),
+            'history': [{'z': m[0].tolist(), 'centre': m[1].tolist(), 'heading': m[2],
+                         'R': None if m[3] is None else m[3].tolist()}
+                        for m in self._history],
+            'n_fused': self.n_fused, 'consecutive_rejections': self.consecutive_rejections,
+            'n_reinitialised': self.n_reinitialised, 'iterations': self.iterations,
+        }, 'pixel_filter')
+
+    def restore(self, state, where: str = 'filter') -> None:
+        """
+        Continue from `state` (of :meth:`state`), validated whole before anything changes.
+
+        Raises StateError (a ValueError) naming the field for a malformed state, or one
+        written by a filter configured otherwise (method, gate, iterations, sigma, ...).
+        """
+        r = StateReader(state, where)
+        r.same('type', 'pixel_filter', 'this filter (a pixel-space filter)')
+        for key in ('method', 'gate', 'max_iterations', 'step_tol', 'max_batch',
+                    'max_rejections', 'sigma'):
+            r.same(key, getattr(self, key))
+        x, P = r.numbers('x', (2,)), state_cov(r, 'P')
+        initial = (r.numbers('initial_x', (2,)), state_cov(r, 'initial_P'))
+        x0, P0 = r.numbers('prior_x', (2,)), state_cov(r, 'prior_P')
+        history = []
+        for item in r.readers('history'):
+            history.append((item.numbers('z', (2,)), item.numbers('centre', (2,)),
+                            item.number('heading'), state_cov(item, 'R', optional=True)))
+        if self.method == 'iekf' and history:
+            raise StateError(f'{r.path("history")}: the iekf method keeps no history')
+        bound = None if self.max_rejections is None else self.max_rejections - 1
+        counts = [r.integer('n_fused', 0), r.integer('consecutive_rejections', 0, bound),
+                  r.integer('n_reinitialised', 0),
+                  r.integer('iterations', 0, self.max_iterations)]
+        self.x, self.P, self._initial, self._x0, self._P0 = x, P, initial, x0, P0
+        self._history = history
+        self.n_fused, self.consecutive_rejections, self.n_reinitialised, self.iterations = \
+            counts
+
     def _fold_oldest(self) -> None:
         """Fold the oldest batch measurement into the prior, linearised at the estimate x."""
-        z, centre, heading = self._history[0]
+        z, centre, heading, R = self._history[0]
         uv, H, _ = self.measure(self.x, centre, heading)
         info0 = _inverse_spd(self._P0)
         r2 = self.sigma ** 2
-        info = info0 + H.T @ H / r2  # P0'^-1 = P0^-1 + H^T H / sigma^2
+        M = np.eye(2) if R is None else r2 * _inverse_spd(R)  # sigma^2 R^-1
+        if R is None:
+            info = info0 + H.T @ H / r2  # P0'^-1 = P0^-1 + H^T H / sigma^2
+        else:
+            info = info0 + H.T @ M @ H / r2  # P0'^-1 = P0^-1 + H^T R^-1 H
         try:
             P0 = _inverse_spd(0.5 * (info + info.T))
         except np.linalg.LinAlgError:
             return  # keep the measurement in the history instead
         # x0' = P0' (P0^-1 x0 + H^T (z - h(x) + H x) / sigma^2): the EKF update at x
-        self._x0 = P0 @ (info0 @ self._x0 + H.T @ (z - uv + H @ self.x) / r2)
+        self._x0 = P0 @ (info0 @ self._x0 + H.T @ M @ (z - uv + H @ self.x) / r2)
         self._P0 = P0
         self._history.pop(0)
 
     # --- MAP by Newton / Gauss-Newton -----------------------------------------------------
-    # Measurements are stacked here: z (n, 2), centres (n, 2), headings (n,).
+    # Measurements are stacked here: z (n, 2), centres (n, 2), headings (n,), and the
+    # weights M = sigma^2 R^-1 (n, 2, 2) of the residuals, None when every R is sigma^2 I.
     def _cost(self, x, x0, L0, stack) -> float:
-        """Return 1/2 |x - x0|^2_{P0^-1} + 1/2 sum |z - h(x)|^2 / sigma^2 (inf if behind)."""
-        z, centres, headings = stack
+        """Return 1/2 |x - x0|^2_{P0^-1} + 1/2 sum r^T R^-1 r, r = z - h(x) (inf if behind)."""
+        z, centres, headings, M = stack
         w = np.linalg.solve(L0, x - x0)  # |x - x0|^2_{P0^-1} = |L0^-1 (x - x0)|^2
         cam = world_to_camera(x, centres, headings)  # (n, 2)
         if not np.all(cam[:, 1] > MIN_DEPTH_M):
             return math.inf
         r = z - self.stereo.project(cam)  # r = z - h(x), (n, 2)
+        if M is not None:
+            r_m = np.einsum('nij,nj->ni', M, r)  # M r
+            return 0.5 * float(w @ w) + 0.5 * float(np.sum(r * r_m)) / self.sigma ** 2
         return 0.5 * float(w @ w) + 0.5 * float(np.sum(r * r)) / self.sigma ** 2
 
     def _linearise(self, x, x0, info0, stack):
@@ -304,9 +391,11 @@ class PixelStereoFilter:
 
         A = A_GN - sum_k sum_j r_kj grad^2 h_kj / sigma^2 is the exact Hessian. With
         a = X +- b/2 and u = f a / Z: d2u/dX2 = 0, d2u/dXdZ = -f / Z^2, d2u/dZ2 =
-        2 f a / Z^3; in the world frame grad^2 h = R(h) grad^2_cam h R(h)^T.
+        2 f a / Z^3; in the world frame grad^2 h = R(h) grad^2_cam h R(h)^T. With weights
+        M = sigma^2 R^-1, r becomes M r in the gradient and the curvature, and H^T H
+        becomes H^T M H.
         """
-        z, centres, headings = stack
+        z, centres, headings, M = stack
         r2, f, half_b = self.sigma ** 2, self.stereo.f, 0.5 * self.stereo.b
         cam = world_to_camera(x, centres, headings)  # (n, 2)
         X, Z = cam[:, 0], cam[:, 1]
@@ -317,8 +406,12 @@ class PixelStereoFilter:
                           np.stack([np.full_like(Z, f), -uv[:, 1]], -1)], -2) / Z[:, None, None]
         H = j_cam @ np.swapaxes(rot, -1, -2)  # H = J_cam R(h)^T, (n, 2, 2)
         Ht = np.swapaxes(H, -1, -2)
+        HtH = Ht @ H
+        if M is not None:
+            r = np.einsum('nij,nj->ni', M, r)  # sigma^2 R^-1 r
+            HtH = Ht @ M @ H  # H^T sigma^2 R^-1 H
         grad = info0 @ (x - x0) - np.einsum('nij,nj->i', Ht, r) / r2  # P0^-1 dx - H^T r / s^2
-        info = info0 + np.sum(Ht @ H, axis=0) / r2  # A_GN = P0^-1 + sum H^T H / sigma^2
+        info = info0 + np.sum(HtH, axis=0) / r2  # A_GN = P0^-1 + sum H^T H / sigma^2
         off = f / Z ** 2 * (r[:, 0] + r[:, 1])  # -sum_j r_j d2u_j/dXdZ
         zz = -2.0 * f / Z ** 3 * (r[:, 0] * (X + half_b) + r[:, 1] * (X - half_b))
         hess_cam = np.stack([np.stack([np.zeros_like(Z), off], -1),
@@ -346,8 +439,12 @@ class PixelStereoFilter:
             info0 = _inverse_spd(P0)
         except np.linalg.LinAlgError:
             return 'prior covariance not positive definite'
+        weights = None
+        if any(m[3] is not None for m in measurements):
+            weights = np.array([np.eye(2) if m[3] is None else
+                                self.sigma ** 2 * _inverse_spd(m[3]) for m in measurements])
         stack = (np.array([m[0] for m in measurements]), np.array([m[1] for m in measurements]),
-                 np.array([m[2] for m in measurements]))
+                 np.array([m[2] for m in measurements]), weights)
         x = np.array(start, dtype=float)
         cost = self._cost(x, x0, L0, stack)
         if not math.isfinite(cost):
@@ -386,10 +483,16 @@ class PixelStereoFilter:
         if self.method == 'iekf':
             r2 = self.sigma ** 2
             _, H, _ = self.measure(x, stack[1][0], stack[2][0])
-            S = H @ P0 @ H.T + r2 * np.eye(2)  # S = H P H^T + R
+            if stack[3] is None:
+                S = H @ P0 @ H.T + r2 * np.eye(2)  # S = H P H^T + R
+                K = np.linalg.solve(S.T, (P0 @ H.T).T).T  # K = P H^T S^-1
+                A = np.eye(2) - K @ H
+                return A @ P0 @ A.T + r2 * K @ K.T  # Joseph: (I - K H) P (I - K H)^T + K R K^T
+            R = r2 * _inverse_spd(stack[3][0])  # R = sigma^2 M^-1
+            S = H @ P0 @ H.T + R  # S = H P H^T + R
             K = np.linalg.solve(S.T, (P0 @ H.T).T).T  # K = P H^T S^-1
             A = np.eye(2) - K @ H
-            return A @ P0 @ A.T + r2 * K @ K.T  # Joseph: (I - K H) P (I - K H)^T + K R K^T
+            return A @ P0 @ A.T + K @ R @ K.T  # Joseph: (I - K H) P (I - K H)^T + K R K^T
         _, info, hessian = self._linearise(x, x0, info0, stack)
         return _inverse_spd(hessian if _is_pd(hessian) else info)  # P = A^-1
 

@@ -35,6 +35,13 @@ a = sqrt(1 - h^2) (Liu & West 2001), so the kernel mixture has the samples' mean
 covariance exactly (a^2 C + h^2 C = C). The bandwidth is Silverman's for d = 2,
 h = bandwidth (4 / (N (d + 2)))^(1 / (d + 4)) = bandwidth N^(-1/6).
 
+Rig pose uncertainty (``detect(..., pose_cov=S)``, S (3, 3) over (c_x, c_y, h)): in
+gaussian mode the detection's covariance is Q + J S J^T, J = [I | perp(y - c)]; in pixel
+mode the pixel noise is sigma^2 I + J_u S J_u^T, J_u = d u / d(c, h) at y
+(:mod:`activeloc_ros.estimation.rig_pose`). A miss uses the pose as given: the pose
+covariance does not enter p_d (a pose error shifts the view's edges by far less than the
+spread of a belief that is not yet tight).
+
 Every random draw comes from the belief's own Generator in a fixed order (construction: N x 2
 normals; a detection: one uniform, N x 2 normals; a resample-move: one uniform, then per step
 N x 2 normals and N uniforms), so the same seed and inputs give bit-identical beliefs in the
@@ -51,9 +58,15 @@ from activeloc_ros.estimation.gaussian_sum import (
     chol2, gaussian_logpdf, kalman_components, logsumexp, mixture_logpdf, systematic_resample,
     weighted_moments,
 )
-from activeloc_ros.estimation.kalman import check_cov, check_vector, chi2_gate
+from activeloc_ros.estimation.kalman import (
+    check_cov, check_vector, chi2_gate, FilterInputError, state_cov,
+)
 from activeloc_ros.estimation.pixel_filter import MIN_DEPTH_M, pixels_from_point
+from activeloc_ros.estimation.rig_pose import (
+    check_pose_cov, pixel_pose_covariance, pose_measurement_covariance,
+)
 from activeloc_ros.estimation.stereo import rotation, StereoModel, world_to_camera
+from activeloc_ros.persistence import restore_rng, rng_state, StateError, StateReader, to_json
 import numpy as np
 
 DEFAULT_N_SAMPLES = 1000
@@ -91,7 +104,8 @@ MOVE_STEPS = 2
 VIEW_CHUNK = 32
 """detectable_mass evaluates this many views at a time (C x N arrays stay in cache)."""
 
-Detection = Tuple[np.ndarray, Optional[np.ndarray], np.ndarray, float]  # (y or z, Q, c, h)
+# (y or z, Q (gaussian) or None, c, h, pixel covariance (pixel; None: sigma^2 I))
+Detection = Tuple[np.ndarray, Optional[np.ndarray], np.ndarray, float, Optional[np.ndarray]]
 
 
 class SampleBelief:
@@ -232,6 +246,77 @@ class SampleBelief:
             out = out + self._log_likelihood(x, *detection)
         return out
 
+    # --- crash-safe state (activeloc_ros.persistence) -------------------------------------
+    def state(self) -> dict:
+        """
+        Return the belief's whole state as a JSON tree (restore() continues it exactly).
+
+        Samples, weights and the misses' poses are base64 float64 arrays; the Generator's
+        state is kept, so later draws are the ones the original would have made. NaN
+        diagnostics (before any detection / resample-move) and log_evidence = -inf
+        (searched out) are stored as null.
+        """
+        misses = self._misses
+        return to_json({
+            'type': 'samples', 'n': self.n, 'mode': self.mode, 'dropout': self.dropout,
+            'h': self.h, 'tight_trace': self.tight_trace,
+            'x0': self._x0.tolist(), 'P0': self._P0.tolist(), 'rng': rng_state(self._rng),
+            'x': self._x, 'w': self._w,
+            'miss_centres': np.array([c for c, _ in misses]).reshape(len(misses), 2),
+            'miss_headings': np.array([h for _, h in misses], dtype=float),
+            'detections': [{'meas': d[0].tolist(),
+                            'Q': None if d[1] is None else d[1].tolist(),
+                            'centre': d[2].tolist(), 'heading': d[3],
+                            'R': None if d[4] is None else d[4].tolist()}
+                           for d in self._detections],
+            'log_z': self._log_z,
+            'log_evidence': None if self.log_evidence == -math.inf else self.log_evidence,
+            'component_ess': _or_none(self.component_ess), 'n_resampled': self.n_resampled,
+            'acceptance': _or_none(self.acceptance),
+        }, 'samples')
+
+    def restore(self, state, where: str = 'samples') -> None:
+        """
+        Continue from `state` (of :meth:`state`), validated whole before anything changes.
+
+        The belief must be configured as the one that wrote it (N, mode, dropout, h,
+        tight_trace); raises StateError (a ValueError) naming the field otherwise, or for
+        a malformed state (shapes, non-finite numbers, weights not normalised, a
+        covariance not positive definite, a Generator state that is not PCG64's).
+        """
+        r = StateReader(state, where)
+        r.same('type', 'samples', 'this belief (a sample set)')
+        for key in ('n', 'mode', 'dropout', 'h', 'tight_trace'):
+            r.same(key, getattr(self, key))
+        x0, P0 = r.numbers('x0', (2,)), state_cov(r, 'P0')
+        apply_rng = restore_rng(r, 'rng', self._rng)
+        x, w = r.array('x', (self.n, 2)), r.array('w', (self.n,))
+        if np.any(w < 0.0) or not abs(float(np.sum(w)) - 1.0) <= 1e-9:
+            raise StateError(f'{r.path("w")}: weights must be >= 0 and sum to 1')
+        centres = r.array('miss_centres', (None, 2))
+        headings = r.array('miss_headings', (len(centres),))
+        misses = [(c, float(h)) for c, h in zip(centres, headings)]
+        detections = []
+        for d in r.readers('detections'):
+            Q, R = state_cov(d, 'Q', optional=True), state_cov(d, 'R', optional=True)
+            if (Q is None) != (self.mode == 'pixel') or (R is not None and Q is not None):
+                raise StateError(f'{d.where}: a {self.mode}-mode detection carries '
+                                 f'{"a Q and no R" if self.mode == "gaussian" else "no Q"}')
+            detections.append((d.numbers('meas', (2,)), Q, d.numbers('centre', (2,)),
+                               d.number('heading'), R))
+        log_z = r.number('log_z')
+        log_evidence = r.number('log_evidence', optional=True)
+        component_ess, acceptance = r.number('component_ess', optional=True), \
+            r.number('acceptance', optional=True)
+        n_resampled = r.integer('n_resampled', 0)
+        apply_rng()
+        self._x0, self._P0, self._x, self._w = x0, P0, x, w
+        self._misses, self._detections, self._log_z = misses, detections, log_z
+        self.log_evidence = -math.inf if log_evidence is None else log_evidence
+        self.component_ess = math.nan if component_ess is None else component_ess
+        self.acceptance = math.nan if acceptance is None else acceptance
+        self.n_resampled = n_resampled
+
     # --- updates -------------------------------------------------------------------------
     def miss(self, centre, heading) -> float:
         """
@@ -259,13 +344,14 @@ class SampleBelief:
         self._resample_move()
         return total
 
-    def detect(self, y, Q, centre, heading) -> float:
+    def detect(self, y, Q, centre, heading, pose_cov=None) -> float:
         """
         Fuse a measurement y (2,) with reported covariance Q (2, 2) from (centre, heading).
 
-        gaussian: y ~ N(x, Q). pixel: z = pixels_from_point(y) ~ N(h(x), sigma^2 I); Q is
-        checked but unused. See the module docstring for the update; resample-moves when
-        the ESS is below N / 2.
+        gaussian: y ~ N(x, Q + J S J^T). pixel: z = pixels_from_point(y) ~ N(h(x),
+        sigma^2 I + J_u S J_u^T); Q is checked but unused. S = `pose_cov` (3, 3), the rig
+        pose covariance (None: the pose is exact, S = 0). See the module docstring for the
+        update; resample-moves when the ESS is below N / 2.
 
         Raises ValueError (FilterInputError for malformed inputs), leaving the belief and
         its Generator unchanged, for a malformed or non-finite y, Q or pose, for y behind
@@ -279,20 +365,31 @@ class SampleBelief:
         y = check_vector('measurement', y).copy()  # kept in the history: no aliasing
         Q = check_cov('measurement covariance', Q).copy()
         centre, heading = _check_pose(centre, heading)
+        if pose_cov is not None:
+            try:
+                pose_cov = check_pose_cov(pose_cov)
+            except ValueError as exc:
+                raise FilterInputError(str(exc)) from None
         m, C = weighted_moments(self._x, self._w)
         a = math.sqrt(1.0 - self.h ** 2)
         mu = a * self._x + (1.0 - a) * m  # Liu-West kernel means
         Sk = self.h ** 2 * C  # kernel covariance h^2 C
         if self.mode == 'gaussian':
-            detection = (y, Q, centre, heading)
+            if pose_cov is not None:
+                Q = Q + pose_measurement_covariance(y, centre, pose_cov)  # Q + J S J^T
+            detection = (y, Q, centre, heading, None)
             log_pdf, means, covs = kalman_components(mu, Sk, y, Q)
         else:
             if not world_to_camera(y, centre, heading)[1] > MIN_DEPTH_M:
                 raise ValueError(f'measurement {y.tolist()} is behind the camera of its '
                                  f'rig pose')
             z = pixels_from_point(self.stereo, y, centre, heading)
-            detection = (z, None, centre, heading)
-            log_pdf, means, covs = self._pixel_components(z, mu, Sk, centre, heading)
+            R = None
+            if pose_cov is not None:  # R = sigma^2 I + J_u S J_u^T
+                R = self.stereo.sigma ** 2 * np.eye(2) + pixel_pose_covariance(
+                    self.stereo, y, centre, heading, pose_cov)
+            detection = (z, None, centre, heading, R)
+            log_pdf, means, covs = self._pixel_components(z, mu, Sk, centre, heading, R)
         with np.errstate(divide='ignore'):
             log_post = np.log(self._w) + log_pdf  # log w_i N(y; mu_i, S_i)
         log_norm = logsumexp(log_post)
@@ -329,8 +426,12 @@ class SampleBelief:
         return log_lik
 
     # --- internals -----------------------------------------------------------------------
-    def _log_likelihood(self, x, meas, Q, centre, heading) -> np.ndarray:
-        """Return log [l(meas | x) 1[visible(x)]] (M,) of one detection at points x (M, 2)."""
+    def _log_likelihood(self, x, meas, Q, centre, heading, R=None) -> np.ndarray:
+        """
+        Return log [l(meas | x) 1[visible(x)]] (M,) of one detection at points x (M, 2).
+
+        Pixel mode: l = N(z; h(x), R), R = sigma^2 I if None.
+        """
         visible = detection_probability(self.stereo, x, centre, heading, 'gaussian') > 0.0
         if Q is not None:
             out = gaussian_logpdf(x, meas, Q)  # N(y; x, Q)
@@ -338,16 +439,20 @@ class SampleBelief:
             cam = world_to_camera(x, centre, heading)
             cam[:, 1] = np.where(visible, cam[:, 1], 1.0)
             r = meas - self.stereo.project(cam)  # z - h(x)
-            s2 = self.stereo.sigma ** 2
-            out = -0.5 * np.sum(r * r, axis=1) / s2 - math.log(2.0 * math.pi * s2)
+            if R is None:
+                s2 = self.stereo.sigma ** 2
+                out = -0.5 * np.sum(r * r, axis=1) / s2 - math.log(2.0 * math.pi * s2)
+            else:
+                out = gaussian_logpdf(r, np.zeros(2), R)  # N(z - h(x); 0, R)
         return np.where(visible, out, -math.inf)
 
-    def _linearise(self, z, x, centre, heading):
+    def _linearise(self, z, x, centre, heading, R_pix=None):
         """
         Return (y_eq (N, 2), R (N, 2, 2), log|det H| (N,)) of z linearised at x (N, 2).
 
         Linearised at x, z = h(x) + v, v ~ N(0, sigma^2 I), is the world-frame measurement
-        y_eq = x + H^-1 (z - h(x)) with covariance R = sigma^2 H^-1 H^-T, and
+        y_eq = x + H^-1 (z - h(x)) with covariance R = sigma^2 H^-1 H^-T (with v ~ N(0,
+        R_pix): R = H^-1 R_pix H^-T), and
         N(z; h(x) + H (mu - x), H S H^T + sigma^2 I) = N(y_eq; mu, S + R) / |det H|.
         Behind the camera (Z <= MIN_DEPTH_M) y_eq is nan.
         """
@@ -365,13 +470,16 @@ class SampleBelief:
         h_inv = rotation(heading) @ j_inv  # H = J_cam R^T  =>  H^-1 = R J_cam^-1
         y_eq = x + np.einsum('nij,nj->ni', h_inv, z - uv)  # x + H^-1 (z - h(x))
         y_eq[~front] = np.nan
-        R = self.stereo.sigma ** 2 * h_inv @ np.swapaxes(h_inv, -1, -2)  # s^2 H^-1 H^-T
+        if R_pix is None:
+            R = self.stereo.sigma ** 2 * h_inv @ np.swapaxes(h_inv, -1, -2)  # s^2 H^-1 H^-T
+        else:
+            R = h_inv @ R_pix @ np.swapaxes(h_inv, -1, -2)  # H^-1 R_pix H^-T
         log_jac = np.log(np.where(front, f * d / Z ** 2, 1.0))  # |det H| = f d / Z^2
         return y_eq, R, log_jac
 
-    def _pixel_components(self, z, mu, Sk, centre, heading):
+    def _pixel_components(self, z, mu, Sk, centre, heading, R_pix=None):
         """
-        Iterated-EKF update of the kernels N(mu_i, Sk) by pixels z (2,).
+        Iterated-EKF update of the kernels N(mu_i, Sk) by pixels z (2,) (noise R_pix).
 
         Gauss-Newton: x <- mu + K (z - h(x) - H (mu - x)) with H at x, from x = mu, for
         IEKF_ITERATIONS steps (a step that leaves the front of the camera is not taken).
@@ -380,12 +488,12 @@ class SampleBelief:
         """
         x = mu
         for _ in range(IEKF_ITERATIONS):
-            y_eq, R, _ = self._linearise(z, x, centre, heading)
+            y_eq, R, _ = self._linearise(z, x, centre, heading, R_pix)
             _, x_next, _ = kalman_components(mu, Sk, y_eq, R)
             ok = np.all(np.isfinite(x_next), axis=1) & \
                 (world_to_camera(x_next, centre, heading)[:, 1] > MIN_DEPTH_M)
             x = np.where(ok[:, None], x_next, x)
-        y_eq, R, log_jac = self._linearise(z, x, centre, heading)
+        y_eq, R, log_jac = self._linearise(z, x, centre, heading, R_pix)
         log_pdf, means, covs = kalman_components(mu, Sk, y_eq, R)
         return log_pdf - log_jac, means, covs
 
@@ -416,6 +524,11 @@ def _check_pose(centre, heading):
     """Return (a copy of centre (2,), heading) as finite floats, or raise FilterInputError."""
     return check_vector('rig centre', centre).copy(), \
         float(check_vector('heading', [heading], 1)[0])
+
+
+def _or_none(value: float) -> Optional[float]:
+    """Return value, or None if it is NaN (a diagnostic not measured yet)."""
+    return None if math.isnan(value) else value
 
 
 def _number(name: str, value) -> float:

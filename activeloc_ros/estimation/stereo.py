@@ -147,7 +147,8 @@ class StereoModel:
 
     # --- simulation ------------------------------------------------------------------
     def simulate(self, true_point, centre, heading, rng: np.random.Generator,
-                 mode: str = 'gaussian') -> Optional[Tuple[np.ndarray, np.ndarray]]:
+                 mode: str = 'gaussian',
+                 believed=None) -> Optional[Tuple[np.ndarray, np.ndarray]]:
         """
         Simulate one stereo measurement of a single world point.
 
@@ -155,26 +156,47 @@ class StereoModel:
         `pixel`: add N(0, sigma^2) to u_L and u_R of the true point, reject a measured
         disparity below d_min, triangulate, and report Q at the measured point.
 
+        (centre, heading) is the rig's TRUE pose: visibility and the picture come from it.
+        `believed` = (centre (2,), heading) is the pose the robot believes it had (pose
+        noise): the camera-frame point is expressed in the world with it,
+        y = c_b + R(h_b) [X, Z], and Q is the model's at the believed pose,
+        R(h_b) Q_cam R(h_b)^T, as a real stereo front end would report them. None, or a
+        believed pose equal to the true one, is the exact pose (the same numbers bit for
+        bit). The random draws are the same either way.
+
         :return: (y (2,), Q (2, 2)) in the world frame, or None if nothing is measured.
         """
         if mode not in ('gaussian', 'pixel'):  # reject a bad mode even when nothing is seen
             raise ValueError(f"noise mode must be 'gaussian' or 'pixel', got {mode!r}")
         true_point = np.asarray(true_point, dtype=float)
         centre = np.asarray(centre, dtype=float)
+        out_centre, out_heading = centre, heading  # the pose y is expressed with
+        if believed is not None:
+            b_centre = np.asarray(believed[0], dtype=float)
+            b_heading = float(believed[1])
+            if np.array_equal(b_centre, centre) and b_heading == float(heading):
+                believed = None
+            else:
+                out_centre, out_heading = b_centre, b_heading
         cam = world_to_camera(true_point, centre, heading)
         if not bool(self.visible_camera(cam)):
             return None
         if mode == 'gaussian':
             cov = self.world_cov(true_point, centre, heading)
             y = rng.multivariate_normal(true_point, cov, method='cholesky')
-            return y, cov
+            if believed is None:
+                return y, cov
+            rot = rotation(out_heading)
+            cov = rot @ self.camera_cov(cam) @ rot.T  # Q = R(h_b) Q_cam R(h_b)^T
+            y = camera_to_world(world_to_camera(y, centre, heading), out_centre, out_heading)
+            return y, 0.5 * (cov + cov.T)
         if mode == 'pixel':
             uv = self.project(cam) + rng.normal(0.0, self.sigma, size=2)
             if uv[0] - uv[1] < self.d_min:
                 return None
             cam_meas = self.triangulate(uv)
-            y = camera_to_world(cam_meas, centre, heading)
-            return y, self.world_cov(y, centre, heading)
+            y = camera_to_world(cam_meas, out_centre, out_heading)  # y = c_b + R(h_b) [X, Z]
+            return y, self.world_cov(y, out_centre, out_heading)
         raise ValueError(f"noise mode must be 'gaussian' or 'pixel', got {mode!r}")
 
 

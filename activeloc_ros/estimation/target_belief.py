@@ -16,6 +16,18 @@ miss. Without it a robot standing next to a target it could not see (too close, 
 the field of view) retried the same view until max_misses, each miss pushing the Gaussian
 further away (seen on hex10: 26 m off, tr P = 5400 m^2).
 
+Rig pose uncertainty: ``detect(..., pose_cov=S)`` with S (3, 3) the covariance of the
+picture's rig pose over (c_x, c_y, h). The world KF fuses y with R = Q + J S J^T,
+J = [I | perp(x - c)]; the sample set and the pixel filter add J_u S J_u^T to their pixel
+noise (:mod:`activeloc_ros.estimation.rig_pose`). The Jacobians are taken at the filter's
+estimate x once it holds the belief (it is tight), at the measured point y while searching:
+far from the rig the measured depth can be off by half, and at y the yaw term
+(proportional to the depth) came out too small exactly when the depth did (measured on the
+test's small mission, 0.03 rad yaw noise: 6/80 final estimates beyond the 99.9 % ellipse at
+y, 0/80 at x). A miss is fused at the pose as given: the
+pose covariance is not used for the detection probability. None (the default) is an exact
+pose, the updates as before bit for bit.
+
 The kf node and the direct loop both hold one of these per target, so that a mission in
 one process and over DDS stay identical.
 """
@@ -30,10 +42,12 @@ from activeloc_ros.estimation.kalman import (
     StaticTargetKF,
 )
 from activeloc_ros.estimation.pixel_filter import make_target_filter, PixelStereoFilter
+from activeloc_ros.estimation.rig_pose import check_pose_cov, pose_measurement_covariance
 from activeloc_ros.estimation.sample_belief import (
     DEFAULT_N_SAMPLES, SampleBelief, TIGHT_TRACE_M2,
 )
 from activeloc_ros.estimation.stereo import StereoModel
+from activeloc_ros.persistence import StateError, StateReader, to_json
 import numpy as np
 
 SEARCH, FILTER = 'search', 'filter'
@@ -169,10 +183,66 @@ class TargetBelief:
             return None
         return self.samples.samples, self.samples.weights
 
+    # --- crash-safe state (activeloc_ros.persistence) --------------------------------
+    def state(self) -> dict:
+        """
+        Return the belief's state as a JSON tree: its phase, the sample set or the filter.
+
+        ``{"type": "target_belief", <configuration>, "phase": "search" | "filter",
+        "n_negative", "n_reopened", "samples": SampleBelief.state() | null,
+        "filter": StaticTargetKF.state() | PixelStereoFilter.state() | null}``.
+        """
+        return to_json({
+            'type': 'target_belief', 'mode': self.mode, 'estimator': self.estimator,
+            'gate': self.gate, 'max_rejections': self.max_rejections,
+            'dropout': self.dropout, 'seed': self._seed, 'n_samples': self._n_samples,
+            'tight_trace': self._tight_trace, 'phase': self.phase,
+            'n_negative': self.n_negative, 'n_reopened': self.n_reopened,
+            'samples': None if self.samples is None else self.samples.state(),
+            'filter': None if self.filter is None else self.filter.state(),
+        }, 'target_belief')
+
+    def restore(self, state, where: str = 'belief') -> None:
+        """
+        Continue from `state` (of :meth:`state`), exactly as the belief that wrote it.
+
+        Validated whole before anything changes: raises StateError (a ValueError) naming
+        the field for a malformed state or one written under another configuration (noise
+        mode, estimator, gate, seed, sample count, ...).
+        """
+        r = StateReader(state, where)
+        r.same('type', 'target_belief', 'this object (a target belief)')
+        for key, value in (('mode', self.mode), ('estimator', self.estimator),
+                           ('gate', self.gate), ('max_rejections', self.max_rejections),
+                           ('dropout', self.dropout), ('seed', to_json(self._seed)),
+                           ('n_samples', self._n_samples), ('tight_trace', self._tight_trace)):
+            r.same(key, value, 'this belief')
+        phase = r.text('phase', (SEARCH, FILTER))
+        n_negative, n_reopened = r.integer('n_negative', 0), r.integer('n_reopened', 0)
+        if r.is_null('samples') == (phase == SEARCH) or \
+                r.is_null('filter') == (phase == FILTER):
+            raise StateError(f'{where}: a {phase!r} belief holds '
+                             f'{"samples" if phase == SEARCH else "a filter"} and nothing else')
+        samples = target_filter = None
+        if phase == SEARCH:
+            samples = SampleBelief(np.zeros(2), np.eye(2), self.sensor, self.mode,
+                                   n_samples=self._n_samples, seed=0, dropout=self.dropout,
+                                   tight_trace=self._tight_trace)
+            samples.restore(r.raw('samples'), r.path('samples'))
+        else:
+            target_filter = make_target_filter(self.estimator, np.zeros(2), np.eye(2),
+                                               self.sensor, self.gate, self.max_rejections)
+            target_filter.restore(r.raw('filter'), r.path('filter'))
+        self.samples, self.filter = samples, target_filter
+        self.n_negative, self.n_reopened = n_negative, n_reopened
+
     # --- updates ---------------------------------------------------------------------
-    def detect(self, y, Q, centre, heading) -> BeliefUpdate:
+    def detect(self, y, Q, centre, heading, pose_cov=None) -> BeliefUpdate:
         """
         Fuse a triangulated point y (2,) with covariance Q (2, 2) seen from (centre, heading).
+
+        :param pose_cov: covariance (3, 3) of that rig pose over (c_x, c_y, h), or None
+            (exact; see the module docstring).
 
         Raises FilterInputError (a ValueError) for malformed inputs, leaving the belief
         unchanged.
@@ -180,21 +250,31 @@ class TargetBelief:
         y = check_vector('measurement', y)
         Q = check_cov('measurement covariance', Q)
         centre = check_vector('rig centre', centre)
+        Q_pose = Q  # R = Q + J S J^T: what the world KF fuses
+        if pose_cov is not None:
+            try:
+                pose_cov = check_pose_cov(pose_cov)
+            except ValueError as exc:
+                raise FilterInputError(str(exc)) from None
+            # J at the filter's estimate once there is one: a far measurement's depth can be
+            # off by half (pixel noise), and the yaw term J S J^T grows with the depth.
+            at = y if self.filter is None else self.filter.x
+            Q_pose = Q + pose_measurement_covariance(at, centre, pose_cov)
         if self.samples is not None:
             try:
-                self.samples.detect(y, Q, centre, heading)
+                self.samples.detect(y, Q, centre, heading, pose_cov)
             except FilterInputError:
                 raise
             except ValueError as err:
-                return self._restart_from(y, Q, str(err))
+                return self._restart_from(y, Q_pose, str(err))
             if not self.samples.is_tight():
                 return BeliefUpdate(FUSED)
             self._new_filter(self.samples.mean, self.samples.cov)
             return BeliefUpdate(FUSED, handed_over=True)
         if isinstance(self.filter, StaticTargetKF):
-            result = self.filter.update(y, Q)
+            result = self.filter.update(y, Q_pose)
         else:
-            result = self.filter.update_point(y, centre, heading)
+            result = self.filter.update_point(y, centre, heading, pose_cov)
         return BeliefUpdate(FUSED if result.accepted else REJECTED, result.reason,
                             result.mahalanobis2, reinitialised=result.reinitialised)
 
@@ -220,6 +300,10 @@ class TargetBelief:
     def miss(self, centre, heading) -> BeliefUpdate:
         """
         Fuse a picture from (centre (2,), heading) that measured nothing.
+
+        The pose is taken as exact here: its covariance is not used for the detection
+        probability (a tight belief's moment match and a search's p_d are far less
+        sensitive to it than a measurement is).
 
         Raises FilterInputError for a non-finite pose, leaving the belief unchanged.
         """

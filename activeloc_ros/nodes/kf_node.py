@@ -18,13 +18,16 @@ Topics (relative names, QoS from :mod:`activeloc_ros.nodes.interface`):
 
 * subscribes ``targets/<name>/measurement`` (geometry_msgs/PoseWithCovarianceStamped,
   reliable, depth 10) and ``targets/<name>/miss`` (geometry_msgs/PoseStamped, reliable,
-  depth 10: the rig pose of a picture of that target that measured nothing) per target;
-* subscribes ``robot_pose`` (geometry_msgs/PoseStamped, reliable, depth 10) and keeps the
-  last 200 valid poses (frame ``map``, finite, non-zero stamp): a measurement is fused with
-  the pose whose stamp is nearest its own, within ``pose_tolerance_s`` (the stereo sensor
-  stamps a measurement with the stamp of the pose it used). If no pose that recent has
-  arrived yet, the measurement waits (at most 20 of them) for the next pose, so a pose
-  delivered after the measurement still counts;
+  depth 10: the robot's BASE pose of a picture of that target that measured nothing; the
+  rig pose is that with ``camera_mount``) per target;
+* subscribes ``robot_pose`` (type ``robot_pose_type``: PoseStamped, Odometry or
+  PoseWithCovarianceStamped; reliable, depth 10; :mod:`activeloc_ros.nodes.pose_input`) and
+  keeps the last 200 valid poses (frame ``map``, finite, non-zero stamp) as rig poses
+  (``camera_mount``) with their rig covariance: a measurement is fused with the pose whose
+  stamp is nearest its own, within ``pose_tolerance_s`` (the stereo sensor stamps a
+  measurement with the stamp of the pose it used). If no pose that recent has arrived yet,
+  the measurement waits (at most 20 of them) for the next pose, so a pose delivered after
+  the measurement still counts;
 * publishes ``targets/<name>/belief`` (sensor_msgs/PointCloud2, fields x, y, weight, float64,
   frame ``map``, reliable, transient local, depth 1; layout in
   :mod:`activeloc_ros.nodes.conversions`): the sample set while the belief is one, the
@@ -75,6 +78,19 @@ stamp          the message's header.stamp as '<sec>.<nanosec, 9 digits>' (on an 
 phase          ``search`` (the belief is a sample set) | ``filter``, after this event
 =============  ============================================================================
 
+Pose uncertainty. The robot pose's covariance over (x, y, yaw) is the message's (rows and
+columns 0, 1, 5 of the 6x6) where it carries a non-zero one (Odometry,
+PoseWithCovarianceStamped), else diag(``pose_stddev``^2) (default zeros: the pose is
+exact, the fusion as without pose uncertainty bit for bit); with ``camera_mount`` it gives
+the rig covariance S. A measurement y of covariance Q from rig centre c is fused as
+y ~ N(x, Q + J S J^T), J = [I | perp(y - c)], in the world model and the sample belief
+(gaussian mode); the pixel model and the pixel-mode samples add J_u S J_u^T,
+J_u = d(u_L, u_R) / d(c, h) at y, to their pixel noise sigma^2 I
+(:mod:`activeloc_ros.estimation.rig_pose`). A miss carries no covariance: it is fused at the
+rig pose of its message, and the pose covariance does not enter the detection probability.
+These terms are honest for pose errors independent between pictures; a bias constant over
+the mission (a map offset) is not absorbed by them (README, "Pose uncertainty").
+
 A rejected message leaves that target's belief unchanged and the node keeps running.
 Restarts (category ``reinitialised``, reason saying which), so a wrong belief can never lock
 a target out for good: the ``max_consecutive_rejections``-th gate rejection in a row of a
@@ -86,16 +102,17 @@ was nearly impossible, or that leaves it no longer tight, re-opens the search (`
 phase ``search``, a new cloud). The rules are
 :class:`~activeloc_ros.estimation.target_belief.TargetBelief`'s.
 
-Parameters: ``mission`` (read-only), ``gate_enabled`` (bool, default true),
-``gate_probability`` (in [0.001, 0.99999], default 0.999: the chi-square (2 dof) quantile
-used as gate). Both may change at run time and apply to every filter from the next
-measurement on. ``max_consecutive_rejections`` (read-only int in [0, 1000], default 5;
-0 disables the recovery). ``max_future_s`` (in [0, 1e6], default 10 s: how far a stamp may
-lie ahead of the node's clock). ``measurement_model`` (read-only, ``world`` | ``pixel``,
+Parameters: ``robot_pose_type``, ``camera_mount`` (read-only) and ``pose_stddev``
+(:mod:`activeloc_ros.nodes.pose_input`), ``mission`` (read-only), ``gate_enabled`` (bool,
+default true), ``gate_probability`` (in [0.001, 0.99999], default 0.999: the chi-square (2
+dof) quantile used as gate). Those two may change at run time and apply to every filter from
+the next measurement on. ``max_consecutive_rejections`` (read-only int in [0, 1000], default
+5; 0 disables the recovery). ``max_future_s`` (in [0, 1e6], default 10 s: how far a stamp
+may lie ahead of the node's clock). ``measurement_model`` (read-only, ``world`` | ``pixel``,
 default ``world``). ``pose_tolerance_s`` (in [0, 1], default 0.001: how far a pose's stamp
 may be from a measurement's). ``noise_mode`` (read-only, ``gaussian`` | ``pixel``, default
-``gaussian``), ``dropout`` (read-only, in [0, 1], default 0) and ``seed`` (read-only int >= 0,
-default 0): the sensor's, as the stereo_sensor node is given them; target i's samples are
+``gaussian``), ``dropout`` (read-only, in [0, 1], default 0) and ``seed`` (read-only int >=
+0, default 0): the sensor's, as the stereo_sensor node is given them; target i's samples are
 seeded :func:`~activeloc_ros.estimation.target_belief.belief_seed` (seed, i).
 """
 
@@ -107,6 +124,7 @@ from activeloc_ros.estimation.kalman import (
     check_cov, chi2_gate, FilterInputError, MAX_CONSECUTIVE_REJECTIONS,
 )
 from activeloc_ros.estimation.pixel_filter import MIN_DEPTH_M
+from activeloc_ros.estimation.rig_pose import rig_from_base
 from activeloc_ros.estimation.stereo import world_to_camera
 from activeloc_ros.estimation.target_belief import (
     belief_seed, BeliefUpdate, FUSED, REJECTED, SEARCH, TargetBelief,
@@ -119,11 +137,12 @@ from activeloc_ros.nodes.conversions import (
 from activeloc_ros.nodes.diagnostics import StatusPublisher
 from activeloc_ros.nodes.interface import (
     BELIEF_QOS, belief_topic, BeliefPhase, ESTIMATE_QOS, estimate_topic, FRAME_ID, KfCategory,
-    KfResult, MEASUREMENT_QOS, measurement_topic, MISS_QOS, miss_topic, NodeName,
-    ROBOT_POSE_QOS, ROBOT_POSE_TOPIC, StatusKey, StatusName,
+    KfResult, MEASUREMENT_QOS, measurement_topic, MISS_QOS, miss_topic, NodeName, StatusKey,
+    StatusName,
 )
 from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.pose_history import NONE, PoseHistory, WAIT
+from activeloc_ros.nodes.pose_input import RobotPose, RobotPoseInput
 from activeloc_ros.nodes.runner import run_node
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
@@ -168,6 +187,7 @@ class KalmanFilterNode(Node):
                     'although the target is visible.', bounds=(0.0, 1.0), read_only=True)
         seed = p('seed', 0, 'Seed of the sample beliefs (target i: belief_seed(seed, i)).',
                  bounds=(0, 2 ** 31 - 1), read_only=True)
+        self._pose_input = RobotPoseInput(self, p, self._on_pose, self._reject_pose_input)
         mission = load_mission(mission_name)
         gate = self._gate_threshold()
         self._beliefs = {
@@ -198,8 +218,6 @@ class KalmanFilterNode(Node):
         self.add_post_set_parameters_callback(self._on_parameters_set)
         self._poses = PoseHistory()
         self._pending = deque()  # (name, msg) waiting for a later pose
-        self._pose_sub = self.create_subscription(PoseStamped, ROBOT_POSE_TOPIC, self._on_pose,
-                                                  ROBOT_POSE_QOS)
 
         now = self.get_clock().now().to_msg()
         for name in names:
@@ -290,9 +308,10 @@ class KalmanFilterNode(Node):
         except ValueError as exc:
             self._reject(name, KfCategory.NON_FINITE, str(exc), stamp)
             return
-        pose = self._pose_for(name, msg)
-        if pose is None:
+        found = self._pose_for(name, msg)
+        if found is None:
             return  # rejected, or waiting for a later pose
+        pose, pose_cov = found
         belief = self._beliefs[name]
         try:
             check_cov('measurement covariance', cov)  # the same input rules in every phase
@@ -301,7 +320,7 @@ class KalmanFilterNode(Node):
                                                     'robot_pose at its stamp', stamp)
                 return
             searching = belief.phase == SEARCH
-            update = belief.detect(y, cov, *pose)
+            update = belief.detect(y, cov, *pose, pose_cov=pose_cov)
         except FilterInputError as exc:
             self._reject(name, KfCategory.COVARIANCE, str(exc), stamp)
             return
@@ -327,10 +346,11 @@ class KalmanFilterNode(Node):
         if not self._check_stamp(name, stamp, 'miss stamp'):
             return
         try:
-            centre, heading = pose_stamped_to_pose2d(msg)
+            position, yaw = pose_stamped_to_pose2d(msg)
         except ValueError as exc:
             self._reject(name, KfCategory.POSE, f'miss pose unusable: {exc}', stamp)
             return
+        centre, heading = rig_from_base(position, yaw, self._pose_input.mount)
         belief = self._beliefs[name]
         searching = belief.phase == SEARCH
         try:
@@ -340,24 +360,26 @@ class KalmanFilterNode(Node):
             return
         self._event(name, stamp, searching, update, KfResult.NEGATIVE)
 
-    def _on_pose(self, msg: PoseStamped) -> None:
-        if msg.header.frame_id != FRAME_ID or stamp_is_zero(msg.header.stamp):
-            self.get_logger().warning(
-                f'robot_pose ignored: frame_id must be {FRAME_ID!r} and the stamp non-zero, '
-                f'got {msg.header.frame_id!r}', throttle_duration_sec=5.0)
+    def _reject_pose_input(self, reason: str) -> None:
+        self.get_logger().warning(f'robot_pose ignored: {reason}', throttle_duration_sec=5.0)
+
+    def _on_pose(self, pose: RobotPose) -> None:
+        if stamp_is_zero(pose.stamp):
+            self._reject_pose_input('the stamp must be non-zero (it matches measurements)')
             return
-        try:
-            centre, heading = pose_stamped_to_pose2d(msg)
-        except ValueError as exc:
-            self.get_logger().warning(f'robot_pose ignored: {exc}', throttle_duration_sec=5.0)
-            return
-        self._poses.add(stamp_to_nanoseconds(msg.header.stamp), centre, heading)
+        # S = 0 (an exact pose) is passed as None: the fusion without pose terms, bit for bit
+        cov = pose.rig_cov if np.any(pose.rig_cov) else None
+        self._poses.add(stamp_to_nanoseconds(pose.stamp), pose.centre, pose.heading, cov)
         waiting, self._pending = self._pending, deque()
         for name, measurement in waiting:
             self._on_measurement(name, measurement)  # waits again if still too recent
 
     def _pose_for(self, name: str, msg: PoseWithCovarianceStamped):
-        """Return (centre (2,), heading) of the pose at msg's stamp; None if rejected/waiting."""
+        """
+        Return ((centre (2,), heading), S (3, 3) or None) of the rig pose at msg's stamp.
+
+        None if the measurement was rejected or waits for a later pose.
+        """
         tolerance = int(round(self.get_parameter('pose_tolerance_s').value * 1e9))
         found = self._poses.lookup(stamp_to_nanoseconds(msg.header.stamp), tolerance)
         if found.outcome == WAIT:
@@ -371,7 +393,7 @@ class KalmanFilterNode(Node):
         if found.outcome == NONE:
             self._reject(name, KfCategory.POSE, found.reason, msg.header.stamp)
             return None
-        return found.pose
+        return found.pose, found.cov
 
     # --- outputs --------------------------------------------------------------------------
     def _event(self, name: str, stamp, searching: bool, update: BeliefUpdate,

@@ -200,4 +200,3 @@ class RobotPoseInput:
             self._on_reject(str(exc))
             return
         self._on_pose(pose)
-

@@ -4,24 +4,40 @@ Simulated stereo camera: node ``stereo_sensor``.
 On each ``observe_target`` request (std_msgs/String, the target name) the node measures the
 TRUE position of that target (the mission's ``true_position``; a target without one is
 measured at its prior mean, and a WARN status says so at start) from the first
-``robot_pose`` received after the request (centre = position, heading = yaw; the latest one
-if none arrives within ``fresh_pose_timeout_s``), with
+``robot_pose`` received after the request (the latest one if none arrives within
+``fresh_pose_timeout_s``), with
 :meth:`activeloc_ros.estimation.stereo.StereoModel.simulate`, and publishes the result. Waiting
 for a fresh pose makes the picture come from where the requester saw the robot arrive: in
 separate processes the request can overtake the last pose of the drive.
 
+Robot pose input (:mod:`activeloc_ros.nodes.pose_input`): ``robot_pose_type``
+(PoseStamped, Odometry or PoseWithCovarianceStamped), ``camera_mount`` [x, y, yaw] of the
+rig in the base frame (rig centre c = p + Rz(yaw) m_xy, heading h = yaw + m_yaw), and
+``pose_stddev`` (not used here: the kf fuses the pose covariance). ``robot_pose`` is the pose
+the robot BELIEVES it has. If robot_sim publishes its ground truth on ``sim/true_pose``
+(PoseStamped, same stamps as robot_pose), the picture is taken from the TRUE rig pose of the
+same stamp (visibility, dropout and pixel noise from the truth) and the camera-frame point is
+expressed in the world with the BELIEVED rig pose, y = c_b + R(h_b) [X, Z], with Q the
+model's at the believed pose: what a stereo front end on a robot with pose error reports.
+Until a true pose has ever been received the believed pose is the truth (a real robot with
+this simulated sensor; the behaviour without pose noise, bit for bit). Once true poses
+arrive, a request waits (up to ``fresh_pose_timeout_s``) for the true pose of the stamp it
+is served with; after that it uses the latest true pose, and ``detail`` says so.
+
 Topics (relative names, QoS from :mod:`activeloc_ros.nodes.interface`):
 
-* subscribes ``robot_pose`` (geometry_msgs/PoseStamped, frame ``map``; the latest valid one
-  is kept) and ``observe_target`` (std_msgs/String);
+* subscribes ``robot_pose`` (type ``robot_pose_type``, frame ``map``; the latest valid one
+  is kept), ``sim/true_pose`` (geometry_msgs/PoseStamped, frame ``map``; the last 200
+  kept) and ``observe_target`` (std_msgs/String);
 * publishes ``targets/<name>/measurement`` (geometry_msgs/PoseWithCovarianceStamped, frame
   ``map``, stamp = the stamp of the pose it was taken from, or now if that stamp is zero;
   covariance layout as in :mod:`activeloc_ros.nodes.conversions`);
 * publishes ``targets/<name>/miss`` (geometry_msgs/PoseStamped, frame ``map``, reliable,
   depth 10) for every picture of that target that measured nothing (not visible, dropout,
-  or a measured disparity below d_min): the rig pose it was taken from, x, y and
-  quaternion as received on ``robot_pose``, with the same stamp as a measurement would
-  have. A miss is information (README, "Misses are information"): the kf node fuses it.
+  or a measured disparity below d_min): the believed BASE pose it was taken from, x, y
+  and quaternion as received on ``robot_pose`` (the kf applies ``camera_mount``), with the
+  same stamp as a measurement would have. A miss is information (README, "Misses are
+  information"): the kf node fuses it.
   A refused observation (``error``) took no picture and publishes no miss;
 * publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray, one status per array).
 
@@ -48,8 +64,8 @@ behind the rig, or beyond the disparity limit; in ``pixel`` mode a measured disp
 d_min is also ``not visible`` (detail says so). ``dropout`` happens with probability
 ``dropout`` when the target is visible. A subscriber that counts results filters
 ``status.name == 'stereo_sensor'`` and reads ``result``; other status names this node uses
-(``stereo_sensor/config`` at start, ``stereo_sensor/input`` for a rejected robot_pose) never
-carry a ``result`` key.
+(``stereo_sensor/config`` at start, ``stereo_sensor/input`` for a rejected robot_pose or
+sim/true_pose) never carry a ``result`` key.
 
 Parameters: ``mission`` (read-only), ``noise_mode`` ('gaussian' | 'pixel', may change at run
 time), ``seed`` (read-only int >= 0), ``dropout`` (probability in [0, 1]),
@@ -68,25 +84,30 @@ from typing import Optional
 
 from activeloc_ros.direct_loop import dropout_stream, noise_streams
 from activeloc_ros.estimation.detection import MODES as NOISE_MODES
+from activeloc_ros.estimation.rig_pose import rig_from_base
 from activeloc_ros.estimation.stereo import StereoModel
 from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes.conversions import (
     numpy_to_pose_cov, pose_stamped_to_pose2d, restamped_pose, stamp_is_zero,
-    stamp_to_seconds,
+    stamp_to_nanoseconds, stamp_to_seconds,
 )
 from activeloc_ros.nodes.diagnostics import StatusPublisher
 from activeloc_ros.nodes.interface import (
     FRAME_ID, MEASUREMENT_QOS, measurement_topic, MISS_QOS, miss_topic, NodeName,
-    OBSERVE_TARGET_QOS, OBSERVE_TARGET_TOPIC, ROBOT_POSE_QOS, ROBOT_POSE_TOPIC, SensorReason,
-    SensorResult, StatusKey, StatusName,
+    OBSERVE_TARGET_QOS, OBSERVE_TARGET_TOPIC, SensorReason, SensorResult, StatusKey,
+    StatusName, TRUE_POSE_QOS, TRUE_POSE_TOPIC,
 )
 from activeloc_ros.nodes.params import NodeParameters
+from activeloc_ros.nodes.pose_input import RobotPose, RobotPoseInput
 from activeloc_ros.nodes.runner import run_node
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import String
+
+TRUE_POSE_HISTORY = 200
+"""True poses kept for matching by stamp (2 s of a 100 Hz robot_sim)."""
 
 # Level and message of a stereo_sensor status, by result.
 RESULT_LEVELS = {
@@ -114,7 +135,9 @@ class StereoSensorNode(Node):
         p('dropout', 0.0, 'Probability of no measurement although the target is visible.',
           bounds=(0.0, 1.0))
         p('fresh_pose_timeout_s', 0.5, 'Wall seconds an observation waits for a robot_pose '
-          'newer than the request before it uses the latest one.', bounds=(0.0, 60.0))
+          'newer than the request (and its sim/true_pose) before it uses the latest one.',
+          bounds=(0.0, 60.0))
+        self._pose_input = RobotPoseInput(self, p, self._on_pose, self._reject_pose)
 
         mission = load_mission(mission_name)
         self._model = StereoModel(mission.sensor)
@@ -131,7 +154,9 @@ class StereoSensorNode(Node):
                 self._truth[target.name] = np.array(target.prior_mean, dtype=float)
             else:
                 self._truth[target.name] = np.array(target.true_position, dtype=float)
-        self._pose = None  # (centre (2,), heading, stamp, msg) of the latest valid robot_pose
+        self._pose: Optional[RobotPose] = None  # the latest valid robot_pose (believed)
+        self._fresh = False  # a robot_pose arrived after the oldest pending request
+        self._truths = collections.OrderedDict()  # stamp ns -> (centre (2,), heading) true rig
         self._observations = 0
         self._pending = collections.deque()  # (target, observation, wall time) to measure
 
@@ -142,8 +167,8 @@ class StereoSensorNode(Node):
             for name in self._truth}
         self._miss_pubs = {name: self.create_publisher(PoseStamped, miss_topic(name), MISS_QOS)
                            for name in self._truth}
-        self._pose_sub = self.create_subscription(PoseStamped, ROBOT_POSE_TOPIC,
-                                                  self._on_pose, ROBOT_POSE_QOS)
+        self._true_pose_sub = self.create_subscription(PoseStamped, TRUE_POSE_TOPIC,
+                                                       self._on_true_pose, TRUE_POSE_QOS)
         self._observe_sub = self.create_subscription(String, OBSERVE_TARGET_TOPIC,
                                                      self._on_observe, OBSERVE_TARGET_QOS)
         self._pending_timer = self.create_timer(0.05, self._on_pending_timer)
@@ -160,16 +185,37 @@ class StereoSensorNode(Node):
                                  'started', config)
 
     # --- callbacks ------------------------------------------------------------------------
-    def _on_pose(self, msg: PoseStamped) -> None:
+    def _on_pose(self, pose: RobotPose) -> None:
+        self._pose = pose
+        self._fresh = True
+        self._serve_pending()
+
+    def _on_true_pose(self, msg: PoseStamped) -> None:
         if msg.header.frame_id != FRAME_ID:
-            self._reject_pose(f'frame_id must be {FRAME_ID!r}, got {msg.header.frame_id!r}')
+            self._reject_pose(f'sim/true_pose frame_id must be {FRAME_ID!r}, got '
+                              f'{msg.header.frame_id!r}', 'sim/true_pose')
             return
         try:
-            centre, heading = pose_stamped_to_pose2d(msg)
+            position, yaw = pose_stamped_to_pose2d(msg)
         except ValueError as exc:
-            self._reject_pose(str(exc))
+            self._reject_pose(f'sim/true_pose: {exc}', 'sim/true_pose')
             return
-        self._pose = (centre, heading, msg.header.stamp, msg)
+        self._truths[stamp_to_nanoseconds(msg.header.stamp)] = rig_from_base(
+            position, yaw, self._pose_input.mount)
+        while len(self._truths) > TRUE_POSE_HISTORY:
+            self._truths.popitem(last=False)
+        self._serve_pending()
+
+    def _true_rig(self, pose: RobotPose):
+        """Return the true rig (centre, heading) at pose's stamp; None if not (yet) received."""
+        if not self._truths:
+            return pose.centre, pose.heading  # no ground truth: the belief is the truth
+        return self._truths.get(stamp_to_nanoseconds(pose.stamp))
+
+    def _serve_pending(self) -> None:
+        """Measure the requests waiting for a fresh pose, once its true pose is here too."""
+        if not self._fresh or self._true_rig(self._pose) is None:
+            return
         while self._pending:
             self._measure(*self._pending.popleft()[:2])
 
@@ -187,6 +233,8 @@ class StereoSensorNode(Node):
         # Take the picture from the next robot_pose, not the one in hand: the requester saw
         # the robot arrive on a pose this node may not have received yet (separate
         # processes deliver the two topics in no fixed order).
+        if not self._pending:
+            self._fresh = False  # only a robot_pose received from now on is fresh
         self._pending.append((name, self._observations, time.monotonic()))
 
     def _on_pending_timer(self) -> None:
@@ -197,10 +245,18 @@ class StereoSensorNode(Node):
             self._measure(*self._pending.popleft()[:2])
 
     def _measure(self, name: str, observation: int) -> None:
-        centre, heading, stamp, pose_msg = self._pose
+        pose = self._pose
+        self._fresh = False
+        stamp = pose.stamp
         if stamp_is_zero(stamp):
             stamp = self.get_clock().now().to_msg()
         stamp_text = repr(stamp_to_seconds(stamp))
+        note = ''
+        true_rig = self._true_rig(pose)
+        if true_rig is None:  # waited fresh_pose_timeout_s for it: the latest truth
+            true_rig = next(reversed(self._truths.values()))
+            note = 'no sim/true_pose with this stamp: the latest one used; '
+        centre, heading = true_rig
         truth = self._truth[name]
         dropped = self._dropout_rng.random() < self.get_parameter('dropout').value
         miss = None  # (reason, detail) of a picture that measured nothing
@@ -210,20 +266,23 @@ class StereoSensorNode(Node):
             miss = SensorReason.DROPOUT, ''
         else:
             mode = self.get_parameter('noise_mode').value
+            # The picture from the true rig, expressed with the believed one.
             measured = self._model.simulate(truth, centre, heading, self._noise_rngs[name],
-                                            mode=mode)
+                                            mode=mode, believed=(pose.centre, pose.heading))
             if measured is None:
                 miss = (SensorReason.NOT_VISIBLE,
                         'measured disparity below min_disparity_px (pixel noise)')
         if miss is not None:
-            self._miss_pubs[name].publish(restamped_pose(pose_msg, stamp, FRAME_ID))
-            self._publish_result(name, SensorResult.MISS, miss[0], stamp_text, miss[1],
-                                 observation)
+            base = PoseStamped()
+            base.pose = pose.pose  # the believed base pose as received
+            self._miss_pubs[name].publish(restamped_pose(base, stamp, FRAME_ID))
+            self._publish_result(name, SensorResult.MISS, miss[0], stamp_text,
+                                 (note + miss[1]).rstrip('; '), observation)
             return
         y, cov = measured
         self._measurement_pubs[name].publish(numpy_to_pose_cov(y, cov, stamp, FRAME_ID))
         self._publish_result(name, SensorResult.HIT, SensorReason.NONE, stamp_text,
-                             f'noise_mode {mode}', observation)
+                             f'{note}noise_mode {mode}', observation)
 
     # --- helpers --------------------------------------------------------------------------
     def _publish_result(self, name: str, result: SensorResult, reason: SensorReason,
@@ -235,10 +294,10 @@ class StereoSensorNode(Node):
             ('observation', self._observations if observation is None else observation),
             (StatusKey.STAMP, stamp_text), ('detail', detail)])
 
-    def _reject_pose(self, reason: str) -> None:
-        self.get_logger().warning(f'robot_pose rejected: {reason}', throttle_duration_sec=5.0)
+    def _reject_pose(self, reason: str, topic: str = 'robot_pose') -> None:
+        self.get_logger().warning(f'{topic} rejected: {reason}', throttle_duration_sec=5.0)
         self._status.publish(StatusName.STEREO_SENSOR_INPUT, DiagnosticStatus.WARN,
-                             'robot_pose rejected', [(StatusKey.REASON, reason)])
+                             f'{topic} rejected', [(StatusKey.REASON, reason)])
 
 
 def main(args=None):
