@@ -15,6 +15,7 @@ import argparse
 import os
 import sys
 
+from activeloc_ros.bench.pose_options import add_pose_arguments
 from activeloc_ros.mission.config import list_presets, load_mission, MissionError, preset_path
 
 EXIT_OK = 0
@@ -238,6 +239,7 @@ def _register_bench(subparsers):
     estimators.add_argument('--seeds', type=int, default=200,
                             help='seeds 0..N-1 (default: 200)')
     _add_truths_argument(estimators)
+    add_pose_arguments(estimators)
     estimators.add_argument('--out', default='bench/estimators', metavar='DIR',
                             help='output folder (default: bench/estimators)')
     estimators.set_defaults(func=_cmd_bench_estimators)
@@ -314,7 +316,8 @@ def _cmd_bench_estimators(args) -> int:
     from pathlib import Path
     from activeloc_ros.bench import estimators
     return estimators.main(args.mission, _positive_seeds(args.seeds), args.noise,
-                           Path(args.out), truths=args.truths)
+                           Path(args.out), truths=args.truths,
+                           pose_noise=estimators.pose_noise_from_args(args))
 
 
 def _cmd_bench_figures(args) -> int:

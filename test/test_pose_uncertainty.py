@@ -298,8 +298,9 @@ def test_matched_white_pose_noise_keeps_the_nees_consistent(small_policy):
 def test_bench_pose_options_build_the_pose_noise_told_to_the_filters():
     import argparse
     from activeloc_ros.bench import estimators
+    from activeloc_ros.bench.pose_options import add_pose_arguments
     parser = argparse.ArgumentParser()
-    estimators.add_pose_arguments(parser)
+    add_pose_arguments(parser)
     assert estimators.pose_noise_from_args(parser.parse_args([])) is None
     args = parser.parse_args(['--pose-noise', '0.05,0.05,0.01',
                               '--pose-bias-stddev', '0.1,0.1,0.02', '--pose-told-bias'])

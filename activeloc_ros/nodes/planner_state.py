@@ -1,13 +1,13 @@
 """
 The planner node's state file: what the mission has done survives a ``kill -9``.
 
-With parameter ``state_file`` set, the planner writes (atomically, :mod:`activeloc_ros.persistence`,
-kind ``planner``) its planner's state (per-target logs, finished and failed targets, the
-current target and its step, the last action) and the mission state of
-:class:`~activeloc_ros.nodes.planner_mission.MissionState` at every change of phase: a goal
-decided (before it is published), an observation requested (before the request), an outcome
-taken, the mission complete. On configure it restores them, so a restarted planner goes on
-where it was:
+With parameter ``state_file`` set, the planner writes (atomically,
+:mod:`activeloc_ros.persistence`, kind ``planner``) its planner's state (per-target logs,
+finished and failed targets, the current target and its step, the last action) and the
+mission state of :class:`~activeloc_ros.nodes.planner_mission.MissionState` at every change
+of phase: a goal decided (before it is published), an observation requested (before the
+request), an outcome taken, the mission complete. On configure it restores them, so a
+restarted planner goes on where it was:
 
 * ``waiting``: it decides, with the planner as it was (the same decision as before);
 * ``driving``: it sends the same goal again once it has a robot pose;
