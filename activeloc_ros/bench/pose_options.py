@@ -1,6 +1,7 @@
 """
-The pose noise options of ``activeloc bench estimators`` (argparse only: the CLI imports this
-on every call, so nothing heavy is imported here).
+The pose noise options of ``activeloc bench estimators``.
+
+Argparse only: the CLI imports this on every call, so nothing heavy is imported here.
 """
 
 import argparse

@@ -71,6 +71,15 @@ floats (write 0.0, not 0: an integer list is another parameter type). Everything
 read-only ones may change at run time; a change of pose_noise_stddev does not change
 declared_pose_stddev (set both), and stop_short_m and abort_probability apply from the next
 accepted goal.
+
+State file (``state_file``, read-only, default '' = none): the robot's true pose, the drive
+it is on (goal, where it ends, whether it aborts), the stamp of the goal it took it from and
+its random streams are written atomically (:mod:`activeloc_ros.persistence`, kind
+``robot_sim``) on every goal event and every 0.2 s while driving, and restored at start, so
+a robot killed and restarted does not jump back to the mission's start: it goes on from
+where it was (at most 0.2 s of driving back). The latched goal it then receives again is
+the one it was on (same stamp) and is not driven again. A refused file (corrupt, another
+node's or mission's) is logged with the reason and the robot starts fresh.
 """
 
 from dataclasses import dataclass
@@ -87,6 +96,9 @@ from activeloc_ros.nodes.interface import (
 from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.pose_input import robot_pose_message
 from activeloc_ros.nodes.runner import run_node
+from activeloc_ros.persistence import (
+    read_state, restore_rng, rng_state, StateError, StateReader, write_state,
+)
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
@@ -94,6 +106,8 @@ import numpy as np
 from rclpy.node import Node
 
 ZEROS3 = [0.0, 0.0, 0.0]
+STATE_KIND = 'robot_sim'
+SAVE_PERIOD_S = 0.2
 
 
 def triple_problem(value, nonnegative: bool) -> str:
@@ -196,6 +210,9 @@ class RobotSimNode(Node):
           'short of the goal along the drive.', bounds=(0.0, 1000.0))
         p('abort_probability', 0.0, 'Probability that an accepted goal is aborted at a '
           'uniform random fraction of its drive.', bounds=(0.0, 1.0))
+        self._state_file = p('state_file', '', 'State file (JSON) of the pose and drive, '
+                             'restored at start; empty: none.', read_only=True)
+        self._mission_sha = mission.sha256
 
         # Independent streams from one seed: the navigation draws depend only on the goals,
         # not on how many ticks (white-noise draws) happened in between.
@@ -210,6 +227,9 @@ class RobotSimNode(Node):
         self._yaw = float(start[2])
         self._drive = None  # the Drive of the latest accepted goal, until it ends
         self._speed = 0.0  # distance driven in the last tick / its simulated duration
+        self._goal_stamp = None  # (sec, nanosec) of the goal message last taken
+        self._saved_at = -math.inf
+        self._restore()
 
         self._true_pub = self.create_publisher(PoseStamped, TRUE_POSE_TOPIC, TRUE_POSE_QOS)
         self._pose_pub = self.create_publisher(ROBOT_POSE_TYPES[self._pose_type],
@@ -235,7 +255,12 @@ class RobotSimNode(Node):
         except ValueError as exc:
             self._reject_goal(str(exc), msg.header.frame_id)
             return
+        stamp = (int(msg.header.stamp.sec), int(msg.header.stamp.nanosec))
+        if self._goal_stamp == stamp and any(stamp):
+            return  # the latched goal again after a restart: the drive restored is its own
+        self._goal_stamp = stamp
         self._drive = self._plan_drive(position, yaw)
+        self._save()
         self._publish_status(DiagnosticStatus.OK, 'goal accepted', RobotSimEvent.GOAL_ACCEPTED,
                              [('x', float(position[0])), ('y', float(position[1])),
                               ('yaw', float(yaw))])
@@ -247,11 +272,65 @@ class RobotSimNode(Node):
         self._speed = 0.0
         if self._drive is not None:
             self._advance(dt)
+            if self._drive is None or now - self._saved_at >= SAVE_PERIOD_S:
+                self._save()
         stamp = self.get_clock().now().to_msg()
         # The truth first, so a subscriber of both has it when the believed pose arrives.
         self._true_pub.publish(pose2d_to_pose_stamped(
             self._position, self._yaw, stamp, self._frame_id))
         self._pose_pub.publish(self._robot_pose(stamp))
+
+    # --- state file -----------------------------------------------------------------------
+    def _save(self) -> None:
+        if not self._state_file:
+            return
+        drive = None
+        if self._drive is not None:
+            d = self._drive
+            drive = {'goal': [float(v) for v in d.goal], 'goal_yaw': float(d.goal_yaw),
+                     'end': [float(v) for v in d.end], 'abort_reason': d.abort_reason}
+        payload = {'position': [float(v) for v in self._position], 'yaw': float(self._yaw),
+                   'drive': drive,
+                   'goal_stamp': None if self._goal_stamp is None else list(self._goal_stamp),
+                   'noise_rng': rng_state(self._noise_rng), 'nav_rng': rng_state(self._nav_rng)}
+        write_state(self._state_file, STATE_KIND, self._mission_sha, payload)
+        self._saved_at = time.monotonic()
+
+    def _restore(self) -> None:
+        if not self._state_file:
+            return
+        log = self.get_logger()
+        try:
+            restored = read_state(self._state_file, STATE_KIND, self._mission_sha,
+                                  restore=self._read_payload)
+        except StateError as exc:
+            log.error(f'state file refused, starting fresh: {exc}')
+            return
+        if restored is None:
+            log.info(f'no state file {self._state_file} yet: starting fresh')
+            return
+        log.info(f'restored from {self._state_file}: at ({self._position[0]:.3f}, '
+                 f'{self._position[1]:.3f}), {"driving" if self._drive else "standing"}')
+
+    def _read_payload(self, payload) -> bool:
+        """Check every field of a state payload, then apply it."""
+        reader = StateReader(payload, 'robot_sim')
+        position, yaw = reader.numbers('position', (2,)), reader.number('yaw')
+        drive = None
+        if not reader.is_null('drive'):
+            sub = reader.sub('drive')
+            drive = Drive(sub.numbers('goal', (2,)), sub.number('goal_yaw'),
+                          sub.numbers('end', (2,)), sub.text('abort_reason'))
+        stamp = None
+        if not reader.is_null('goal_stamp'):
+            items = reader.items('goal_stamp', length=2)
+            stamp = tuple(StateReader.check_int(v, reader.path('goal_stamp'), 0) for v in items)
+        apply_noise = restore_rng(reader, 'noise_rng', self._noise_rng)
+        apply_nav = restore_rng(reader, 'nav_rng', self._nav_rng)
+        apply_noise()
+        apply_nav()
+        self._position, self._yaw, self._drive, self._goal_stamp = position, yaw, drive, stamp
+        return True
 
     # --- helpers --------------------------------------------------------------------------
     def _plan_drive(self, goal, goal_yaw: float) -> Drive:
