@@ -131,8 +131,15 @@ def test_kf_rejects_stale_and_future_stamps(tight):
                 assert (status['result'], status['category']) == ('rejected', 'stamp')
                 assert 'older than the last event' in status['reason'], status
                 np.testing.assert_array_equal(_state(kf)[1], fused_state[1])
-            # The same stamp again is not older: fused.
-            assert bench.send(executor, h.measurement(stamp=t))['result'] == 'fused'
+            # The same stamp again is the same picture (one pose per picture): a message the
+            # kf processed before is skipped, with no status and nothing changed. (After a
+            # restart, the transient-local topic delivers such messages again.)
+            count = len(bench.statuses('a'))
+            bench.pubs['a'].publish(h.measurement(stamp=t))
+            h.spin_for(executor, bench.probe, 0.3)
+            assert len(bench.statuses('a')) == count
+            np.testing.assert_array_equal(_state(kf)[1], fused_state[1])
+            assert kf.fused_counts['a'] == 1
             # Far in the future (60 s > max_future_s = 10 s): rejected; 5 s ahead is fine.
             status = bench.send(executor, h.measurement(stamp=h.now_stamp(kf, 60.0)))
             assert (status['result'], status['category']) == ('rejected', 'stamp')
@@ -144,7 +151,7 @@ def test_kf_rejects_stale_and_future_stamps(tight):
             assert kf.set_parameters([Parameter('max_future_s', value=1.0)])[0].successful
             status = bench.send(executor, h.measurement(stamp=h.now_stamp(kf, 7.0)))
             assert (status['result'], status['category']) == ('rejected', 'stamp')
-            assert (status['fused'], status['rejected']) == ('3', '4')
+            assert (status['fused'], status['rejected']) == ('2', '4')
             # Stamps are per target: b has fused nothing, so an old stamp is fine there.
             status = bench.send(executor, h.measurement(x=(30.0, 0.0), stamp=Time(sec=1)), 'b')
             assert status['result'] == 'fused', status

@@ -41,6 +41,7 @@ N_SEEDS_DIRECT = 1000  # through the direct loop
 
 RELIABLE = ReliabilityPolicy.RELIABLE
 VOLATILE, LATCHED = DurabilityPolicy.VOLATILE, DurabilityPolicy.TRANSIENT_LOCAL
+KEPT = 'kept'  # transient local with depth 10: the publisher keeps the last ten
 POSE = 'geometry_msgs/msg/PoseStamped'
 POSE_COV = 'geometry_msgs/msg/PoseWithCovarianceStamped'
 DIAG = 'diagnostic_msgs/msg/DiagnosticArray'
@@ -52,6 +53,10 @@ DESIGN_TOPICS = [
     ('/robot_pose', 'sub', 'planner', POSE, RELIABLE, VOLATILE),
     ('/robot_pose', 'sub', 'stereo_sensor', POSE, RELIABLE, VOLATILE),
     ('/robot_pose', 'sub', 'kf', POSE, RELIABLE, VOLATILE),
+    ('/sim/true_pose', 'pub', 'robot_sim', POSE, RELIABLE, VOLATILE),
+    ('/sim/true_pose', 'sub', 'stereo_sensor', POSE, RELIABLE, VOLATILE),
+    ('/kf/status', 'pub', 'kf', DIAG, RELIABLE, LATCHED),
+    ('/kf/status', 'sub', 'planner', DIAG, RELIABLE, LATCHED),
     ('/goal_pose', 'pub', 'planner', POSE, RELIABLE, LATCHED),
     ('/goal_pose', 'sub', 'robot_sim', POSE, RELIABLE, LATCHED),
     ('/observe_target', 'pub', 'planner', 'std_msgs/msg/String', RELIABLE, VOLATILE),
@@ -65,13 +70,12 @@ DESIGN_TOPICS = [
     for node in ('planner', 'stereo_sensor', 'kf', 'robot_sim')
 ] + [
     row for name in h.NAMES for row in (
-        (f'/targets/{name}/measurement', 'pub', 'stereo_sensor', POSE_COV, RELIABLE,
-         VOLATILE),
-        (f'/targets/{name}/measurement', 'sub', 'kf', POSE_COV, RELIABLE, VOLATILE),
+        (f'/targets/{name}/measurement', 'pub', 'stereo_sensor', POSE_COV, RELIABLE, KEPT),
+        (f'/targets/{name}/measurement', 'sub', 'kf', POSE_COV, RELIABLE, KEPT),
         (f'/targets/{name}/estimate', 'pub', 'kf', POSE_COV, RELIABLE, LATCHED),
         (f'/targets/{name}/estimate', 'sub', 'planner', POSE_COV, RELIABLE, LATCHED),
-        (f'/targets/{name}/miss', 'pub', 'stereo_sensor', POSE, RELIABLE, VOLATILE),
-        (f'/targets/{name}/miss', 'sub', 'kf', POSE, RELIABLE, VOLATILE),
+        (f'/targets/{name}/miss', 'pub', 'stereo_sensor', POSE, RELIABLE, KEPT),
+        (f'/targets/{name}/miss', 'sub', 'kf', POSE, RELIABLE, KEPT),
         (f'/targets/{name}/belief', 'pub', 'kf', CLOUD, RELIABLE, LATCHED),
         (f'/targets/{name}/belief', 'sub', 'planner', CLOUD, RELIABLE, LATCHED))
 ]
@@ -120,14 +124,15 @@ def test_every_design_topic_with_type_and_qos(tmp_path):
                 assert info.topic_type == type_name, where
                 assert info.node_namespace == '/', where
                 assert info.qos_profile.reliability == reliability, where
-                assert info.qos_profile.durability == durability, where
+                assert info.qos_profile.durability == (
+                    LATCHED if durability == KEPT else durability), where
             # The latched topics keep exactly the last message: depth 1 on the publisher
             # (discovery does not carry the depth; read it from the nodes themselves).
             own = {(node.get_name(), p.topic_name): p.qos_profile.depth
                    for node in nodes for p in node.publishers}
             for topic, kind, node, _, _, durability in DESIGN_TOPICS:
-                if kind == 'pub' and durability == LATCHED:
-                    assert own[node, topic] == 1, topic
+                if kind == 'pub' and durability in (LATCHED, KEPT):
+                    assert own[node, topic] == (1 if durability == LATCHED else 10), topic
             # Nothing the design does not list is published by the four nodes, apart from
             # the standard /rosout and /parameter_events.
             design = {topic for topic, *_ in DESIGN_TOPICS}

@@ -119,6 +119,14 @@ def stamp_to_nanoseconds(stamp: Time) -> int:
     return int(stamp.sec) * _NANOSECONDS + int(stamp.nanosec)
 
 
+def nanoseconds_to_stamp(nanoseconds: int) -> Time:
+    """Return integer nanoseconds (>= 0) as a builtin_interfaces/Time (exact)."""
+    nanoseconds = int(nanoseconds)
+    if nanoseconds < 0:
+        raise ValueError(f'stamp nanoseconds must be >= 0, got {nanoseconds}')
+    return Time(sec=nanoseconds // _NANOSECONDS, nanosec=nanoseconds % _NANOSECONDS)
+
+
 def stamp_to_text(stamp: Time) -> str:
     """Return a stamp as the exact text '<sec>.<nanosec, 9 digits>', e.g. '12.000000345'."""
     return f'{int(stamp.sec)}.{int(stamp.nanosec):09d}'

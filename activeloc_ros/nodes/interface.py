@@ -83,12 +83,21 @@ def latched() -> QoSProfile:
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+def kept(depth: int = 10) -> QoSProfile:
+    """Return a reliable, transient-local, keep-last profile of `depth` (a fresh object)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
 ROBOT_POSE_QOS = reliable(10)
 TRUE_POSE_QOS = reliable(10)
 GOAL_POSE_QOS = latched()
 OBSERVE_TARGET_QOS = reliable(10)
-MEASUREMENT_QOS = reliable(10)
-MISS_QOS = reliable(10)
+# Measurements and misses are kept by their publisher (transient local): a kf that restarts
+# receives what was sent while it was down, and skips by stamp what it had processed.
+MEASUREMENT_QOS = kept(10)
+MISS_QOS = kept(10)
 ESTIMATE_QOS = latched()
 BELIEF_QOS = latched()
 PLANNER_PATH_QOS = latched()

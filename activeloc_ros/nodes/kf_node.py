@@ -130,21 +130,24 @@ from activeloc_ros.estimation.target_belief import (
     belief_seed, BeliefUpdate, FUSED, REJECTED, SEARCH, TargetBelief,
 )
 from activeloc_ros.mission.config import load_mission
+from activeloc_ros.nodes import kf_state
 from activeloc_ros.nodes.conversions import (
-    numpy_to_cloud, numpy_to_pose_cov, pose_cov_to_numpy, pose_stamped_to_pose2d,
-    stamp_is_zero, stamp_to_nanoseconds, stamp_to_text,
+    make_diagnostic_array, make_status, nanoseconds_to_stamp, numpy_to_cloud,
+    numpy_to_pose_cov, pose_cov_to_numpy, pose_stamped_to_pose2d, stamp_is_zero,
+    stamp_to_nanoseconds, stamp_to_text,
 )
 from activeloc_ros.nodes.diagnostics import StatusPublisher
 from activeloc_ros.nodes.interface import (
-    BELIEF_QOS, belief_topic, BeliefPhase, ESTIMATE_QOS, estimate_topic, FRAME_ID, KfCategory,
-    KfResult, MEASUREMENT_QOS, measurement_topic, MISS_QOS, miss_topic, NodeName, StatusKey,
-    StatusName,
+    BELIEF_QOS, belief_topic, BeliefPhase, ESTIMATE_QOS, estimate_topic, FRAME_ID,
+    KF_STATUS_QOS, KF_STATUS_TOPIC, KfCategory, KfResult, MEASUREMENT_QOS, measurement_topic,
+    MISS_QOS, miss_topic, NodeName, StatusKey, StatusName,
 )
 from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.pose_history import NONE, PoseHistory, WAIT
 from activeloc_ros.nodes.pose_input import RobotPose, RobotPoseInput
 from activeloc_ros.nodes.runner import run_node
-from diagnostic_msgs.msg import DiagnosticStatus
+from activeloc_ros.persistence import StateError
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import numpy as np
 from rclpy.node import Node
@@ -187,6 +190,9 @@ class KalmanFilterNode(Node):
                     'although the target is visible.', bounds=(0.0, 1.0), read_only=True)
         seed = p('seed', 0, 'Seed of the sample beliefs (target i: belief_seed(seed, i)).',
                  bounds=(0, 2 ** 31 - 1), read_only=True)
+        self._state_file = p('state_file', '', 'State file (JSON) written after every '
+                             'message processed and restored at start; empty: none.',
+                             read_only=True)
         self._pose_input = RobotPoseInput(self, p, self._on_pose, self._reject_pose_input)
         mission = load_mission(mission_name)
         gate = self._gate_threshold()
@@ -197,12 +203,14 @@ class KalmanFilterNode(Node):
             for i, t in enumerate(mission.targets)}
         self._check_depth = model == 'pixel' or noise == 'pixel'
         names = list(self._beliefs)
-        self._fused = dict.fromkeys(names, 0)
-        self._rejected = dict.fromkeys(names, 0)
-        self._last_reason = dict.fromkeys(names, '')
-        self._last_stamp = dict.fromkeys(names, -1)  # of the last event, ns
+        self._mission_sha = mission.sha256
+        self._books = {name: kf_state.TargetBook() for name in names}
+        self._key = None  # kf_state.message_key of the message being processed
+        self._restore()
 
         self._status = StatusPublisher(self)
+        self._kf_status_pub = self.create_publisher(DiagnosticArray, KF_STATUS_TOPIC,
+                                                    KF_STATUS_QOS)
         self._belief_pubs, self._estimate_pubs, self._subs = {}, {}, []
         for name in names:
             self._belief_pubs[name] = self.create_publisher(PointCloud2, belief_topic(name),
@@ -221,7 +229,13 @@ class KalmanFilterNode(Node):
 
         now = self.get_clock().now().to_msg()
         for name in names:
-            self._publish_belief(name, now, searching=True)
+            # A restored target is published again with the stamps it had, so a planner that
+            # holds them takes it as the same estimate, and any later event is newer.
+            book = self._books[name]
+            stamp = now if book.published_stamp < 0 else nanoseconds_to_stamp(
+                book.published_stamp)
+            self._publish_belief(name, stamp, searching=True)
+        self._publish_kf_status()
         searching = sum(b.phase == SEARCH for b in self._beliefs.values())
         self.get_logger().info(
             f'mission {mission.name!r}: {len(names)} targets ({searching} searched with '
@@ -236,7 +250,7 @@ class KalmanFilterNode(Node):
     @property
     def fused_counts(self):
         """Return the number of measurements fused so far, by target name."""
-        return dict(self._fused)
+        return {name: book.fused for name, book in self._books.items()}
 
     @property
     def negative_counts(self):
@@ -283,7 +297,7 @@ class KalmanFilterNode(Node):
             self._reject(name, KfCategory.STAMP, f'{what} {stamp_to_text(stamp)} is {ahead:.3g} '
                          f's in the future (max_future_s = {max_future:g})', stamp)
             return False
-        last = self._last_stamp[name]
+        last = self._books[name].last_stamp
         if nanoseconds < last:
             self._reject(name, KfCategory.STAMP,
                          f'{what} {stamp_to_text(stamp)} is older than the last event of '
@@ -291,8 +305,19 @@ class KalmanFilterNode(Node):
             return False
         return True
 
+    def _processed_before(self, name: str, msg, what: str) -> bool:
+        """Return True for a message processed already (kf_state); note its key if not."""
+        self._key = kf_state.message_key(msg)
+        if self._key is not None and self._key in self._books[name].seen:
+            self.get_logger().debug(f'{name}: {what} {stamp_to_text(msg.header.stamp)} was '
+                                    'processed before: skipped')
+            return True
+        return False
+
     def _on_measurement(self, name: str, msg: PoseWithCovarianceStamped) -> None:
         stamp = msg.header.stamp
+        if self._processed_before(name, msg, 'measurement'):
+            return
         if msg.header.frame_id != FRAME_ID:
             self._reject(name, KfCategory.FRAME_ID,
                          f'frame_id must be {FRAME_ID!r}, got {msg.header.frame_id!r}', stamp)
@@ -330,11 +355,13 @@ class KalmanFilterNode(Node):
             self._reject(name, KfCategory.GATE if gated else KfCategory.POSTERIOR,
                          update.reason, stamp, update.mahalanobis2)
             return
-        self._fused[name] += 1
+        self._books[name].fused += 1
         self._event(name, stamp, searching, update, KfResult.FUSED)
 
     def _on_miss(self, name: str, msg: PoseStamped) -> None:
         stamp = msg.header.stamp
+        if self._processed_before(name, msg, 'miss'):
+            return
         if msg.header.frame_id != FRAME_ID:
             self._reject(name, KfCategory.FRAME_ID, f'miss frame_id must be {FRAME_ID!r}, got '
                          f'{msg.header.frame_id!r}', stamp)
@@ -385,9 +412,11 @@ class KalmanFilterNode(Node):
         if found.outcome == WAIT:
             if len(self._pending) >= MAX_PENDING:
                 old_name, old = self._pending.popleft()
+                key, self._key = self._key, kf_state.message_key(old)
                 self._reject(old_name, KfCategory.POSE,
                              f'no robot_pose arrived for its stamp ({MAX_PENDING} '
                              f'measurements waiting)', old.header.stamp)
+                self._key = key
             self._pending.append((name, msg))
             return None
         if found.outcome == NONE:
@@ -400,7 +429,8 @@ class KalmanFilterNode(Node):
                result: KfResult) -> None:
         """Publish a fused measurement or miss: cloud (if it was searching), estimate, status."""
         belief = self._beliefs[name]
-        self._last_stamp[name] = stamp_to_nanoseconds(stamp)
+        self._books[name].last_stamp = stamp_to_nanoseconds(stamp)
+        self._mark_processed(name)
         if update.handed_over:
             self.get_logger().info(f'{name}: belief tight, handed over to the filter')
         if update.reinitialised or (update.reason and update.result != FUSED):
@@ -411,14 +441,17 @@ class KalmanFilterNode(Node):
 
     def _reject(self, name: str, category: KfCategory, reason: str, stamp,
                 mahalanobis2=None) -> None:
-        self._rejected[name] += 1
-        self._last_reason[name] = reason
+        book = self._books[name]
+        book.rejected += 1
+        book.last_reason = reason
+        self._mark_processed(name)
         self.get_logger().warning(f'{name}: rejected ({category}): {reason}')
         self._publish_status(name, KfResult.REJECTED, category, reason, stamp, mahalanobis2)
 
     def _publish_belief(self, name: str, stamp, searching: bool) -> None:
         """Publish the cloud (if the belief is, or was, a sample set) and the estimate."""
         belief = self._beliefs[name]
+        self._books[name].published_stamp = stamp_to_nanoseconds(stamp)
         if searching:
             self._belief_pubs[name].publish(numpy_to_cloud(belief.cloud(), stamp, FRAME_ID))
         self._estimate_pubs[name].publish(numpy_to_pose_cov(belief.x, belief.P, stamp,
@@ -430,15 +463,59 @@ class KalmanFilterNode(Node):
         belief = self._beliefs[name]
         if mahalanobis2 is not None and not np.isfinite(mahalanobis2):
             mahalanobis2 = None
-        self._status.publish(StatusName.KF, level, result, [
+        book = self._books[name]
+        values = [
             (StatusKey.TARGET, name), (StatusKey.RESULT, result),
             (StatusKey.CATEGORY, category), (StatusKey.REASON, reason),
-            ('fused', self._fused[name]), ('rejected', self._rejected[name]),
-            ('last_reason', self._last_reason[name]),
+            ('fused', book.fused), ('rejected', book.rejected),
+            ('last_reason', book.last_reason),
             ('mahalanobis2', '' if mahalanobis2 is None else float(mahalanobis2)),
             ('trace', float(np.trace(belief.P))), ('negative', belief.n_negative),
             (StatusKey.STAMP, stamp_to_text(stamp)),
-            (StatusKey.PHASE, BeliefPhase(belief.phase))])
+            (StatusKey.PHASE, BeliefPhase(belief.phase))]
+        text = make_status(StatusName.KF, level, result, values)
+        book.last_status = (text.level[0], text.message,
+                            [(kv.key, kv.value) for kv in text.values])
+        self._save()  # before anything says what happened: a restart then knows it too
+        self._status.publish(StatusName.KF, level, result, values)
+        self._publish_kf_status()
+
+    def _publish_kf_status(self) -> None:
+        """Publish the last status of every target that has one on kf/status (latched)."""
+        statuses = [make_status(StatusName.KF, level, message, values,
+                                hardware_id=self.get_fully_qualified_name())
+                    for level, message, values in
+                    (b.last_status for b in self._books.values() if b.last_status)]
+        if statuses:
+            self._kf_status_pub.publish(make_diagnostic_array(
+                statuses, self.get_clock().now().to_msg()))
+
+    # --- state file -----------------------------------------------------------------------
+    def _mark_processed(self, name: str) -> None:
+        """Note the message being processed (its key) as processed."""
+        if self._key is not None:
+            self._books[name].seen.add(self._key)
+
+    def _save(self) -> None:
+        if self._state_file:
+            kf_state.save(self._state_file, self._mission_sha, self._beliefs, self._books)
+
+    def _restore(self) -> None:
+        if not self._state_file:
+            return
+        log = self.get_logger()
+        try:
+            books = kf_state.load(self._state_file, self._mission_sha, self._beliefs)
+        except StateError as exc:
+            log.error(f'state file refused, starting fresh: {exc}')
+            return
+        if books is None:
+            log.info(f'no state file {self._state_file} yet: starting fresh')
+            return
+        self._books = books
+        log.info(f'restored from {self._state_file}: ' + ', '.join(
+            f'{name} {b.fused} fused, {self._beliefs[name].n_negative} negative'
+            for name, b in books.items()))
 
 
 def main(args=None):

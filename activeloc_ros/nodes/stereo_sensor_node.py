@@ -88,8 +88,9 @@ from activeloc_ros.estimation.rig_pose import rig_from_base
 from activeloc_ros.estimation.stereo import StereoModel
 from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes.conversions import (
-    numpy_to_pose_cov, pose_stamped_to_pose2d, restamped_pose, stamp_is_zero,
-    stamp_to_nanoseconds, stamp_to_seconds,
+    COV_XY_INDICES, nanoseconds_to_stamp, numpy_to_pose_cov, pose2d_to_pose_stamped,
+    pose_stamped_to_pose2d, restamped_pose, stamp_is_zero, stamp_to_nanoseconds,
+    stamp_to_seconds,
 )
 from activeloc_ros.nodes.diagnostics import StatusPublisher
 from activeloc_ros.nodes.interface import (
@@ -100,14 +101,19 @@ from activeloc_ros.nodes.interface import (
 from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.pose_input import RobotPose, RobotPoseInput
 from activeloc_ros.nodes.runner import run_node
+from activeloc_ros.persistence import (
+    read_state, restore_rng, rng_state, StateError, StateReader, write_state,
+)
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Quaternion
 import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import String
 
 TRUE_POSE_HISTORY = 200
 """True poses kept for matching by stamp (2 s of a 100 Hz robot_sim)."""
+
+SENSOR_KIND = 'stereo_sensor'
 
 # Level and message of a stereo_sensor status, by result.
 RESULT_LEVELS = {
@@ -134,6 +140,9 @@ class StereoSensorNode(Node):
                  bounds=(0, 2 ** 31 - 1), read_only=True)
         p('dropout', 0.0, 'Probability of no measurement although the target is visible.',
           bounds=(0.0, 1.0))
+        self._state_file = p('state_file', '', 'State file (JSON) of the random streams, '
+                             'counts and last pictures, restored at start; empty: none.',
+                             read_only=True)
         p('fresh_pose_timeout_s', 0.5, 'Wall seconds an observation waits for a robot_pose '
           'newer than the request (and its sim/true_pose) before it uses the latest one.',
           bounds=(0.0, 60.0))
@@ -159,6 +168,13 @@ class StereoSensorNode(Node):
         self._truths = collections.OrderedDict()  # stamp ns -> (centre (2,), heading) true rig
         self._observations = 0
         self._pending = collections.deque()  # (target, observation, wall time) to measure
+        self._mission_sha = mission.sha256
+        self._hits = dict.fromkeys(self._truth, 0)
+        self._misses = dict.fromkeys(self._truth, 0)
+        # The last pictures of each target (kind, stamp ns, numbers), sent again after a
+        # restart: what the transient-local history held when the process died.
+        self._sent = {name: collections.deque(maxlen=MEASUREMENT_QOS.depth)
+                      for name in self._truth}
 
         self._status = StatusPublisher(self)
         self._measurement_pubs = {
@@ -172,6 +188,7 @@ class StereoSensorNode(Node):
         self._observe_sub = self.create_subscription(String, OBSERVE_TARGET_TOPIC,
                                                      self._on_observe, OBSERVE_TARGET_QOS)
         self._pending_timer = self.create_timer(0.05, self._on_pending_timer)
+        self._restore()
 
         config = [('mission', mission.name), ('targets', ','.join(self._truth)),
                   ('no_true_position', ','.join(without_truth)), ('seed', seed)]
@@ -275,14 +292,108 @@ class StereoSensorNode(Node):
         if miss is not None:
             base = PoseStamped()
             base.pose = pose.pose  # the believed base pose as received
-            self._miss_pubs[name].publish(restamped_pose(base, stamp, FRAME_ID))
+            msg = restamped_pose(base, stamp, FRAME_ID)
+            self._miss_pubs[name].publish(msg)
+            self._misses[name] += 1
+            self._record(name, 'miss', stamp, msg)
             self._publish_result(name, SensorResult.MISS, miss[0], stamp_text,
                                  (note + miss[1]).rstrip('; '), observation)
             return
         y, cov = measured
-        self._measurement_pubs[name].publish(numpy_to_pose_cov(y, cov, stamp, FRAME_ID))
+        msg = numpy_to_pose_cov(y, cov, stamp, FRAME_ID)
+        self._measurement_pubs[name].publish(msg)
+        self._hits[name] += 1
+        self._record(name, 'hit', stamp, msg)
         self._publish_result(name, SensorResult.HIT, SensorReason.NONE, stamp_text,
                              f'{note}noise_mode {mode}', observation)
+
+    # --- state file -----------------------------------------------------------------------
+    def _record(self, name: str, kind: str, stamp, msg) -> None:
+        """Keep a picture just published, then write the state file (its own log)."""
+        if kind == 'hit':
+            numbers = [msg.pose.pose.position.x, msg.pose.pose.position.y,
+                       *(msg.pose.covariance[i] for i in COV_XY_INDICES)]
+        else:
+            q = msg.pose.orientation
+            numbers = [msg.pose.position.x, msg.pose.position.y, q.x, q.y, q.z, q.w]
+        self._sent[name].append((kind, stamp_to_nanoseconds(stamp), [float(v) for v in numbers]))
+        if not self._state_file:
+            return
+        payload = {
+            'observations': self._observations, 'hits': dict(self._hits),
+            'misses': dict(self._misses), 'dropout_rng': rng_state(self._dropout_rng),
+            'noise_rngs': {n: rng_state(r) for n, r in self._noise_rngs.items()},
+            'sent': {n: [[k, t, v] for k, t, v in d] for n, d in self._sent.items()}}
+        write_state(self._state_file, SENSOR_KIND, self._mission_sha, payload)
+
+    def _restore(self) -> None:
+        if not self._state_file:
+            return
+        log = self.get_logger()
+        try:
+            sent = read_state(self._state_file, SENSOR_KIND, self._mission_sha,
+                              restore=self._read_payload)
+        except StateError as exc:
+            log.error(f'state file refused, starting fresh: {exc}')
+            return
+        if sent is None:
+            log.info(f'no state file {self._state_file} yet: starting fresh')
+            return
+        # Publish the last pictures again, oldest first: a kf that missed them (it was
+        # down when they were sent, and this process died with its history) gets them; one
+        # that has them skips them by stamp.
+        for stamp_ns, name, kind, numbers in sorted(sent):
+            stamp = nanoseconds_to_stamp(stamp_ns)
+            if kind == 'hit':
+                x, y, *cov = numbers
+                self._measurement_pubs[name].publish(numpy_to_pose_cov(
+                    [x, y], np.reshape(cov, (2, 2)), stamp, FRAME_ID))
+            else:
+                msg = pose2d_to_pose_stamped([numbers[0], numbers[1]], 0.0, stamp, FRAME_ID)
+                msg.pose.orientation = Quaternion(x=numbers[2], y=numbers[3], z=numbers[4],
+                                                  w=numbers[5])
+                self._miss_pubs[name].publish(msg)
+        log.info(f'restored from {self._state_file}: {self._observations} observations, '
+                 f'hits {self._hits}, {len(sent)} pictures sent again')
+
+    def _read_payload(self, payload) -> list:
+        """Check every field of a state payload, then apply it; return the pictures."""
+        reader = StateReader(payload, 'stereo_sensor')
+        names = list(self._truth)
+        observations = reader.integer('observations', 0)
+        counts = {}
+        for key in ('hits', 'misses'):
+            sub = reader.sub(key)
+            if sorted(sub.tree) != sorted(names):
+                raise StateError(f'{sub.where}: targets {sorted(sub.tree)}, the mission has '
+                                 f'{sorted(names)}')
+            counts[key] = {n: sub.integer(n, 0) for n in names}
+        apply = [restore_rng(reader, 'dropout_rng', self._dropout_rng)]
+        rngs = reader.sub('noise_rngs')
+        apply += [restore_rng(rngs, n, self._noise_rngs[n]) for n in names]
+        sent, kept = [], {}
+        sub = reader.sub('sent')
+        for n in names:
+            kept[n] = collections.deque(maxlen=MEASUREMENT_QOS.depth)
+            for k, item in enumerate(sub.items(n, max_length=MEASUREMENT_QOS.depth)):
+                where = f'{sub.path(n)}[{k}]'
+                if not (isinstance(item, list) and len(item) == 3 and
+                        item[0] in ('hit', 'miss') and isinstance(item[2], list)):
+                    raise StateError(f'{where}: expected [kind, stamp, numbers]')
+                kind, stamp = item[0], StateReader.check_int(item[1], where, 1)
+                numbers = StateReader({'v': item[2]}, where).numbers('v', (6,))
+                kept[n].append((kind, stamp, numbers.tolist()))
+                sent.append((stamp, n, kind, numbers.tolist()))
+        for step in apply:
+            step()
+        self._observations, self._sent = observations, kept
+        self._hits, self._misses = counts['hits'], counts['misses']
+        return sent
+
+    @property
+    def hits(self):
+        """Return the measurements published so far, by target name (the sensor's log)."""
+        return dict(self._hits)
 
     # --- helpers --------------------------------------------------------------------------
     def _publish_result(self, name: str, result: SensorResult, reason: SensorReason,
