@@ -422,3 +422,62 @@ def test_bad_list_and_navigation_parameters_are_refused(context, basic_mission, 
                         ('pose_bias', [0.0, 0.0]), ('robot_pose_type', 'Twist')]:
         with pytest.raises(InvalidParameterValueException, match=name):
             _robot(context, basic_mission, **{name: value})
+
+
+# --- state file ----------------------------------------------------------------------------
+def test_a_restarted_robot_goes_on_from_its_state_file(context, basic_mission, tmp_path):
+    """Destroyed mid-drive, a robot with the same state_file starts where it was saved."""
+    from activeloc_ros.mission.config import load_mission
+    from activeloc_ros.persistence import read_state
+    mission = load_mission(basic_mission)
+    start = np.asarray(mission.robot.start, dtype=float)
+    state_file = str(tmp_path / 'robot.state.json')
+    goal = start + np.array([30.0, 0.0])
+    robot = _robot(context, basic_mission, time_scale=2.0, publish_rate_hz=50.0,
+                   state_file=state_file)
+    recorder = Recorder(context)
+    goal_msg = pose2d_to_pose_stamped(goal, 0.0, h.now_stamp(recorder), 'map')
+    with h.spinning(context, recorder) as executor:
+        executor.add_node(robot)
+        recorder.goal_pubs[''].publish(goal_msg)
+        assert h.wait_until(executor, recorder, lambda: len(recorder.truths['']) > 30)
+        executor.remove_node(robot)
+        robot.destroy_node()  # as a kill would leave it: the file holds the last save
+    saved = read_state(state_file, 'robot_sim', mission.sha256)
+    stamp = goal_msg.header.stamp
+    assert saved['drive'] is not None and saved['goal_stamp'] == [stamp.sec, stamp.nanosec]
+    saved_xy = np.array(saved['position'])
+    assert 0.5 < np.linalg.norm(saved_xy - start) < 30.0
+
+    again = _robot(context, basic_mission, time_scale=1000.0, publish_rate_hz=50.0,
+                   state_file=state_file)
+    with h.spinning(context, again) as executor:
+        recorder = Recorder(context)
+        executor.add_node(recorder)
+        assert h.wait_until(executor, recorder, lambda: recorder.truths[''])
+        first = pose_stamped_to_pose2d(recorder.truths[''][0])[0]
+        # On the segment from where it was saved to the goal: not back at the start.
+        assert np.linalg.norm(first - start) >= np.linalg.norm(saved_xy - start) - 1e-9
+        # The latched goal again (same stamp) is the drive restored, not a new goal.
+        recorder.goal_pubs[''].publish(goal_msg)
+        assert h.wait_until(executor, recorder, lambda: any(
+            v['event'] == 'goal_reached' for _, v in recorder.events()))
+        assert not any(v['event'] == 'goal_accepted' for _, v in recorder.events())
+        reached = [v for _, v in recorder.events() if v['event'] == 'goal_reached'][0]
+        np.testing.assert_array_equal(_pose_of(reached)[0], goal)
+        executor.remove_node(recorder)
+        recorder.destroy_node()
+
+
+def test_a_corrupt_robot_state_file_is_refused_and_the_robot_starts_fresh(
+        context, basic_mission, tmp_path):
+    state_file = tmp_path / 'robot.state.json'
+    state_file.write_text('not json', encoding='utf-8')
+    robot = _robot(context, basic_mission, state_file=str(state_file))
+    recorder = Recorder(context)
+    with h.spinning(context, robot, recorder) as executor:
+        assert h.wait_until(executor, recorder, lambda: recorder.truths[''])
+        from activeloc_ros.mission.config import load_mission
+        start = load_mission(basic_mission).robot.start
+        np.testing.assert_array_equal(pose_stamped_to_pose2d(recorder.truths[''][0])[0],
+                                      start)

@@ -52,6 +52,11 @@ def miss_topic(target_name: str) -> str:
     return f'targets/{target_name}/miss'
 
 
+def picture_pose_topic(target_name: str) -> str:
+    """Return the rig pose topic of a target's pictures: 'targets/<name>/picture_pose'."""
+    return f'targets/{target_name}/picture_pose'
+
+
 def belief_topic(target_name: str) -> str:
     """Return the relative belief (sample cloud) topic of a target: 'targets/<name>/belief'."""
     return f'targets/{target_name}/belief'
@@ -98,6 +103,9 @@ OBSERVE_TARGET_QOS = reliable(10)
 # receives what was sent while it was down, and skips by stamp what it had processed.
 MEASUREMENT_QOS = kept(10)
 MISS_QOS = kept(10)
+# The robot pose of each measurement, kept with it: a restarted kf that never received the
+# robot_pose of a measurement sent while it was down still finds it.
+PICTURE_POSE_QOS = kept(10)
 ESTIMATE_QOS = latched()
 BELIEF_QOS = latched()
 PLANNER_PATH_QOS = latched()

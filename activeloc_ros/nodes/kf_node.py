@@ -116,8 +116,9 @@ may be from a measurement's). ``noise_mode`` (read-only, ``gaussian`` | ``pixel`
 seeded :func:`~activeloc_ros.estimation.target_belief.belief_seed` (seed, i).
 """
 
-from collections import deque
+from collections import deque, OrderedDict
 import functools
+import time
 
 from activeloc_ros.estimation.detection import MODES as NOISE_MODES
 from activeloc_ros.estimation.kalman import (
@@ -140,7 +141,8 @@ from activeloc_ros.nodes.diagnostics import StatusPublisher
 from activeloc_ros.nodes.interface import (
     BELIEF_QOS, belief_topic, BeliefPhase, ESTIMATE_QOS, estimate_topic, FRAME_ID,
     KF_STATUS_QOS, KF_STATUS_TOPIC, KfCategory, KfResult, MEASUREMENT_QOS, measurement_topic,
-    MISS_QOS, miss_topic, NodeName, StatusKey, StatusName,
+    MISS_QOS, miss_topic, NodeName, PICTURE_POSE_QOS, picture_pose_topic, StatusKey,
+    StatusName,
 )
 from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.pose_history import NONE, PoseHistory, WAIT
@@ -157,6 +159,9 @@ GATE_PROBABILITY_RANGE = (0.001, 0.99999)
 MEASUREMENT_MODELS = ('world', 'pixel')
 POSE_TOLERANCE_RANGE = (0.0, 1.0)
 MAX_PENDING = 20
+POSE_WAIT_S = 1.0
+"""Wall seconds a measurement without a matching pose waits for its picture_pose."""
+MAX_PICTURE_POSES = 100
 
 
 class KalmanFilterNode(Node):
@@ -223,9 +228,14 @@ class KalmanFilterNode(Node):
             self._subs.append(self.create_subscription(
                 PoseStamped, miss_topic(name), functools.partial(self._on_miss, name),
                 MISS_QOS))
+            self._subs.append(self.create_subscription(
+                PoseWithCovarianceStamped, picture_pose_topic(name),
+                self._on_picture_pose, PICTURE_POSE_QOS))
         self.add_post_set_parameters_callback(self._on_parameters_set)
         self._poses = PoseHistory()
-        self._pending = deque()  # (name, msg) waiting for a later pose
+        self._pending = deque()  # (name, msg, deadline or None) waiting for a pose
+        self._picture_poses = OrderedDict()  # stamp ns -> (pose, S) from picture_pose
+        self._pending_timer = self.create_timer(0.1, self._retry_pending)
 
         now = self.get_clock().now().to_msg()
         for name in names:
@@ -314,7 +324,8 @@ class KalmanFilterNode(Node):
             return True
         return False
 
-    def _on_measurement(self, name: str, msg: PoseWithCovarianceStamped) -> None:
+    def _on_measurement(self, name: str, msg: PoseWithCovarianceStamped,
+                        deadline=None) -> None:
         stamp = msg.header.stamp
         if self._processed_before(name, msg, 'measurement'):
             return
@@ -333,7 +344,7 @@ class KalmanFilterNode(Node):
         except ValueError as exc:
             self._reject(name, KfCategory.NON_FINITE, str(exc), stamp)
             return
-        found = self._pose_for(name, msg)
+        found = self._pose_for(name, msg, deadline)
         if found is None:
             return  # rejected, or waiting for a later pose
         pose, pose_cov = found
@@ -397,27 +408,56 @@ class KalmanFilterNode(Node):
         # S = 0 (an exact pose) is passed as None: the fusion without pose terms, bit for bit
         cov = pose.rig_cov if np.any(pose.rig_cov) else None
         self._poses.add(stamp_to_nanoseconds(pose.stamp), pose.centre, pose.heading, cov)
-        waiting, self._pending = self._pending, deque()
-        for name, measurement in waiting:
-            self._on_measurement(name, measurement)  # waits again if still too recent
+        self._retry_pending()
 
-    def _pose_for(self, name: str, msg: PoseWithCovarianceStamped):
+    def _on_picture_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        """Keep the robot pose the sensor sent with a measurement (matched by exact stamp)."""
+        try:
+            pose = self._pose_input.parse(msg)
+        except ValueError as exc:
+            self._reject_pose_input(f'picture_pose: {exc}')
+            return
+        cov = pose.rig_cov if np.any(pose.rig_cov) else None
+        self._picture_poses[stamp_to_nanoseconds(pose.stamp)] = (
+            (pose.centre, pose.heading), cov)
+        while len(self._picture_poses) > MAX_PICTURE_POSES:
+            self._picture_poses.popitem(last=False)
+        self._retry_pending()
+
+    def _retry_pending(self) -> None:
+        """Try the measurements waiting for a pose again (each waits again, or is done)."""
+        waiting, self._pending = self._pending, deque()
+        for name, measurement, deadline in waiting:
+            self._on_measurement(name, measurement, deadline)
+
+    def _pose_for(self, name: str, msg: PoseWithCovarianceStamped, deadline=None):
         """
         Return ((centre (2,), heading), S (3, 3) or None) of the rig pose at msg's stamp.
 
-        None if the measurement was rejected or waits for a later pose.
+        The sensor's picture_pose of that stamp, else the robot_pose nearest it. None if the
+        measurement was rejected or waits: for a later robot_pose, or (POSE_WAIT_S) for its
+        picture_pose, which a restarted kf may receive after the measurement.
         """
+        stamp_ns = stamp_to_nanoseconds(msg.header.stamp)
+        if stamp_ns in self._picture_poses:
+            return self._picture_poses[stamp_ns]
         tolerance = int(round(self.get_parameter('pose_tolerance_s').value * 1e9))
-        found = self._poses.lookup(stamp_to_nanoseconds(msg.header.stamp), tolerance)
+        found = self._poses.lookup(stamp_ns, tolerance)
+        if found.outcome == NONE:
+            now = time.monotonic()
+            deadline = now + POSE_WAIT_S if deadline is None else deadline
+            if now < deadline:
+                self._pending.append((name, msg, deadline))
+                return None
         if found.outcome == WAIT:
             if len(self._pending) >= MAX_PENDING:
-                old_name, old = self._pending.popleft()
+                old_name, old, _ = self._pending.popleft()
                 key, self._key = self._key, kf_state.message_key(old)
                 self._reject(old_name, KfCategory.POSE,
                              f'no robot_pose arrived for its stamp ({MAX_PENDING} '
                              f'measurements waiting)', old.header.stamp)
                 self._key = key
-            self._pending.append((name, msg))
+            self._pending.append((name, msg, deadline))
             return None
         if found.outcome == NONE:
             self._reject(name, KfCategory.POSE, found.reason, msg.header.stamp)

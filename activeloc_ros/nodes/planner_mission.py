@@ -170,7 +170,8 @@ class MissionRun:
         """Write the state file (if any): called at every change of phase."""
         if self.state_file:
             planner_state.save(self.state_file, self.mission, self.planner, self.state,
-                               self.inputs.request_stamp, self.inputs.searched_at_request)
+                               self.inputs.request_stamp, self.inputs.searched_at_request,
+                               self.inputs.estimate_stamps)
 
     def restore(self) -> None:
         """Go on from the state file, if there is one it accepts (:mod:`.planner_state`)."""
@@ -192,6 +193,9 @@ class MissionRun:
         s.path = [row.copy() for row in fields['path']]
         s.outcomes = [bool(v) for v in fields['outcomes']]
         s.latencies = [float(v) for v in fields['latencies']]
+        # Estimates older than the ones it had are refused; the latched ones are not older.
+        self.inputs.estimate_stamps = [max(a, int(b)) for a, b in zip(
+            self.inputs.estimate_stamps, fields['estimate_stamps'])]
         if s.phase == PlannerState.DRIVING:
             self.resume = True  # sent again once active with a robot pose
         elif s.phase == PlannerState.OBSERVING:

@@ -34,7 +34,7 @@ import numpy as np
 PHASES = tuple(p.value for p in PlannerState)
 
 
-def mission_fields(state, request_stamp: int, searched: bool) -> dict:
+def mission_fields(state, request_stamp: int, searched: bool, estimate_stamps) -> dict:
     """Return the node's part of the payload: a MissionState and its observation."""
     goal_base = None
     if state.goal_base is not None:
@@ -47,10 +47,13 @@ def mission_fields(state, request_stamp: int, searched: bool) -> dict:
         'outcomes': np.array(state.outcomes, dtype=np.int64),
         'latencies': np.array(state.latencies, dtype=float),
         'request_stamp': int(request_stamp), 'searched_at_request': bool(searched),
+        # The newest estimate of each target this planner had: after a restart, an older
+        # kf event (on the latched kf/status) is not taken for a new one.
+        'estimate_stamps': np.array(estimate_stamps, dtype=np.int64),
     }
 
 
-def _read_fields(reader: StateReader, planner_last) -> dict:
+def _read_fields(reader: StateReader, planner_last, targets) -> dict:
     """Return the node fields of a payload, checked (StateError names what is wrong)."""
     phase = reader.text('phase', PHASES)
     goal_base = None
@@ -66,6 +69,8 @@ def _read_fields(reader: StateReader, planner_last) -> dict:
         'latencies': reader.array('latencies', (None,)),
         'request_stamp': reader.integer('request_stamp', -1),
         'searched_at_request': reader.flag('searched_at_request'),
+        'estimate_stamps': reader.array('estimate_stamps', (len(targets),),
+                                        dtype='int64'),
     }
     if len(fields['path']) != len(fields['outcomes']) and \
             len(fields['path']) != len(fields['outcomes']) + 1:
@@ -79,10 +84,12 @@ def _read_fields(reader: StateReader, planner_last) -> dict:
     return fields
 
 
-def save(path: str, mission, planner, state, request_stamp: int, searched: bool) -> None:
+def save(path: str, mission, planner, state, request_stamp: int, searched: bool,
+         estimate_stamps) -> None:
     """Write the planner's state file (atomic)."""
     payload = {'planner': planner.state(),
-               'node': to_json(mission_fields(state, request_stamp, searched), 'planner.node')}
+               'node': to_json(mission_fields(state, request_stamp, searched, estimate_stamps),
+                               'planner.node')}
     write_state(path, PLANNER_KIND, mission.sha256, payload)
 
 
@@ -100,7 +107,7 @@ def load(path: str, mission, planner) -> Optional[dict]:
         probe.__dict__.update(planner.__dict__)
         probe.targets = [type(t)(**vars(t)) for t in planner.targets]
         probe.restore(reader.raw('planner'), where='planner.planner')
-        fields = _read_fields(reader.sub('node'), probe.last)
+        fields = _read_fields(reader.sub('node'), probe.last, probe.targets)
         planner.restore(reader.raw('planner'), where='planner.planner')
         return fields
     return read_state(path, PLANNER_KIND, mission.sha256, restore=restore)

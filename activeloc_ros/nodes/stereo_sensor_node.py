@@ -95,17 +95,17 @@ from activeloc_ros.nodes.conversions import (
 from activeloc_ros.nodes.diagnostics import StatusPublisher
 from activeloc_ros.nodes.interface import (
     FRAME_ID, MEASUREMENT_QOS, measurement_topic, MISS_QOS, miss_topic, NodeName,
-    OBSERVE_TARGET_QOS, OBSERVE_TARGET_TOPIC, SensorReason, SensorResult, StatusKey,
-    StatusName, TRUE_POSE_QOS, TRUE_POSE_TOPIC,
+    OBSERVE_TARGET_QOS, OBSERVE_TARGET_TOPIC, PICTURE_POSE_QOS, picture_pose_topic,
+    SensorReason, SensorResult, StatusKey, StatusName, TRUE_POSE_QOS, TRUE_POSE_TOPIC,
 )
 from activeloc_ros.nodes.params import NodeParameters
-from activeloc_ros.nodes.pose_input import RobotPose, RobotPoseInput
+from activeloc_ros.nodes.pose_input import POSE_COV_INDICES, RobotPose, RobotPoseInput
 from activeloc_ros.nodes.runner import run_node
 from activeloc_ros.persistence import (
     read_state, restore_rng, rng_state, StateError, StateReader, write_state,
 )
 from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Quaternion
+from geometry_msgs.msg import Pose, PoseStamped, PoseWithCovarianceStamped, Quaternion
 import numpy as np
 from rclpy.node import Node
 from std_msgs.msg import String
@@ -114,6 +114,29 @@ TRUE_POSE_HISTORY = 200
 """True poses kept for matching by stamp (2 s of a 100 Hz robot_sim)."""
 
 SENSOR_KIND = 'stereo_sensor'
+HIT_NUMBERS = 21  # measurement x, y, 2x2 covariance; robot pose x, y, quaternion, 3x3 cov
+
+
+def picture_pose_message(pose, cov, stamp) -> PoseWithCovarianceStamped:
+    """
+    Return the picture_pose of a picture, in frame map.
+
+    :param pose: the robot (base) geometry_msgs/Pose as received.
+    :param cov: its (x, y, yaw) covariance (3, 3).
+    """
+    msg = PoseWithCovarianceStamped()
+    msg.header.frame_id = FRAME_ID
+    msg.header.stamp = stamp
+    msg.pose.pose.position.x = float(pose.position.x)
+    msg.pose.pose.position.y = float(pose.position.y)
+    q = pose.orientation
+    msg.pose.pose.orientation = Quaternion(x=float(q.x), y=float(q.y), z=float(q.z),
+                                           w=float(q.w))
+    cov6 = np.zeros((6, 6))
+    cov6[np.ix_(POSE_COV_INDICES, POSE_COV_INDICES)] = np.asarray(cov, dtype=float)
+    msg.pose.covariance = cov6.ravel().tolist()
+    return msg
+
 
 # Level and message of a stereo_sensor status, by result.
 RESULT_LEVELS = {
@@ -183,6 +206,10 @@ class StereoSensorNode(Node):
             for name in self._truth}
         self._miss_pubs = {name: self.create_publisher(PoseStamped, miss_topic(name), MISS_QOS)
                            for name in self._truth}
+        self._picture_pose_pubs = {
+            name: self.create_publisher(PoseWithCovarianceStamped, picture_pose_topic(name),
+                                        PICTURE_POSE_QOS)
+            for name in self._truth}
         self._true_pose_sub = self.create_subscription(PoseStamped, TRUE_POSE_TOPIC,
                                                        self._on_true_pose, TRUE_POSE_QOS)
         self._observe_sub = self.create_subscription(String, OBSERVE_TARGET_TOPIC,
@@ -300,19 +327,27 @@ class StereoSensorNode(Node):
                                  (note + miss[1]).rstrip('; '), observation)
             return
         y, cov = measured
+        # The robot pose of the picture first, kept with it: a kf that restarts after this
+        # finds it even if it never received that robot_pose.
+        base = picture_pose_message(pose.pose, pose.cov, stamp)
+        self._picture_pose_pubs[name].publish(base)
         msg = numpy_to_pose_cov(y, cov, stamp, FRAME_ID)
         self._measurement_pubs[name].publish(msg)
         self._hits[name] += 1
-        self._record(name, 'hit', stamp, msg)
+        self._record(name, 'hit', stamp, msg, base)
         self._publish_result(name, SensorResult.HIT, SensorReason.NONE, stamp_text,
                              f'{note}noise_mode {mode}', observation)
 
     # --- state file -----------------------------------------------------------------------
-    def _record(self, name: str, kind: str, stamp, msg) -> None:
+    def _record(self, name: str, kind: str, stamp, msg, base=None) -> None:
         """Keep a picture just published, then write the state file (its own log)."""
         if kind == 'hit':
+            p, q = base.pose.pose.position, base.pose.pose.orientation
             numbers = [msg.pose.pose.position.x, msg.pose.pose.position.y,
-                       *(msg.pose.covariance[i] for i in COV_XY_INDICES)]
+                       *(msg.pose.covariance[i] for i in COV_XY_INDICES),
+                       p.x, p.y, q.x, q.y, q.z, q.w,
+                       *(base.pose.covariance[6 * r + c] for r in POSE_COV_INDICES
+                         for c in POSE_COV_INDICES)]
         else:
             q = msg.pose.orientation
             numbers = [msg.pose.position.x, msg.pose.position.y, q.x, q.y, q.z, q.w]
@@ -345,7 +380,13 @@ class StereoSensorNode(Node):
         for stamp_ns, name, kind, numbers in sorted(sent):
             stamp = nanoseconds_to_stamp(stamp_ns)
             if kind == 'hit':
-                x, y, *cov = numbers
+                x, y, *cov = numbers[:6]
+                pose = Pose()
+                pose.position.x, pose.position.y = numbers[6:8]
+                pose.orientation = Quaternion(x=numbers[8], y=numbers[9], z=numbers[10],
+                                              w=numbers[11])
+                self._picture_pose_pubs[name].publish(picture_pose_message(
+                    pose, np.reshape(numbers[12:], (3, 3)), stamp))
                 self._measurement_pubs[name].publish(numpy_to_pose_cov(
                     [x, y], np.reshape(cov, (2, 2)), stamp, FRAME_ID))
             else:
@@ -381,7 +422,8 @@ class StereoSensorNode(Node):
                         item[0] in ('hit', 'miss') and isinstance(item[2], list)):
                     raise StateError(f'{where}: expected [kind, stamp, numbers]')
                 kind, stamp = item[0], StateReader.check_int(item[1], where, 1)
-                numbers = StateReader({'v': item[2]}, where).numbers('v', (6,))
+                numbers = StateReader({'v': item[2]}, where).numbers(
+                    'v', (HIT_NUMBERS if kind == 'hit' else 6,))
                 kept[n].append((kind, stamp, numbers.tolist()))
                 sent.append((stamp, n, kind, numbers.tolist()))
         for step in apply:

@@ -1,0 +1,88 @@
+"""
+Crash safety of the four node processes (README, "Crash-safe state").
+
+* kill -9 of each node at seeded random moments, one kf kill timed to an observe request
+  (its measurement is published while the kf is down), each followed at once by a restart
+  from the node's state file: the mission completes, every target's fused measurements equal
+  the hits in the sensor's own log, and the planner counted no more than the kf fused
+  (:mod:`crash_soak`, which also runs the long soak of the README);
+* a corrupt state file, and one of another mission, is refused by each node with one log
+  line naming the file and the reason, and the node starts fresh.
+"""
+
+import pathlib
+
+import crash_soak
+import mission_harness as h
+import pytest
+import yaml
+
+pytestmark = pytest.mark.ros
+
+SCRIPTS = crash_soak.SCRIPTS
+
+
+def test_kill_9_of_every_node_loses_no_measurement(tmp_path):
+    result = crash_soak.soak_run(tmp_path, seed=3, kills_per_node=1, in_flight=1)
+    assert crash_soak.check(result) == [], result
+    # Every planned kill happened before the mission completed (it runs for seconds).
+    assert all(n >= 1 for n in result['kills'].values()), result['kills']
+    assert sum(result['hits'].values()) >= 2 * len(h.NAMES)
+
+
+def _foreign_state(tmp_path, script):
+    """Return a state file of `script` written for another mission (another sha256)."""
+    from activeloc_ros.persistence import write_state
+    path = tmp_path / f'{script}.foreign.json'
+    write_state(path, {'kf_node': 'kf', 'planner_node': 'planner',
+                       'stereo_sensor_node': 'stereo_sensor',
+                       'robot_sim_node': 'robot_sim'}[script], 'f' * 64, {})
+    return path
+
+
+@pytest.mark.parametrize('case', ['corrupt', 'foreign'])
+def test_a_bad_state_file_is_refused_and_the_node_starts_fresh(tmp_path, case):
+    mission_path = h.write_mission(tmp_path)
+    policy_path = h.write_policy(mission_path)
+    files = {}
+    for script in SCRIPTS:
+        if case == 'corrupt':
+            path = tmp_path / f'{script}.state.json'
+            path.write_text('{"format": "activeloc_ros state", "version": 1, "kind": ',
+                            encoding='utf-8')
+        else:
+            path = _foreign_state(tmp_path, script)
+        files[script] = path
+    # A slow robot: nothing is measured (nor driven far) while the test looks.
+    extra = {'planner_node': {'policy_file': policy_path},
+             'robot_sim_node': {'time_scale': 0.1}}
+    with h.claimed_domain() as domain, h.children() as procs, \
+            h.fresh_context(domain_id=domain) as ctx:
+        probe = h.make_probe(ctx)
+        for script in SCRIPTS:
+            procs.append(h.Child(script, h.ros_args(
+                mission=mission_path, state_file=str(files[script]),
+                **extra.get(script, {})), domain, tmp_path))
+        with h.spinning(ctx, probe) as executor:
+            def refused():
+                return all('state file refused, starting fresh' in c.stderr() for c in procs)
+            assert h.wait_until(executor, probe, refused, timeout=30.0), \
+                {c.tag: c.stderr()[-600:] for c in procs}
+            # Fresh: the kf publishes the priors, and the robot starts at the mission start.
+            assert h.wait_until(executor, probe, lambda: all(
+                probe.estimates[n] for n in h.NAMES) and probe.poses, timeout=30.0)
+            start = yaml.safe_load(pathlib.Path(mission_path).read_text())['robot']['start']
+            first = probe.poses[0].pose.position
+            assert abs(first.x - start[0]) + abs(first.y - start[1]) < 0.5, (first, start)
+            for name in h.NAMES:
+                x, _ = h.estimate_of(probe.estimates[name][0])
+                assert x.tolist() == h.mission_dict()['targets'][h.NAMES.index(name)][
+                    'prior_mean']
+        for child in procs:
+            line = next(line for line in child.stderr().splitlines()
+                        if 'state file refused' in line)
+            assert str(files[child.tag]) in line, line
+            reason = 'JSON' if case == 'corrupt' else 'mission'
+            assert reason in line, line
+            assert child.process.poll() is None, (child.tag, child.stderr())
+            assert 'Traceback' not in child.stderr(), child.stderr()
