@@ -4,8 +4,9 @@ Kill -9 soak of the four node processes: a mission completes and nothing fused i
 The small two-target mission of :mod:`mission_harness` runs with the four nodes as four
 processes, each with its ``state_file``. At seeded random moments one node is SIGKILLed
 (its whole process group) and started again at once with the same arguments; some kills of
-the kf are timed to the planner's ``observe_target`` request, so that the picture is taken
-and its measurement published while the kf is down (a measurement in flight). At the end:
+the kf are timed to the planner's ``observe_target`` request (or the sensor's answer to it),
+so that the picture is taken and its measurement published while the kf is down, or on its
+way to it (a measurement in flight). At the end:
 
 * the planner reports ``complete`` with no failed target;
 * every target's number of fused measurements (the kf's state file) equals the hits of the
@@ -119,10 +120,15 @@ def soak_run(folder, seed, kills_per_node=1, in_flight=1, time_scale=10.0, deadl
                     break
                 script = 'kf_node' if what == IN_FLIGHT else what
                 if what == IN_FLIGHT:
-                    seen = len(requests)
-                    if not h.wait_until(executor, probe, lambda: len(requests) > seen
+                    # The next request, or (if the probe has not matched the planner's
+                    # request writer) the sensor's answer: its measurement is on its way.
+                    def pictures():
+                        return len(requests) + len(probe.named('stereo_sensor'))
+                    seen = pictures()
+                    if not h.wait_until(executor, probe, lambda: pictures() > seen
                                         or probe.complete(), timeout=30.0, period=0.001):
-                        break
+                        log(f'  no observe request in 30 s: {what} skipped')
+                        continue
                     if probe.complete():
                         break
                 else:
@@ -141,7 +147,7 @@ def soak_run(folder, seed, kills_per_node=1, in_flight=1, time_scale=10.0, deadl
                 states['planner_node'], mission)[0] == 'complete', timeout=deadline, period=0.2)
         codes = {c.tag: c.stop(signal.SIGINT) for c in procs if c.process.poll() is None}
     errors = {c.tag: c.stderr()[-2000:] for c in procs if 'Traceback' in c.stderr()}
-    result = {'seed': seed, 'complete': complete, 'kills': done,
+    result = {'seed': seed, 'complete': complete, 'kills': done, 'requests': len(requests),
               'seconds': round(time.monotonic() - started, 1), 'exit_codes': codes,
               'tracebacks': errors}
     if complete:

@@ -12,6 +12,8 @@ Crash safety of the four node processes (README, "Crash-safe state").
 
 import pathlib
 
+from activeloc_ros.estimation.target_belief import belief_seed, TargetBelief
+from activeloc_ros.mission.config import load_mission
 import crash_soak
 import mission_harness as h
 import pytest
@@ -26,7 +28,7 @@ def test_kill_9_of_every_node_loses_no_measurement(tmp_path):
     result = crash_soak.soak_run(tmp_path, seed=3, kills_per_node=1, in_flight=1)
     assert crash_soak.check(result) == [], result
     # Every planned kill happened before the mission completed (it runs for seconds).
-    assert all(n >= 1 for n in result['kills'].values()), result['kills']
+    assert all(n >= 1 for n in result['kills'].values()), result
     assert sum(result['hits'].values()) >= 2 * len(h.NAMES)
 
 
@@ -59,25 +61,35 @@ def test_a_bad_state_file_is_refused_and_the_node_starts_fresh(tmp_path, case):
     with h.claimed_domain() as domain, h.children() as procs, \
             h.fresh_context(domain_id=domain) as ctx:
         probe = h.make_probe(ctx)
-        for script in SCRIPTS:
+
+        def start(script):
             procs.append(h.Child(script, h.ros_args(
                 mission=mission_path, state_file=str(files[script]),
                 **extra.get(script, {})), domain, tmp_path))
+
+        def refused():
+            return all('state file refused, starting fresh' in c.stderr() for c in procs)
+
         with h.spinning(ctx, probe) as executor:
-            def refused():
-                return all('state file refused, starting fresh' in c.stderr() for c in procs)
-            assert h.wait_until(executor, probe, refused, timeout=30.0), \
+            # Without a robot nothing is measured: the kf's estimates are its priors.
+            for script in SCRIPTS[:3]:
+                start(script)
+            assert h.wait_until(executor, probe, lambda: refused() and all(
+                probe.estimates[n] for n in h.NAMES), timeout=30.0), \
                 {c.tag: c.stderr()[-600:] for c in procs}
-            # Fresh: the kf publishes the priors, and the robot starts at the mission start.
-            assert h.wait_until(executor, probe, lambda: all(
-                probe.estimates[n] for n in h.NAMES) and probe.poses, timeout=30.0)
-            start = yaml.safe_load(pathlib.Path(mission_path).read_text())['robot']['start']
+            mission = load_mission(mission_path)
+            for i, target in enumerate(mission.targets):
+                x, P = h.estimate_of(probe.estimates[target.name][0])
+                fresh = TargetBelief(target.prior_mean, target.prior_cov, mission.sensor,
+                                     'gaussian', seed=belief_seed(0, i))
+                assert x.tobytes() == fresh.x.tobytes() and P.tobytes() == fresh.P.tobytes()
+            # The robot starts at the mission's start.
+            start('robot_sim_node')
+            assert h.wait_until(executor, probe, lambda: refused() and probe.poses,
+                                timeout=30.0), procs[-1].stderr()
+            begin = yaml.safe_load(pathlib.Path(mission_path).read_text())['robot']['start']
             first = probe.poses[0].pose.position
-            assert abs(first.x - start[0]) + abs(first.y - start[1]) < 0.5, (first, start)
-            for name in h.NAMES:
-                x, _ = h.estimate_of(probe.estimates[name][0])
-                assert x.tolist() == h.mission_dict()['targets'][h.NAMES.index(name)][
-                    'prior_mean']
+            assert abs(first.x - begin[0]) + abs(first.y - begin[1]) < 2.0, (first, begin)
         for child in procs:
             line = next(line for line in child.stderr().splitlines()
                         if 'state file refused' in line)

@@ -167,7 +167,8 @@ def test_kf_subscribes_only_the_mission_targets(tight):
             bench.ready(executor)
             subscribed = {s.topic_name for s in bench.kf.subscriptions}
             assert {t for t in subscribed if t.startswith('/targets/')} == {
-                f'/targets/{n}/{kind}' for n in h.NAMES for kind in ('measurement', 'miss')}
+                f'/targets/{n}/{kind}' for n in h.NAMES
+                for kind in ('measurement', 'miss', 'picture_pose')}
             assert '/robot_pose' in subscribed  # every measurement needs its rig pose
             # A measurement for a name the mission does not have reaches nobody.
             h.spin_for(executor, bench.probe, 0.2)

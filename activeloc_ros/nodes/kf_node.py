@@ -41,8 +41,9 @@ At start each target's cloud and then its prior estimate are published, stamped 
 fused measurement or miss (an event) publishes, in this order: the cloud (if the belief was a
 sample set before the event or is one after it: a hand-over publishes the empty cloud, a
 search the belief re-opens its new samples), the estimate, then the event's status, all
-three stamped with the event's stamp. A rejection publishes its status only: the latched
-cloud and estimate stay valid.
+three stamped with the event's stamp (or, for a message older than what the target last
+published, a measurement from before a fresh start, with that last stamp). A rejection
+publishes its status only: the latched cloud and estimate stay valid.
 
 Diagnostics contract: every measurement or miss message received gets exactly ONE status
 named ``kf`` (hardware_id = the node's fully qualified name), level OK (``fused``,
@@ -469,8 +470,14 @@ class KalmanFilterNode(Node):
                result: KfResult) -> None:
         """Publish a fused measurement or miss: cloud (if it was searching), estimate, status."""
         belief = self._beliefs[name]
-        self._books[name].last_stamp = stamp_to_nanoseconds(stamp)
+        book = self._books[name]
+        book.last_stamp = stamp_to_nanoseconds(stamp)
         self._mark_processed(name)
+        # Published with the event's stamp, unless this target was published later: a
+        # measurement from before a fresh start (kept by the sensor's transient-local
+        # topic) must not look older than the priors published at that start.
+        if book.published_stamp > book.last_stamp:
+            stamp = nanoseconds_to_stamp(book.published_stamp)
         if update.handed_over:
             self.get_logger().info(f'{name}: belief tight, handed over to the filter')
         if update.reinitialised or (update.reason and update.result != FUSED):
