@@ -144,6 +144,9 @@ def _register_sim(subparsers):
     parser.add_argument('--abort', type=float, default=0.0, metavar='P',
                         help='imperfect robot: give a goal up mid-way with probability P '
                              '(default: 0)')
+    parser.add_argument('--resume', action='store_true',
+                        help='go on from the state files of an interrupted run in OUT/state '
+                             '(default: start afresh)')
     parser.add_argument('--quiet', action='store_true', help='no progress output')
     parser.set_defaults(func=_cmd_sim)
 
@@ -166,7 +169,7 @@ def _cmd_sim(args) -> int:
                           noise=args.noise, planner=args.planner, time_scale=args.time_scale,
                           timeout_s=args.timeout, progress=not args.quiet,
                           dropout=args.dropout, estimator=args.estimator,
-                          stop_short=args.stop_short, abort=args.abort)
+                          stop_short=args.stop_short, abort=args.abort, resume=args.resume)
     except PolicyFileError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return EXIT_USAGE

@@ -8,7 +8,9 @@ while RViz or other processes on the same host still see its topics.
 
 Writes OUT/summary.json (see :class:`activeloc_ros.direct_loop.MissionResult`) and
 OUT/mission.png. SIGINT / SIGTERM end the mission early: the summary is still written,
-with ``completed: false``.
+with ``completed: false``. Every node keeps its state file in OUT/state/ (README,
+"Crash-safe state"): a new run removes them first, a run with ``resume`` goes on from them
+(an interrupted mission continues where it stopped).
 """
 
 import dataclasses
@@ -42,7 +44,7 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
             seed: int = 0, noise: str = 'pixel', planner: str = 'dp',
             time_scale: float = 200.0, timeout_s: float = 600.0, progress: bool = True,
             dropout: float = 0.0, estimator: Optional[str] = None, stop_short: float = 0.0,
-            abort: float = 0.0) -> dict:
+            abort: float = 0.0, resume: bool = False) -> dict:
     """
     Run one mission through the real nodes in this process and write its outputs.
 
@@ -51,6 +53,8 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
 
     :param estimator: the kf node's measurement_model, 'world' or 'pixel'; default: the
         one made for the noise mode ('pixel' for pixel noise, 'world' for gaussian).
+    :param resume: go on from the nodes' state files in out_dir/state (else they are
+        removed first).
     :param stop_short: robot_sim's ``stop_short_m`` (an imperfect robot stops up to this
         far short of each goal).
     :param abort: robot_sim's ``abort_probability`` (of giving a goal up mid-way).
@@ -77,6 +81,11 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
     estimator = estimator or ('pixel' if noise == 'pixel' else 'world')
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    state_dir = out / 'state'
+    state_dir.mkdir(exist_ok=True)
+    if not resume:
+        for old in list(state_dir.glob('*.json')) + list(state_dir.glob('.*.tmp')):
+            old.unlink()
     log = (lambda msg: print(msg, file=sys.stderr)) if progress else (lambda msg: None)
     interrupted = []
     # While the policy is loaded or solved (plain Python) a signal stops at once. Once
@@ -121,6 +130,9 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
         raise
     phase[0] = 'ros'
     mission_param = Parameter('mission', value=mission_arg or 'hex10')
+
+    def state(node: str) -> Parameter:
+        return Parameter('state_file', value=str(state_dir / f'{node}.json'))
     ctx = Context()
     rclpy.init(context=ctx, args=[])
     for s in signals:  # rclpy.init installed its own handlers
@@ -132,20 +144,22 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
             mission_param, Parameter('time_scale', value=float(time_scale)),
             Parameter('publish_rate_hz', value=100.0), Parameter('seed', value=int(seed)),
             Parameter('stop_short_m', value=float(stop_short)),
-            Parameter('abort_probability', value=float(abort))])
+            Parameter('abort_probability', value=float(abort)), state('robot_sim')])
         sensor = StereoSensorNode(context=ctx, parameter_overrides=[
             mission_param, Parameter('noise_mode', value=noise),
-            Parameter('seed', value=int(seed)), Parameter('dropout', value=float(dropout))])
+            Parameter('seed', value=int(seed)), Parameter('dropout', value=float(dropout)),
+            state('stereo_sensor')])
         # The kf's sample beliefs and the planner's search views use the sensor's detection
         # model: the same noise mode and dropout (and the seed) as the sensor.
         kf = KalmanFilterNode(context=ctx, parameter_overrides=[
             mission_param, Parameter('measurement_model', value=estimator),
             Parameter('noise_mode', value=noise), Parameter('dropout', value=float(dropout)),
-            Parameter('seed', value=int(seed))])
+            Parameter('seed', value=int(seed)), state('kf')])
         plan = PlannerNode(policy=policy, context=ctx, parameter_overrides=[
             mission_param, Parameter('planner', value=planner),
             Parameter('seed', value=int(seed)), Parameter('noise_mode', value=noise),
-            Parameter('dropout', value=float(dropout)), Parameter('autostart', value=False)])
+            Parameter('dropout', value=float(dropout)), Parameter('autostart', value=False),
+            state('planner')])
         nodes = [robot, sensor, kf, plan]
         if plan.trigger_configure() != TransitionCallbackReturn.SUCCESS:
             raise ValueError(plan.configure_error)

@@ -58,3 +58,32 @@ def test_sim_stopped_while_it_solves_still_writes_an_incomplete_summary(tmp_path
     assert written['completed'] is False and written['done_reason'] == 'interrupted by SIGTERM'
     assert [t['status'] for t in written['targets']] == ['unobserved'] * len(h.NAMES)
     assert signal.getsignal(signal.SIGTERM) is before  # the caller's handler is back
+
+
+def test_an_interrupted_sim_resumes_from_its_state_files(tmp_path):
+    """
+    Cut short (its timeout), `--resume` completes the same mission: nothing redone, nothing
+    lost; without it a run starts afresh and is the uninterrupted run.
+    """
+    from activeloc_ros.in_process import run_sim
+    from activeloc_ros.mission.config import load_mission
+    from activeloc_ros.persistence import read_state
+    mission_path = h.write_mission(tmp_path, seed=2)
+    policy_path = h.write_policy(mission_path)
+    common = {'seed': 2, 'noise': 'gaussian', 'time_scale': 20.0, 'progress': False}
+    full = run_sim(mission_path, policy_path, str(tmp_path / 'full'), **common)
+    assert full['completed']
+    out = str(tmp_path / 'cut')
+    cut = run_sim(mission_path, policy_path, out, timeout_s=1.5, **common)
+    assert not cut['completed'] and 0 < cut['steps'] < full['steps']
+    resumed = run_sim(mission_path, policy_path, out, resume=True, **common)
+    assert resumed['completed']
+    # The resumed run goes on from the cut one: its path starts with the cut one's, and
+    # every measurement the sensor took was fused once.
+    assert resumed['path'][:len(cut['path'])] == cut['path']
+    sha = load_mission(mission_path).sha256
+    hits = read_state(f'{out}/state/stereo_sensor.json', 'stereo_sensor', sha)['hits']
+    assert {t['name']: t['measurements'] for t in resumed['targets']} == hits
+    # Afresh (no --resume): the state files are removed first; the uninterrupted run again.
+    again = run_sim(mission_path, policy_path, out, **common)
+    assert again['path'] == full['path'] and again['steps'] == full['steps']

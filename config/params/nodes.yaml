@@ -12,6 +12,15 @@ robot_sim:
     time_scale: 1.0                # [0.1, 1e4] simulated seconds per wall-clock second
     publish_rate_hz: 20.0          # read-only, [0.1, 1000]
     frame_id: map                  # read-only
+    # robot_pose_type: PoseStamped # read-only: PoseStamped | Odometry | PoseWithCovarianceStamped
+    # seed: 0                      # read-only: pose bias, white pose noise, stop-short/abort draws
+    # pose_noise_stddev: [0.0, 0.0, 0.0]     # white noise [x, y, yaw] (m, m, rad) on robot_pose
+    # pose_bias_stddev: [0.0, 0.0, 0.0]      # read-only: a constant bias drawn once per run
+    # pose_bias: [0.0, 0.0, 0.0]             # an explicit constant bias
+    # declared_pose_stddev: [0.0, 0.0, 0.0]  # covariance in messages; default pose_noise_stddev
+    # stop_short_m: 0.0            # [0, 1000] each goal ends up to this far short of it
+    # abort_probability: 0.0       # [0, 1] a goal is given up partway (goal_aborted)
+    # state_file: ''               # read-only: JSON state (pose, drive), restored at start
 
 stereo_sensor:
   ros__parameters:
@@ -23,6 +32,7 @@ stereo_sensor:
     # robot_pose_type: PoseStamped # read-only: PoseStamped | Odometry | PoseWithCovarianceStamped
     # camera_mount: [0.0, 0.0, 0.0]  # read-only [x, y, yaw] of the rig in the base frame
     # pose_stddev: [0.0, 0.0, 0.0]   # [x, y, yaw] used where robot_pose has no covariance
+    # state_file: ''               # read-only: JSON state (random streams, hits, last pictures)
 
 kf:
   ros__parameters:
@@ -39,6 +49,7 @@ kf:
     # robot_pose_type: PoseStamped # read-only: PoseStamped | Odometry | PoseWithCovarianceStamped
     # camera_mount: [0.0, 0.0, 0.0]  # read-only [x, y, yaw] of the rig in the base frame
     # pose_stddev: [0.0, 0.0, 0.0]   # [x, y, yaw] used where robot_pose has no covariance
+    # state_file: ''               # read-only: JSON state (every belief), restored at start
 
 planner:
   ros__parameters:
@@ -48,11 +59,15 @@ planner:
     seed: 0                        # read-only, seed of the random baseline
     goal_tolerance_m: 0.25         # [1e-4, 10] m arrival tolerance (Nav2's default)
     yaw_tolerance_rad: 0.25        # [1e-4, 3.2] rad arrival heading tolerance (Nav2's default)
-    observe_timeout_s: 5.0         # [0.01, 600] wall seconds before an observation counts as a miss
-    stale_timeout_s: 5.0           # [0.01, 3600] no goal while robot_pose is older than this
+    goal_stall_s: 2.0              # [0.01, 600] s standing still outside the tolerance: send again
+    max_goal_attempts: 5           # [1, 1000] sends of a goal; then observe where the robot stands
+    observe_timeout_s: 5.0         # [0.01, 600] s (node clock) before an observation counts as a miss
+    stale_timeout_s: 5.0           # [0.01, 3600] s (node clock): no goal while robot_pose is older
     tick_hz: 50.0                  # read-only [1, 1000] state-machine rate
     noise_mode: gaussian           # read-only: the stereo_sensor's, for the search views
     dropout: 0.0                   # read-only [0, 1]: the stereo_sensor's, for the search views
     # robot_pose_type: PoseStamped # read-only: PoseStamped | Odometry | PoseWithCovarianceStamped
     # camera_mount: [0.0, 0.0, 0.0]  # read-only [x, y, yaw] of the rig in the base frame
     # pose_stddev: [0.0, 0.0, 0.0]   # [x, y, yaw] used where robot_pose has no covariance
+    # autostart: true              # read-only: configure and activate at start (lifecycle)
+    # state_file: ''               # read-only: JSON state (logs, phase, goal), restored at configure
