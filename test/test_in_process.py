@@ -62,8 +62,10 @@ def test_sim_stopped_while_it_solves_still_writes_an_incomplete_summary(tmp_path
 
 def test_an_interrupted_sim_resumes_from_its_state_files(tmp_path):
     """
-    Cut short (its timeout), `--resume` completes the same mission: nothing redone, nothing
-    lost; without it a run starts afresh and is the uninterrupted run.
+    Cut short (its timeout), a run with resume completes the same mission.
+
+    Nothing is redone and nothing lost; without resume a run starts afresh and is the
+    uninterrupted run.
     """
     from activeloc_ros.in_process import run_sim
     from activeloc_ros.mission.config import load_mission
