@@ -14,9 +14,9 @@ way to it (a measurement in flight). At the end:
 * the planner counted no more measurements than the kf fused.
 
 Run by ``test_crash_restart.py`` with a few kills; for the evidence of the README run it as a
-script (inside an isolated namespace: it starts DDS participants)::
+script (it isolates DDS as the test session does: shared memory, this host only)::
 
-    python test/crash_soak.py --runs 10 --kills 3      # 3 kills per node per run
+    python test/crash_soak.py --runs 8 --kills 3 --in-flight 2 --seed 100
 """
 
 import argparse

@@ -26,7 +26,7 @@ from activeloc_ros.nodes.interface import (
     FRAME_ID, ROBOT_POSE_QOS, ROBOT_POSE_TOPIC, ROBOT_POSE_TYPES,
 )
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Quaternion
 from nav_msgs.msg import Odometry
 import numpy as np
 
@@ -143,6 +143,27 @@ def robot_pose_message(type_name: str, position, yaw: float, cov=None, stamp=Non
     msg.pose.covariance = cov6.ravel().tolist()
     if cls is Odometry:
         msg.child_frame_id = child_frame_id
+    return msg
+
+
+def picture_pose_message(pose, cov, stamp) -> PoseWithCovarianceStamped:
+    """
+    Return the picture_pose of a picture, in frame map.
+
+    :param pose: the robot (base) geometry_msgs/Pose as received.
+    :param cov: its (x, y, yaw) covariance (3, 3).
+    """
+    msg = PoseWithCovarianceStamped()
+    msg.header.frame_id = FRAME_ID
+    msg.header.stamp = stamp
+    msg.pose.pose.position.x = float(pose.position.x)
+    msg.pose.pose.position.y = float(pose.position.y)
+    q = pose.orientation
+    msg.pose.pose.orientation = Quaternion(x=float(q.x), y=float(q.y), z=float(q.z),
+                                           w=float(q.w))
+    cov6 = np.zeros((6, 6))
+    cov6[np.ix_(POSE_COV_INDICES, POSE_COV_INDICES)] = np.asarray(cov, dtype=float)
+    msg.pose.covariance = cov6.ravel().tolist()
     return msg
 
 

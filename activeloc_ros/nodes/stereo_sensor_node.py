@@ -99,7 +99,9 @@ from activeloc_ros.nodes.interface import (
     SensorReason, SensorResult, StatusKey, StatusName, TRUE_POSE_QOS, TRUE_POSE_TOPIC,
 )
 from activeloc_ros.nodes.params import NodeParameters
-from activeloc_ros.nodes.pose_input import POSE_COV_INDICES, RobotPose, RobotPoseInput
+from activeloc_ros.nodes.pose_input import (
+    picture_pose_message, POSE_COV_INDICES, RobotPose, RobotPoseInput,
+)
 from activeloc_ros.nodes.runner import run_node
 from activeloc_ros.persistence import (
     read_state, restore_rng, rng_state, StateError, StateReader, write_state,
@@ -115,27 +117,6 @@ TRUE_POSE_HISTORY = 200
 
 SENSOR_KIND = 'stereo_sensor'
 HIT_NUMBERS = 21  # measurement x, y, 2x2 covariance; robot pose x, y, quaternion, 3x3 cov
-
-
-def picture_pose_message(pose, cov, stamp) -> PoseWithCovarianceStamped:
-    """
-    Return the picture_pose of a picture, in frame map.
-
-    :param pose: the robot (base) geometry_msgs/Pose as received.
-    :param cov: its (x, y, yaw) covariance (3, 3).
-    """
-    msg = PoseWithCovarianceStamped()
-    msg.header.frame_id = FRAME_ID
-    msg.header.stamp = stamp
-    msg.pose.pose.position.x = float(pose.position.x)
-    msg.pose.pose.position.y = float(pose.position.y)
-    q = pose.orientation
-    msg.pose.pose.orientation = Quaternion(x=float(q.x), y=float(q.y), z=float(q.z),
-                                           w=float(q.w))
-    cov6 = np.zeros((6, 6))
-    cov6[np.ix_(POSE_COV_INDICES, POSE_COV_INDICES)] = np.asarray(cov, dtype=float)
-    msg.pose.covariance = cov6.ravel().tolist()
-    return msg
 
 
 # Level and message of a stereo_sensor status, by result.
