@@ -72,6 +72,8 @@ DESIGN_TOPICS = [
     row for name in h.NAMES for row in (
         (f'/targets/{name}/measurement', 'pub', 'stereo_sensor', POSE_COV, RELIABLE, KEPT),
         (f'/targets/{name}/measurement', 'sub', 'kf', POSE_COV, RELIABLE, KEPT),
+        (f'/targets/{name}/picture_pose', 'pub', 'stereo_sensor', POSE_COV, RELIABLE, KEPT),
+        (f'/targets/{name}/picture_pose', 'sub', 'kf', POSE_COV, RELIABLE, KEPT),
         (f'/targets/{name}/estimate', 'pub', 'kf', POSE_COV, RELIABLE, LATCHED),
         (f'/targets/{name}/estimate', 'sub', 'planner', POSE_COV, RELIABLE, LATCHED),
         (f'/targets/{name}/miss', 'pub', 'stereo_sensor', POSE, RELIABLE, KEPT),

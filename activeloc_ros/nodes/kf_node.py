@@ -37,13 +37,14 @@ Topics (relative names, QoS from :mod:`activeloc_ros.nodes.interface`):
   searching the samples' moments, honestly wide);
 * publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray, one status per array).
 
-At start each target's cloud and then its prior estimate are published, stamped now. Each
+At start each target's cloud and then its prior estimate are published, stamped zero (the
+prior comes before every measurement, also one the sensor sent before this start and kept
+for it); a target restored from the state file with the stamps it had. Each
 fused measurement or miss (an event) publishes, in this order: the cloud (if the belief was a
 sample set before the event or is one after it: a hand-over publishes the empty cloud, a
 search the belief re-opens its new samples), the estimate, then the event's status, all
-three stamped with the event's stamp (or, for a message older than what the target last
-published, a measurement from before a fresh start, with that last stamp). A rejection
-publishes its status only: the latched cloud and estimate stay valid.
+three stamped with the event's stamp. A rejection publishes its status only: the latched
+cloud and estimate stay valid.
 
 Diagnostics contract: every measurement or miss message received gets exactly ONE status
 named ``kf`` (hardware_id = the node's fully qualified name), level OK (``fused``,
@@ -238,13 +239,13 @@ class KalmanFilterNode(Node):
         self._picture_poses = OrderedDict()  # stamp ns -> (pose, S) from picture_pose
         self._pending_timer = self.create_timer(0.1, self._retry_pending)
 
-        now = self.get_clock().now().to_msg()
         for name in names:
             # A restored target is published again with the stamps it had, so a planner that
-            # holds them takes it as the same estimate, and any later event is newer.
+            # holds them takes it as the same estimate, and any later event is newer. A prior
+            # is stamped zero: it comes before every measurement, also one sent before this
+            # start and kept for it by the sensor (transient local).
             book = self._books[name]
-            stamp = now if book.published_stamp < 0 else nanoseconds_to_stamp(
-                book.published_stamp)
+            stamp = nanoseconds_to_stamp(max(book.published_stamp, 0))
             self._publish_belief(name, stamp, searching=True)
         self._publish_kf_status()
         searching = sum(b.phase == SEARCH for b in self._beliefs.values())
@@ -473,11 +474,6 @@ class KalmanFilterNode(Node):
         book = self._books[name]
         book.last_stamp = stamp_to_nanoseconds(stamp)
         self._mark_processed(name)
-        # Published with the event's stamp, unless this target was published later: a
-        # measurement from before a fresh start (kept by the sensor's transient-local
-        # topic) must not look older than the priors published at that start.
-        if book.published_stamp > book.last_stamp:
-            stamp = nanoseconds_to_stamp(book.published_stamp)
         if update.handed_over:
             self.get_logger().info(f'{name}: belief tight, handed over to the filter')
         if update.reinitialised or (update.reason and update.result != FUSED):
