@@ -13,8 +13,9 @@
 # limitations under the License.
 
 from pathlib import Path
+import subprocess
+import sys
 
-from ament_flake8.main import main_with_errors
 import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -22,13 +23,17 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 # ament_flake8 lints the current directory and already skips directories whose name starts
 # with '.' or '_' (.venv, .ci, .git, __pycache__); build products are excluded by name.
 EXCLUDES = ['build', 'install', 'log', 'venv', 'mutants']  # mutants: mutmut's working copy
+# flake8 checks files in a pool of forked processes. Forked from this test process, which
+# by now holds the threads of earlier tests' DDS participants, a child can hang on a lock
+# held by one of them at the fork (seen: 300 s and no result, against 5 s alone). So it runs
+# in a fresh interpreter.
+RUN = 'import sys; from ament_flake8.main import main; sys.exit(main(sys.argv[1:]))'
 
 
 @pytest.mark.flake8
 @pytest.mark.linter
-def test_flake8(monkeypatch):
-    monkeypatch.chdir(REPO_ROOT)
-    rc, errors = main_with_errors(argv=['--exclude', *EXCLUDES])
-    assert rc == 0, \
-        'Found %d code style errors / warnings:\n' % len(errors) + \
-        '\n'.join(errors)
+def test_flake8():
+    result = subprocess.run([sys.executable, '-c', RUN, '--exclude', *EXCLUDES],
+                            cwd=REPO_ROOT, capture_output=True, text=True, timeout=240)
+    assert result.returncode == 0, \
+        f'code style errors / warnings:\n{result.stdout}\n{result.stderr}'
