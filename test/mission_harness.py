@@ -249,7 +249,8 @@ def make_probe(ctx, targets=NAMES, name='probe', latched_goal=True, pose_type='P
 
 
 def build_nodes(ctx, mission_path, policy, seed=0, dropout=0.0, time_scale=1000.0,
-                noise='gaussian', planner_params=(), kf_params=(), robot_params=()):
+                noise='gaussian', planner_params=(), kf_params=(), robot_params=(),
+                sensor_params=()):
     """Return [robot, sensor, kf, planner] built on `ctx` (not yet spinning)."""
     from activeloc_ros.nodes.kf_node import KalmanFilterNode
     from activeloc_ros.nodes.planner_node import PlannerNode
@@ -264,7 +265,7 @@ def build_nodes(ctx, mission_path, policy, seed=0, dropout=0.0, time_scale=1000.
             Parameter('publish_rate_hz', value=100.0), *robot_params]))
         nodes.append(StereoSensorNode(context=ctx, parameter_overrides=[
             mission, Parameter('seed', value=int(seed)), Parameter('noise_mode', value=noise),
-            Parameter('dropout', value=float(dropout))]))
+            Parameter('dropout', value=float(dropout)), *sensor_params]))
         # The kf and the planner use the sensor's detection model (noise mode, dropout) and
         # the kf its seed, as `activeloc sim` passes them.
         detection = [Parameter('noise_mode', value=noise),

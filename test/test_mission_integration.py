@@ -9,6 +9,9 @@ Integration tests of the four real nodes.
   positions drawn from the priors) the final NEES exactly the direct loop's and
   chi2(2)-distributed, and over 1000 seeds of the direct loop the mean NEES within the
   chi-square 95 % band;
+* the small mission on each robot_pose type (PoseStamped, Odometry,
+  PoseWithCovarianceStamped) with the rig mounted off the base and a noisy pose: it
+  completes, inside the 99.9 % ellipses, every goal the base pose of a decided view;
 * the same mission with the four nodes as four processes started from their console
   scripts, talking over DDS: exactly the in-process run (goals, outcomes, counters, final
   estimates, H).
@@ -17,6 +20,7 @@ Each test has a fresh Context; waits are futures with deadlines. DDS stays on th
 (``conftest.py``).
 """
 
+import math
 import signal
 
 from activeloc_ros.direct_loop import run_mission
@@ -234,6 +238,58 @@ def test_mean_nees_over_1000_seeds_is_inside_the_chi2_band(tmp_path):
 
 
 # --- 3. four processes over DDS ------------------------------------------------------------
+@pytest.mark.parametrize('pose_type', sorted(interface.ROBOT_POSE_TYPES))
+def test_every_robot_pose_type_with_a_mount_and_pose_noise(tmp_path, pose_type):
+    """
+    Every node on one robot_pose type, the rig mounted off the base, the pose noisy.
+
+    The robot publishes `pose_type` with white pose noise and declares it (for PoseStamped,
+    the nodes are told it by pose_stddev); the mission completes, every target localized
+    inside its 99.9 % ellipse (the pose noise is in the covariances), and the planner's
+    goals are base poses: each puts the rig (mount applied) at a view of the policy's grid.
+    """
+    from activeloc_ros.estimation.rig_pose import rig_from_base
+    mission_path = h.write_mission(tmp_path, seed=4)
+    mission, policy = h.mission_and_policy(mission_path)
+    mount = [0.3, -0.1, 0.2]
+    stddev = [0.02, 0.02, 0.004]
+    common = [Parameter('robot_pose_type', value=pose_type)]
+    nodes_params = common + [Parameter('camera_mount', value=mount)]
+    if pose_type == 'PoseStamped':
+        nodes_params.append(Parameter('pose_stddev', value=stddev))
+    robot = common + [Parameter('pose_noise_stddev', value=stddev), Parameter('seed', value=4)]
+    with h.fresh_context() as ctx:
+        nodes = h.build_nodes(ctx, mission_path, policy, seed=4, robot_params=robot,
+                              sensor_params=nodes_params, kf_params=nodes_params,
+                              planner_params=nodes_params)
+        probe = h.make_probe(ctx, pose_type=pose_type)
+        plan = nodes[3]
+        actions = []
+        decide = plan.planner.next_action
+
+        def recorded(*args, **kwargs):
+            action = decide(*args, **kwargs)
+            if action is not None:
+                actions.append(action)
+            return action
+        plan.planner.next_action = recorded
+        with h.spinning(ctx, *nodes, probe) as executor:
+            executor.spin_until_future_complete(plan.done, timeout_sec=60.0)
+            assert plan.done.done(), plan.state
+            kf = nodes[2]
+            for target in mission.targets:
+                belief = kf.filters[target.name]
+                assert h.nees(belief.x, belief.P, target.true_position) < CHI2_999, target.name
+                assert kf.fused_counts[target.name] >= 1
+            # Each goal is the base pose that puts the rig at the view decided.
+            assert h.wait_until(executor, probe, lambda: len(probe.goals) >= 1)
+            rigs = [rig_from_base(*pose_stamped_to_pose2d(g), mount) for g in probe.goals]
+            for action in actions:
+                assert any(np.linalg.norm(c - action.position) < 1e-9 and
+                           abs(math.remainder(h_ - action.heading, 2 * math.pi)) < 1e-9
+                           for c, h_ in rigs), action
+
+
 def test_mission_with_four_node_processes_over_dds(tmp_path):
     """
     The four console scripts over DDS reproduce the in-process run exactly.
