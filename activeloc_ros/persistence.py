@@ -556,6 +556,25 @@ def _check_document(path: Path, document: dict, kind: str, mission_sha256: str) 
 
 
 # --- payload layouts of the nodes --------------------------------------------------------
+def restored_or_fresh(path: str, load: Callable[[], Any], log) -> Any:
+    """
+    Return load() (a node restoring itself from its state file), or None to start fresh.
+
+    The one rule of every node: None when there is no file yet (logged at info) or when
+    load() refuses it (StateError; logged as an error with the file and the reason).
+
+    :param log: a logger with ``info`` and ``error`` (an rclpy node's logger).
+    """
+    try:
+        restored = load()
+    except StateError as exc:
+        log.error(f'state file refused, starting fresh: {exc}')
+        return None
+    if restored is None:
+        log.info(f'no state file {path} yet: starting fresh')
+    return restored
+
+
 KF_KIND = 'kf'
 PLANNER_KIND = 'planner'
 

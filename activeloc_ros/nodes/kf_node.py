@@ -150,7 +150,7 @@ from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.pose_history import NONE, PoseHistory, WAIT
 from activeloc_ros.nodes.pose_input import RobotPose, RobotPoseInput
 from activeloc_ros.nodes.runner import run_node
-from activeloc_ros.persistence import StateError
+from activeloc_ros.persistence import restored_or_fresh
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import numpy as np
@@ -547,13 +547,9 @@ class KalmanFilterNode(Node):
         if not self._state_file:
             return
         log = self.get_logger()
-        try:
-            books = kf_state.load(self._state_file, self._mission_sha, self._beliefs)
-        except StateError as exc:
-            log.error(f'state file refused, starting fresh: {exc}')
-            return
+        books = restored_or_fresh(self._state_file, lambda: kf_state.load(
+            self._state_file, self._mission_sha, self._beliefs), log)
         if books is None:
-            log.info(f'no state file {self._state_file} yet: starting fresh')
             return
         self._books = books
         log.info(f'restored from {self._state_file}: ' + ', '.join(

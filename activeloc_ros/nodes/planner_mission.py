@@ -58,7 +58,7 @@ from activeloc_ros.nodes.interface import (
 )
 from activeloc_ros.nodes.markers import mission_markers
 from activeloc_ros.nodes.planner_inputs import PlannerInputs
-from activeloc_ros.persistence import StateError
+from activeloc_ros.persistence import restored_or_fresh
 from activeloc_ros.planners.base import Action, FAILED
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
@@ -178,13 +178,9 @@ class MissionRun:
         if not self.state_file:
             return
         log = self.node.get_logger()
-        try:
-            fields = planner_state.load(self.state_file, self.mission, self.planner)
-        except StateError as exc:
-            log.error(f'state file refused, starting fresh: {exc}')
-            return
+        fields = restored_or_fresh(self.state_file, lambda: planner_state.load(
+            self.state_file, self.mission, self.planner), log)
         if fields is None:
-            log.info(f'no state file {self.state_file} yet: starting fresh')
             return
         s = self.state
         s.phase, s.goal_base = fields['phase'], fields['goal_base']

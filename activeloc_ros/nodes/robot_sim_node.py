@@ -97,7 +97,7 @@ from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.pose_input import robot_pose_message
 from activeloc_ros.nodes.runner import run_node
 from activeloc_ros.persistence import (
-    read_state, restore_rng, rng_state, StateError, StateReader, write_state,
+    read_state, restore_rng, restored_or_fresh, rng_state, StateReader, write_state,
 )
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
@@ -300,14 +300,9 @@ class RobotSimNode(Node):
         if not self._state_file:
             return
         log = self.get_logger()
-        try:
-            restored = read_state(self._state_file, STATE_KIND, self._mission_sha,
-                                  restore=self._read_payload)
-        except StateError as exc:
-            log.error(f'state file refused, starting fresh: {exc}')
-            return
-        if restored is None:
-            log.info(f'no state file {self._state_file} yet: starting fresh')
+        if restored_or_fresh(self._state_file, lambda: read_state(
+                self._state_file, STATE_KIND, self._mission_sha,
+                restore=self._read_payload), log) is None:
             return
         log.info(f'restored from {self._state_file}: at ({self._position[0]:.3f}, '
                  f'{self._position[1]:.3f}), {"driving" if self._drive else "standing"}')

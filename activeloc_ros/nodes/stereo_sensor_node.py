@@ -104,7 +104,8 @@ from activeloc_ros.nodes.pose_input import (
 )
 from activeloc_ros.nodes.runner import run_node
 from activeloc_ros.persistence import (
-    read_state, restore_rng, rng_state, StateError, StateReader, write_state,
+    read_state, restore_rng, restored_or_fresh, rng_state, StateError, StateReader,
+    write_state,
 )
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Pose, PoseStamped, PoseWithCovarianceStamped, Quaternion
@@ -346,14 +347,10 @@ class StereoSensorNode(Node):
         if not self._state_file:
             return
         log = self.get_logger()
-        try:
-            sent = read_state(self._state_file, SENSOR_KIND, self._mission_sha,
-                              restore=self._read_payload)
-        except StateError as exc:
-            log.error(f'state file refused, starting fresh: {exc}')
-            return
+        sent = restored_or_fresh(self._state_file, lambda: read_state(
+            self._state_file, SENSOR_KIND, self._mission_sha, restore=self._read_payload),
+            log)
         if sent is None:
-            log.info(f'no state file {self._state_file} yet: starting fresh')
             return
         # Publish the last pictures again, oldest first: a kf that missed them (it was
         # down when they were sent, and this process died with its history) gets them; one
