@@ -44,7 +44,9 @@ import math
 import os
 from pathlib import Path
 import tempfile
-from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
+from typing import (
+    Any, BinaryIO, Callable, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple,
+)
 
 import numpy as np
 
@@ -408,14 +410,28 @@ def write_state(path, kind: str, mission_sha256: str, payload) -> Path:
                 'payload_sha256': hashlib.sha256(text.encode('utf-8')).hexdigest()}
     head = json.dumps(document, sort_keys=True)[:-1]  # the payload goes in last, as is
     data = f'{head}, "payload": {text}}}\n'.encode('utf-8')
+    return atomic_write(path, lambda fh: fh.write(data), _temp_prefix(path), _TEMP_SUFFIX)
+
+
+def atomic_write(path, write: Callable[[BinaryIO], Any], prefix: Optional[str] = None,
+                 suffix: str = '.tmp') -> Path:
+    """
+    Write a file atomically and return its path.
+
+    write(fh) fills a temporary file in the same folder, which is flushed, fsynced and
+    renamed over `path`; then the folder is fsynced. A crash at any moment leaves the old
+    file or the new one, never a part (the temporary file is removed on an error, left
+    behind by a kill).
+    """
+    path = Path(path)
     folder = path.parent if str(path.parent) else Path('.')
-    fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(path), suffix=_TEMP_SUFFIX, dir=folder)
+    fd, tmp = tempfile.mkstemp(prefix=prefix or path.name + '.', suffix=suffix, dir=folder)
     try:
         umask = os.umask(0)
         os.umask(umask)
         os.fchmod(fd, 0o666 & ~umask)  # mkstemp creates 0600; give the usual file mode
         with os.fdopen(fd, 'wb') as fh:
-            fh.write(data)
+            write(fh)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)

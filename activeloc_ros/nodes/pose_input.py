@@ -20,7 +20,9 @@ diagonal one.
 from dataclasses import dataclass
 from typing import Callable, Optional
 
-from activeloc_ros.estimation.rig_pose import NO_MOUNT, rig_covariance, rig_from_base
+from activeloc_ros.estimation.rig_pose import (
+    check_pose_cov, NO_MOUNT, rig_covariance, rig_from_base,
+)
 from activeloc_ros.nodes.conversions import pose2d_to_pose_stamped, quaternion_to_yaw
 from activeloc_ros.nodes.interface import (
     FRAME_ID, ROBOT_POSE_QOS, ROBOT_POSE_TOPIC, ROBOT_POSE_TYPES,
@@ -32,8 +34,6 @@ import numpy as np
 
 POSE_COV_INDICES = (0, 1, 5)
 """Rows/columns of x, y and yaw in a ROS 6x6 pose covariance."""
-
-COVARIANCE_SYMMETRY_TOL = 1e-9
 
 
 @dataclass
@@ -72,16 +72,7 @@ def message_covariance(cov36) -> Optional[np.ndarray]:
         raise ValueError(f'pose covariance (x, y, yaw block) must be finite, got {S.tolist()}')
     if not np.any(S):
         return None
-    scale = max(1.0, float(np.max(np.abs(S))))
-    if np.max(np.abs(S - S.T)) > COVARIANCE_SYMMETRY_TOL * scale:
-        raise ValueError(f'pose covariance (x, y, yaw block) must be symmetric, got '
-                         f'{S.tolist()}')
-    S = 0.5 * (S + S.T)
-    low = float(np.linalg.eigvalsh(S)[0])
-    if low < -COVARIANCE_SYMMETRY_TOL * scale:
-        raise ValueError(f'pose covariance (x, y, yaw block) must be positive semi-definite, '
-                         f'smallest eigenvalue {low:.3g}')
-    return S
+    return check_pose_cov(S)
 
 
 def stddev_covariance(stddev) -> np.ndarray:

@@ -9,13 +9,12 @@ embedded in the file, and, when the caller passes the mission it expects, the ha
 
 import hashlib
 import io
-import os
 from pathlib import Path
-import tempfile
 import zipfile
 
 from activeloc_ros.mission.config import load_mission_text
 from activeloc_ros.mission.model import Mission
+from activeloc_ros.persistence import atomic_write
 from activeloc_ros.solver.policy import Policy
 import numpy as np
 
@@ -66,7 +65,7 @@ class PolicyFileError(ValueError):
 
 def save_policy(policy: Policy, path) -> Path:
     """
-    Write a policy atomically (temporary file in the same folder, then rename).
+    Write a policy atomically (:func:`activeloc_ros.persistence.atomic_write`).
 
     :return: the path written.
     """
@@ -76,23 +75,7 @@ def save_policy(policy: Policy, path) -> Path:
     payload['format_version'] = np.array(FORMAT_VERSION, dtype=np.int64)
     payload['mission_yaml'] = np.array(policy.mission.canonical_yaml)
     payload['mission_sha256'] = np.array(policy.mission.sha256)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + '.', suffix='.tmp', dir=path.parent)
-    umask = os.umask(0)
-    os.umask(umask)
-    try:
-        os.fchmod(fd, 0o666 & ~umask)  # mkstemp creates 0600; give the usual file mode
-        with os.fdopen(fd, 'wb') as fh:
-            np.savez(fh, **payload)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
+    return atomic_write(path, lambda fh: np.savez(fh, **payload))
 
 
 def _read_npz(path: Path) -> dict:
