@@ -469,13 +469,24 @@ def stale_temp_files(path) -> List[Path]:
     return sorted(folder / n for n in names if n.startswith(prefix) and n.endswith(_TEMP_SUFFIX))
 
 
+def remove_stale_temp_files(path) -> None:
+    """Remove the temporary files a killed writer of `path` left (call only as its writer)."""
+    for tmp in stale_temp_files(path):
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+
+
 def read_state(path, kind: str, mission_sha256: str,
                restore: Optional[Callable[[dict], Any]] = None):
     """
     Read and check a state file; return its payload, restore(payload), or None if absent.
 
-    Deletes the temporary files a killed writer of `path` left (they are never read: the
-    target file is the last complete state).
+    Temporary files of `path` are never read (the target file is the last complete state)
+    and never removed here: one may be a live writer's (a monitor reading the file while the
+    node writes it). The node itself removes its killed predecessor's at start
+    (:func:`restored_or_fresh`, :func:`remove_stale_temp_files`).
 
     :param kind: the kind this caller writes; another node's file is refused.
     :param mission_sha256: the sha256 of the mission the caller runs; a state of another
@@ -489,11 +500,6 @@ def read_state(path, kind: str, mission_sha256: str,
     """
     path = Path(path)
     _check_header_values(kind, mission_sha256)
-    for tmp in stale_temp_files(path):
-        try:
-            tmp.unlink()
-        except OSError:
-            pass
     try:
         size = path.stat().st_size
         if size > MAX_STATE_BYTES:
@@ -572,15 +578,32 @@ def _check_document(path: Path, document: dict, kind: str, mission_sha256: str) 
 
 
 # --- payload layouts of the nodes --------------------------------------------------------
+def saved_or_logged(save: Callable[[], Any], log) -> bool:
+    """
+    Run save() (a node writing its state file); on OSError log it and return False.
+
+    A node whose disk is full or read-only goes on working: the file keeps its last
+    complete state, and the error says why it is not the newest.
+    """
+    try:
+        save()
+    except OSError as exc:
+        log.error(f'state file not written (it keeps the last state written): {exc}')
+        return False
+    return True
+
+
 def restored_or_fresh(path: str, load: Callable[[], Any], log) -> Any:
     """
     Return load() (a node restoring itself from its state file), or None to start fresh.
 
     The one rule of every node: None when there is no file yet (logged at info) or when
-    load() refuses it (StateError; logged as an error with the file and the reason).
+    load() refuses it (StateError; logged as an error with the file and the reason). The
+    temporary files a killed predecessor left are removed first: the caller is the writer.
 
     :param log: a logger with ``info`` and ``error`` (an rclpy node's logger).
     """
+    remove_stale_temp_files(path)
     try:
         restored = load()
     except StateError as exc:

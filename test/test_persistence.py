@@ -18,8 +18,9 @@ from activeloc_ros.estimation.kalman import chi2_gate
 from activeloc_ros.estimation.target_belief import belief_seed, TargetBelief
 from activeloc_ros.mission.config import load_mission
 from activeloc_ros.persistence import (
-    decode_array, encode_array, kf_payload, planner_payload, read_state, restore_kf,
-    restore_planner, stale_temp_files, StateError, StateFileError, to_json, write_state,
+    decode_array, encode_array, kf_payload, planner_payload, read_state,
+    remove_stale_temp_files, restore_kf, restore_planner, restored_or_fresh, stale_temp_files,
+    StateError, StateFileError, to_json, write_state,
 )
 import numpy as np
 import pytest
@@ -262,18 +263,51 @@ def test_array_objects_are_validated():
 
 
 # --- temp files and killed writers ----------------------------------------------------------
-def test_a_leftover_temp_file_is_ignored_and_removed(tmp_path):
+def test_a_leftover_temp_file_is_ignored_and_removed_by_the_writer_at_start(tmp_path):
     path = tmp_path / 'kf_state.json'
     write_state(path, 'kf', SHA, {'n': 1})
     tmp = tmp_path / '.kf_state.json.deadbeef.tmp'
     tmp.write_text('{"format": "activeloc_ros state", "version": 1, "ki')  # killed writer
     assert stale_temp_files(path) == [tmp]
+    # A reader ignores it and leaves it: it could be a live writer's.
     assert read_state(path, 'kf', SHA) == {'n': 1}
-    assert not tmp.exists()
+    assert tmp.exists()
     other = tmp_path / '.other.json.x.tmp'
     other.write_text('')
-    read_state(path, 'kf', SHA)
+
+    class Log:
+        def __init__(self):
+            self.lines = []
+
+        def info(self, text):
+            self.lines.append(('info', text))
+
+        def error(self, text):
+            self.lines.append(('error', text))
+    log = Log()
+    # The writer at its start removes them, then restores.
+    assert restored_or_fresh(path, lambda: read_state(path, 'kf', SHA), log) == {'n': 1}
+    assert not tmp.exists() and not log.lines
     assert other.exists()  # only this file's temporaries
+    # No file: None and an info line; a refused file: None and an error line with the reason.
+    missing = tmp_path / 'none.json'
+    assert restored_or_fresh(missing, lambda: read_state(missing, 'kf', SHA), log) is None
+    assert log.lines[-1][0] == 'info' and str(missing) in log.lines[-1][1]
+    assert restored_or_fresh(path, lambda: read_state(path, 'planner', SHA), log) is None
+    assert log.lines[-1][0] == 'error' and 'starting fresh' in log.lines[-1][1] and \
+        "'kf' state, not a 'planner'" in log.lines[-1][1]
+
+
+def test_a_reader_never_breaks_a_live_writer(tmp_path):
+    """Reads between a writer's temporary file and its rename leave the rename possible."""
+    path = tmp_path / 'kf_state.json'
+    write_state(path, 'kf', SHA, {'n': 1})
+
+    def write_and_read(fh):
+        fh.write(b'partial')
+        assert read_state(path, 'kf', SHA) == {'n': 1}  # a monitor reads meanwhile
+    persistence.atomic_write(path, write_and_read)
+    assert path.read_bytes() == b'partial'
 
 
 def test_a_failed_write_keeps_the_old_file_and_leaves_no_temp(tmp_path, monkeypatch):
@@ -357,6 +391,7 @@ def test_a_writer_killed_mid_write_never_leaves_a_corrupt_file(tmp_path):
         assert k >= last  # at least the last write it reported
         data = decode_array(payload['data'], 'data', (40000,))
         assert np.all(data == float(k)), f'kill {kill}: a mixed or partial state'
+        remove_stale_temp_files(path)  # as the next writer does at its start
         assert not stale_temp_files(path)
         last = k
     assert leftovers >= 5, f'only {leftovers} of 20 kills landed mid-write'
@@ -431,3 +466,19 @@ def test_planner_payload_carries_the_node_fields(tmp_path):
 def test_to_json_leaves_a_json_tree_unchanged():
     tree = {'a': [1, 2.5, 'x', None, True], 'b': {'c': []}}
     assert to_json(tree) == tree
+
+
+def test_a_failed_save_is_logged_and_the_caller_goes_on(tmp_path):
+    from activeloc_ros.persistence import saved_or_logged
+    errors = []
+
+    class Log:
+        def error(self, text):
+            errors.append(text)
+    path = tmp_path / 'missing_folder' / 'kf_state.json'  # a folder that does not exist
+    assert not saved_or_logged(lambda: write_state(path, 'kf', SHA, {'n': 1}), Log())
+    assert len(errors) == 1 and 'state file not written' in errors[0] and \
+        'missing_folder' in errors[0]
+    good = tmp_path / 'kf_state.json'
+    assert saved_or_logged(lambda: write_state(good, 'kf', SHA, {'n': 1}), Log())
+    assert read_state(good, 'kf', SHA) == {'n': 1} and len(errors) == 1

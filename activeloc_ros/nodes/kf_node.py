@@ -150,7 +150,7 @@ from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.pose_history import NONE, PoseHistory, WAIT
 from activeloc_ros.nodes.pose_input import RobotPose, RobotPoseInput
 from activeloc_ros.nodes.runner import run_node
-from activeloc_ros.persistence import restored_or_fresh
+from activeloc_ros.persistence import restored_or_fresh, saved_or_logged
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import numpy as np
@@ -541,7 +541,9 @@ class KalmanFilterNode(Node):
 
     def _save(self) -> None:
         if self._state_file:
-            kf_state.save(self._state_file, self._mission_sha, self._beliefs, self._books)
+            saved_or_logged(lambda: kf_state.save(self._state_file, self._mission_sha,
+                                                  self._beliefs, self._books),
+                            self.get_logger())
 
     def _restore(self) -> None:
         if not self._state_file:

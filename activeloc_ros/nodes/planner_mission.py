@@ -58,7 +58,7 @@ from activeloc_ros.nodes.interface import (
 )
 from activeloc_ros.nodes.markers import mission_markers
 from activeloc_ros.nodes.planner_inputs import PlannerInputs
-from activeloc_ros.persistence import restored_or_fresh
+from activeloc_ros.persistence import restored_or_fresh, saved_or_logged
 from activeloc_ros.planners.base import Action, FAILED
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
@@ -169,9 +169,10 @@ class MissionRun:
     def save(self) -> None:
         """Write the state file (if any): called at every change of phase."""
         if self.state_file:
-            planner_state.save(self.state_file, self.mission, self.planner, self.state,
-                               self.inputs.request_stamp, self.inputs.searched_at_request,
-                               self.inputs.estimate_stamps)
+            saved_or_logged(lambda: planner_state.save(
+                self.state_file, self.mission, self.planner, self.state,
+                self.inputs.request_stamp, self.inputs.searched_at_request,
+                self.inputs.estimate_stamps), self.node.get_logger())
 
     def restore(self) -> None:
         """Go on from the state file, if there is one it accepts (:mod:`.planner_state`)."""

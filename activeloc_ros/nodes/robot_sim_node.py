@@ -97,7 +97,8 @@ from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.pose_input import robot_pose_message
 from activeloc_ros.nodes.runner import run_node
 from activeloc_ros.persistence import (
-    read_state, restore_rng, restored_or_fresh, rng_state, StateReader, write_state,
+    read_state, restore_rng, restored_or_fresh, rng_state, saved_or_logged, StateReader,
+    write_state,
 )
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
@@ -293,7 +294,8 @@ class RobotSimNode(Node):
                    'drive': drive,
                    'goal_stamp': None if self._goal_stamp is None else list(self._goal_stamp),
                    'noise_rng': rng_state(self._noise_rng), 'nav_rng': rng_state(self._nav_rng)}
-        write_state(self._state_file, STATE_KIND, self._mission_sha, payload)
+        saved_or_logged(lambda: write_state(self._state_file, STATE_KIND, self._mission_sha,
+                                            payload), self.get_logger())
         self._saved_at = time.monotonic()
 
     def _restore(self) -> None:

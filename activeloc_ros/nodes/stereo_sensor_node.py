@@ -104,8 +104,8 @@ from activeloc_ros.nodes.pose_input import (
 )
 from activeloc_ros.nodes.runner import run_node
 from activeloc_ros.persistence import (
-    read_state, restore_rng, restored_or_fresh, rng_state, StateError, StateReader,
-    write_state,
+    read_state, restore_rng, restored_or_fresh, rng_state, saved_or_logged, StateError,
+    StateReader, write_state,
 )
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import Pose, PoseStamped, PoseWithCovarianceStamped, Quaternion
@@ -341,7 +341,8 @@ class StereoSensorNode(Node):
             'misses': dict(self._misses), 'dropout_rng': rng_state(self._dropout_rng),
             'noise_rngs': {n: rng_state(r) for n, r in self._noise_rngs.items()},
             'sent': {n: [[k, t, v] for k, t, v in d] for n, d in self._sent.items()}}
-        write_state(self._state_file, SENSOR_KIND, self._mission_sha, payload)
+        saved_or_logged(lambda: write_state(self._state_file, SENSOR_KIND, self._mission_sha,
+                                            payload), self.get_logger())
 
     def _restore(self) -> None:
         if not self._state_file:
