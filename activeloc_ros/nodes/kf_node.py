@@ -16,18 +16,27 @@ uses the sensor's detection model (``noise_mode``, ``dropout``) and its own rand
 
 Topics (relative names, QoS from :mod:`activeloc_ros.nodes.interface`):
 
-* subscribes ``targets/<name>/measurement`` (geometry_msgs/PoseWithCovarianceStamped,
-  reliable, depth 10) and ``targets/<name>/miss`` (geometry_msgs/PoseStamped, reliable,
-  depth 10: the robot's BASE pose of a picture of that target that measured nothing; the
-  rig pose is that with ``camera_mount``) per target;
+* subscribes ``targets/<name>/measurement`` (geometry_msgs/PoseWithCovarianceStamped),
+  ``targets/<name>/picture_pose`` (geometry_msgs/PoseWithCovarianceStamped: the robot pose
+  the sensor took that measurement from, same stamp, with its covariance) and
+  ``targets/<name>/miss`` (geometry_msgs/PoseStamped: the robot's BASE pose of a picture of
+  that target that measured nothing; the rig pose is that with ``camera_mount``) per
+  target, each reliable, transient local, depth 10 (the sensor keeps its last ten: a kf
+  started late or restarted receives them; :mod:`activeloc_ros.nodes.kf_state` skips what it
+  had processed);
 * subscribes ``robot_pose`` (type ``robot_pose_type``: PoseStamped, Odometry or
   PoseWithCovarianceStamped; reliable, depth 10; :mod:`activeloc_ros.nodes.pose_input`) and
   keeps the last 200 valid poses (frame ``map``, finite, non-zero stamp) as rig poses
   (``camera_mount``) with their rig covariance: a measurement is fused with the pose whose
   stamp is nearest its own, within ``pose_tolerance_s`` (the stereo sensor stamps a
-  measurement with the stamp of the pose it used). If no pose that recent has arrived yet,
-  the measurement waits (at most 20 of them) for the next pose, so a pose delivered after
-  the measurement still counts;
+  measurement with the stamp of the pose it used); the picture_pose of its stamp first, if
+  one came. If no pose that recent has arrived yet, the measurement waits (at most 20 of
+  them) for the next pose, so a pose delivered after the measurement still counts, and one
+  with no pose near its stamp waits 1 s for its picture_pose (a restarted kf may receive the
+  two in either order);
+* publishes ``kf/status`` (diagnostic_msgs/DiagnosticArray, reliable, transient local, depth
+  1): the last ``kf`` status of every target, after each one (what a restarted planner
+  missed);
 * publishes ``targets/<name>/belief`` (sensor_msgs/PointCloud2, fields x, y, weight, float64,
   frame ``map``, reliable, transient local, depth 1; layout in
   :mod:`activeloc_ros.nodes.conversions`): the sample set while the belief is one, the
@@ -116,6 +125,8 @@ may be from a measurement's). ``noise_mode`` (read-only, ``gaussian`` | ``pixel`
 ``gaussian``), ``dropout`` (read-only, in [0, 1], default 0) and ``seed`` (read-only int >=
 0, default 0): the sensor's, as the stereo_sensor node is given them; target i's samples are
 seeded :func:`~activeloc_ros.estimation.target_belief.belief_seed` (seed, i).
+``state_file`` (read-only, '' = none): the crash-safe state of :mod:`.kf_state`, written
+after every message processed and restored at start.
 """
 
 from collections import deque, OrderedDict

@@ -13,7 +13,8 @@ separate processes the request can overtake the last pose of the drive.
 Robot pose input (:mod:`activeloc_ros.nodes.pose_input`): ``robot_pose_type``
 (PoseStamped, Odometry or PoseWithCovarianceStamped), ``camera_mount`` [x, y, yaw] of the
 rig in the base frame (rig centre c = p + Rz(yaw) m_xy, heading h = yaw + m_yaw), and
-``pose_stddev`` (not used here: the kf fuses the pose covariance). ``robot_pose`` is the pose
+``pose_stddev`` (the covariance a picture_pose carries where robot_pose has none; the kf
+fuses it). ``robot_pose`` is the pose
 the robot BELIEVES it has. If robot_sim publishes its ground truth on ``sim/true_pose``
 (PoseStamped, same stamps as robot_pose), the picture is taken from the TRUE rig pose of the
 same stamp (visibility, dropout and pixel noise from the truth) and the camera-frame point is
@@ -31,14 +32,19 @@ Topics (relative names, QoS from :mod:`activeloc_ros.nodes.interface`):
   kept) and ``observe_target`` (std_msgs/String);
 * publishes ``targets/<name>/measurement`` (geometry_msgs/PoseWithCovarianceStamped, frame
   ``map``, stamp = the stamp of the pose it was taken from, or now if that stamp is zero;
-  covariance layout as in :mod:`activeloc_ros.nodes.conversions`);
-* publishes ``targets/<name>/miss`` (geometry_msgs/PoseStamped, frame ``map``, reliable,
-  depth 10) for every picture of that target that measured nothing (not visible, dropout,
+  covariance layout as in :mod:`activeloc_ros.nodes.conversions`), just after
+  ``targets/<name>/picture_pose`` (geometry_msgs/PoseWithCovarianceStamped, same stamp: the
+  believed base pose as received and its (x, y, yaw) covariance, the message's or
+  ``pose_stddev``'s), so a kf that was down when the pose came still has it;
+* publishes ``targets/<name>/miss`` (geometry_msgs/PoseStamped, frame ``map``) for every
+  picture of that target that measured nothing (not visible, dropout,
   or a measured disparity below d_min): the believed BASE pose it was taken from, x, y
   and quaternion as received on ``robot_pose`` (the kf applies ``camera_mount``), with the
   same stamp as a measurement would have. A miss is information (README, "Misses are
   information"): the kf node fuses it.
-  A refused observation (``error``) took no picture and publishes no miss;
+  A refused observation (``error``) took no picture and publishes no miss. The three are
+  reliable, transient local, depth 10: this node keeps its last ten pictures for a kf that
+  starts late or restarts;
 * publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray, one status per array).
 
 Diagnostics contract. Every ``observe_target`` message gets exactly ONE status named
@@ -69,7 +75,10 @@ sim/true_pose) never carry a ``result`` key.
 
 Parameters: ``mission`` (read-only), ``noise_mode`` ('gaussian' | 'pixel', may change at run
 time), ``seed`` (read-only int >= 0), ``dropout`` (probability in [0, 1]),
-``fresh_pose_timeout_s`` (in [0, 60], default 0.5).
+``fresh_pose_timeout_s`` (in [0, 60], default 0.5), ``state_file`` (read-only, '' = none:
+the random streams, the observation count, its own log of hits and misses per target and the
+last ten pictures of each, written atomically after every picture and restored at start,
+when the pictures are published again; :mod:`activeloc_ros.persistence`).
 Random streams: one noise generator per target and one dropout generator, derived from the
 seed exactly as the direct loop does (:func:`activeloc_ros.direct_loop.noise_streams`,
 :func:`~activeloc_ros.direct_loop.dropout_stream`); one dropout number is drawn per
