@@ -98,3 +98,43 @@ def test_a_bad_state_file_is_refused_and_the_node_starts_fresh(tmp_path, case):
             assert reason in line, line
             assert child.process.poll() is None, (child.tag, child.stderr())
             assert 'Traceback' not in child.stderr(), child.stderr()
+
+
+def test_a_planner_state_file_round_trips_and_a_refused_one_changes_nothing(tmp_path):
+    """The random baseline (it keeps a Generator): restored exactly, or left as it was."""
+    import json
+    from activeloc_ros.nodes import planner_state
+    from activeloc_ros.nodes.interface import PlannerState
+    from activeloc_ros.nodes.planner_mission import MissionState
+    from activeloc_ros.persistence import StateFileError
+    from activeloc_ros.planners.registry import make_planner
+    import numpy as np
+    mission = load_mission(h.write_mission(tmp_path))
+    planner = make_planner('random', mission, seed=3)
+    estimates = [(np.asarray(t.prior_mean, float), np.asarray(t.prior_cov, float))
+                 for t in mission.targets]
+    action = planner.next_action(np.asarray(mission.robot.start, float), estimates)
+    planner.report(True)
+    action = planner.next_action(action.position, estimates)
+    state = MissionState(phase=PlannerState.DRIVING, goal=action,
+                         goal_base=(action.position, action.heading), goal_attempts=1,
+                         decisions=2, path=[action.position], outcomes=[True],
+                         latencies=[0.001, 0.002])
+    path = tmp_path / 'planner.json'
+    planner_state.save(path, mission, planner, state, 7, False, [5, 6])
+    fresh = make_planner('random', mission, seed=3)
+    fields = planner_state.load(path, mission, fresh)
+    assert json.dumps(fresh.state()) == json.dumps(planner.state())
+    assert fields['phase'] == PlannerState.DRIVING and fields['request_stamp'] == 7
+    assert fields['estimate_stamps'].tolist() == [5, 6]
+    # Driving without a goal: refused, and the planner (its Generator too) is unchanged.
+    document = json.loads(path.read_text())
+    document['payload']['node']['goal_base'] = None
+    bad = tmp_path / 'bad.json'
+    from activeloc_ros.persistence import write_state
+    write_state(bad, 'planner', mission.sha256, document['payload'])
+    other = make_planner('random', mission, seed=11)
+    before = json.dumps(other.state())
+    with pytest.raises(StateFileError, match='without a goal'):
+        planner_state.load(bad, mission, other)
+    assert json.dumps(other.state()) == before

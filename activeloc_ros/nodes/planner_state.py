@@ -53,8 +53,13 @@ def mission_fields(state, request_stamp: int, searched: bool, estimate_stamps) -
     }
 
 
-def _read_fields(reader: StateReader, planner_last, targets) -> dict:
-    """Return the node fields of a payload, checked (StateError names what is wrong)."""
+def _read_fields(reader: StateReader, has_last: bool, n_targets: int) -> dict:
+    """
+    Return the node fields of a payload, checked (StateError names what is wrong).
+
+    :param has_last: the planner's part holds a last action (a goal to drive to or observe).
+    :param n_targets: the mission's number of targets.
+    """
     phase = reader.text('phase', PHASES)
     goal_base = None
     if not reader.is_null('goal_base'):
@@ -69,8 +74,7 @@ def _read_fields(reader: StateReader, planner_last, targets) -> dict:
         'latencies': reader.array('latencies', (None,)),
         'request_stamp': reader.integer('request_stamp', -1),
         'searched_at_request': reader.flag('searched_at_request'),
-        'estimate_stamps': reader.array('estimate_stamps', (len(targets),),
-                                        dtype='int64'),
+        'estimate_stamps': reader.array('estimate_stamps', (n_targets,), dtype='int64'),
     }
     if len(fields['path']) != len(fields['outcomes']) and \
             len(fields['path']) != len(fields['outcomes']) + 1:
@@ -79,7 +83,7 @@ def _read_fields(reader: StateReader, planner_last, targets) -> dict:
     if not np.all((fields['outcomes'] == 0) | (fields['outcomes'] == 1)):
         raise StateError(f'{reader.where}.outcomes: must be 0 or 1')
     moving = fields['phase'] in (PlannerState.DRIVING, PlannerState.OBSERVING)
-    if moving and (goal_base is None or planner_last is None):
+    if moving and (goal_base is None or not has_last):
         raise StateError(f'{reader.where}: phase {phase!r} without a goal')
     return fields
 
@@ -101,13 +105,10 @@ def load(path: str, mission, planner) -> Optional[dict]:
     """
     def restore(payload):
         reader = StateReader(payload, 'planner')
-        # Check the planner's part by restoring a copy first: then the node fields, which
-        # need its last action, and only then the planner itself.
-        probe = type(planner).__new__(type(planner))
-        probe.__dict__.update(planner.__dict__)
-        probe.targets = [type(t)(**vars(t)) for t in planner.targets]
-        probe.restore(reader.raw('planner'), where='planner.planner')
-        fields = _read_fields(reader.sub('node'), probe.last, probe.targets)
+        # The node fields first (nothing changes if they are refused), then the planner,
+        # whose restore checks its whole state before it changes anything.
+        fields = _read_fields(reader.sub('node'), not reader.sub('planner').is_null('last'),
+                              len(planner.targets))
         planner.restore(reader.raw('planner'), where='planner.planner')
         return fields
     return read_state(path, PLANNER_KIND, mission.sha256, restore=restore)
