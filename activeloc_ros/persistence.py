@@ -676,9 +676,19 @@ def planner_payload(planner, node: Optional[Mapping[str, Any]] = None) -> dict:
     return {'planner': planner.state(), 'node': to_json(dict(node or {}), 'planner.node')}
 
 
-def restore_planner(payload, planner) -> dict:
-    """Restore the planner from a 'planner' payload; return the node's own fields."""
+def restore_planner(payload, planner,
+                    read_node: Optional[Callable[[StateReader, bool], Any]] = None) -> Any:
+    """
+    Restore the planner from a 'planner' payload; return the node's own fields.
+
+    :param read_node: read_node(reader of the node's fields, whether the planner's part
+        holds a last action) checks and returns them (default: the JSON tree as it is). It
+        runs first, so a refused node part leaves the planner unchanged; the planner's
+        restore checks its whole state before it changes anything.
+    """
     reader = StateReader(payload, 'planner')
-    node = reader.sub('node').tree
+    node = reader.sub('node')
+    fields = node.tree if read_node is None else read_node(
+        node, not reader.sub('planner').is_null('last'))
     planner.restore(reader.raw('planner'), where='planner.planner')
-    return node
+    return fields

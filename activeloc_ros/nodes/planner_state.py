@@ -27,7 +27,8 @@ from typing import Optional
 
 from activeloc_ros.nodes.interface import PlannerState
 from activeloc_ros.persistence import (
-    PLANNER_KIND, read_state, StateError, StateReader, to_json, write_state,
+    PLANNER_KIND, planner_payload, read_state, restore_planner, StateError, StateReader,
+    write_state,
 )
 import numpy as np
 
@@ -91,10 +92,8 @@ def _read_fields(reader: StateReader, has_last: bool, n_targets: int) -> dict:
 def save(path: str, mission, planner, state, request_stamp: int, searched: bool,
          estimate_stamps) -> None:
     """Write the planner's state file (atomic)."""
-    payload = {'planner': planner.state(),
-               'node': to_json(mission_fields(state, request_stamp, searched, estimate_stamps),
-                               'planner.node')}
-    write_state(path, PLANNER_KIND, mission.sha256, payload)
+    write_state(path, PLANNER_KIND, mission.sha256, planner_payload(
+        planner, mission_fields(state, request_stamp, searched, estimate_stamps)))
 
 
 def load(path: str, mission, planner) -> Optional[dict]:
@@ -103,12 +102,6 @@ def load(path: str, mission, planner) -> Optional[dict]:
 
     :raises StateFileError: the file is refused (the planner is then unchanged).
     """
-    def restore(payload):
-        reader = StateReader(payload, 'planner')
-        # The node fields first (nothing changes if they are refused), then the planner,
-        # whose restore checks its whole state before it changes anything.
-        fields = _read_fields(reader.sub('node'), not reader.sub('planner').is_null('last'),
-                              len(planner.targets))
-        planner.restore(reader.raw('planner'), where='planner.planner')
-        return fields
-    return read_state(path, PLANNER_KIND, mission.sha256, restore=restore)
+    n_targets = len(planner.targets)
+    return read_state(path, PLANNER_KIND, mission.sha256, restore=lambda payload: restore_planner(
+        payload, planner, lambda node, has_last: _read_fields(node, has_last, n_targets)))
