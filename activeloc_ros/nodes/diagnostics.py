@@ -30,6 +30,18 @@ class StatusPublisher:
         self._publisher = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC,
                                                 DIAGNOSTICS_QOS)
 
+    def make(self, name: str, level, message: str,
+             values: Iterable[Tuple[str, object]] = ()) -> DiagnosticStatus:
+        """Return the status (hardware_id = the node's name) without publishing it."""
+        return make_status(name, level, message, values,
+                           hardware_id=self._node.get_fully_qualified_name())
+
+    def send(self, status: DiagnosticStatus) -> DiagnosticStatus:
+        """Publish a status of :meth:`make` in its own DiagnosticArray and return it."""
+        self._publisher.publish(make_diagnostic_array(
+            [status], self._node.get_clock().now().to_msg()))
+        return status
+
     def publish(self, name: str, level, message: str,
                 values: Iterable[Tuple[str, object]] = ()) -> DiagnosticStatus:
         """
@@ -38,8 +50,4 @@ class StatusPublisher:
         :param level: DiagnosticStatus.OK/WARN/ERROR/STALE.
         :param values: (key, value) pairs, kept in order.
         """
-        status = make_status(name, level, message, values,
-                             hardware_id=self._node.get_fully_qualified_name())
-        self._publisher.publish(make_diagnostic_array(
-            [status], self._node.get_clock().now().to_msg()))
-        return status
+        return self.send(self.make(name, level, message, values))

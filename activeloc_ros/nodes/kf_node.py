@@ -146,7 +146,7 @@ from activeloc_ros.estimation.target_belief import (
 from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes import kf_state
 from activeloc_ros.nodes.conversions import (
-    make_diagnostic_array, make_status, nanoseconds_to_stamp, numpy_to_cloud,
+    make_diagnostic_array, nanoseconds_to_stamp, numpy_to_cloud,
     numpy_to_pose_cov, pose_cov_to_numpy, pose_stamped_to_pose2d, stamp_is_zero,
     stamp_to_nanoseconds, stamp_to_text,
 )
@@ -527,17 +527,16 @@ class KalmanFilterNode(Node):
             ('trace', float(np.trace(belief.P))), ('negative', belief.n_negative),
             (StatusKey.STAMP, stamp_to_text(stamp)),
             (StatusKey.PHASE, BeliefPhase(belief.phase))]
-        text = make_status(StatusName.KF, level, result, values)
-        book.last_status = (text.level[0], text.message,
-                            [(kv.key, kv.value) for kv in text.values])
+        status = self._status.make(StatusName.KF, level, result, values)
+        book.last_status = (status.level[0], status.message,
+                            [(kv.key, kv.value) for kv in status.values])
         self._save()  # before anything says what happened: a restart then knows it too
-        self._status.publish(StatusName.KF, level, result, values)
+        self._status.send(status)
         self._publish_kf_status()
 
     def _publish_kf_status(self) -> None:
         """Publish the last status of every target that has one on kf/status (latched)."""
-        statuses = [make_status(StatusName.KF, level, message, values,
-                                hardware_id=self.get_fully_qualified_name())
+        statuses = [self._status.make(StatusName.KF, level, message, values)
                     for level, message, values in
                     (b.last_status for b in self._books.values() if b.last_status)]
         if statuses:
