@@ -127,3 +127,14 @@ def fan_detection_probability(stereo: StereoModel, points, positions, headings, 
     if dropout:
         prob *= 1.0 - dropout
     return prob
+
+
+def measurable_area(stereo: StereoModel) -> float:
+    """
+    Return the area (m^2) of the region a picture can measure: Z <= f b / d_min, in the FOV.
+
+    The triangle 0 < Z <= Z_max = f b / d_min, |X| <= Z tan(FOV/2) of the camera frame, of
+    area Z_max^2 tan(FOV/2): what clutter uniform in the field of view is uniform over.
+    """
+    z_max = stereo.f * stereo.b / stereo.d_min
+    return z_max * z_max * math.tan(stereo.half_fov)

@@ -55,8 +55,8 @@ from activeloc_ros.estimation.detection import (
     check_dropout, check_mode, detection_probability,
 )
 from activeloc_ros.estimation.gaussian_sum import (
-    chol2, gaussian_logpdf, kalman_components, logsumexp, mixture_logpdf, systematic_resample,
-    weighted_moments,
+    chol2, gaussian_logpdf, inv2, kalman_components, logsumexp, mixture_logpdf,
+    systematic_resample, weighted_moments,
 )
 from activeloc_ros.estimation.kalman import (
     check_cov, check_vector, chi2_gate, FilterInputError, state_cov,
@@ -106,6 +106,14 @@ VIEW_CHUNK = 32
 
 # (y or z, Q (gaussian) or None, c, h, pixel covariance (pixel; None: sigma^2 I))
 Detection = Tuple[np.ndarray, Optional[np.ndarray], np.ndarray, float, Optional[np.ndarray]]
+# (c, h, log a_0 or None, [(Detection, log a_j)]): a picture fused by associate()
+Picture = Tuple[np.ndarray, float, Optional[float], List[Tuple[Detection, float]]]
+
+BRANCH_MIN = 1e-6
+"""associate() drops the branches (miss, detections) of smaller probability."""
+
+KERNEL_WEIGHT_MIN = 1e-6
+"""predictive(): kernels below this fraction of the largest weight do not open the gate."""
 
 
 class SampleBelief:
@@ -150,6 +158,7 @@ class SampleBelief:
         self._w = np.full(self.n, 1.0 / self.n)
         self._misses: List[Tuple[np.ndarray, float]] = []
         self._detections: List[Detection] = []
+        self._pictures: List[Picture] = []
         self._log_z = 0.0  # log of the integral of pi (estimated)
         self.log_evidence = 0.0
         """log P(every miss so far): the sum of the log of each miss's probability."""
@@ -244,6 +253,8 @@ class SampleBelief:
                     self.stereo, x, centre, heading, self.mode, self.dropout))  # 1 - p_d
         for detection in self._detections:
             out = out + self._log_likelihood(x, *detection)
+        for picture in self._pictures:
+            out = out + self._log_picture(x, *picture)
         return out
 
     # --- crash-safe state (activeloc_ros.persistence) -------------------------------------
@@ -264,11 +275,11 @@ class SampleBelief:
             'x': self._x, 'w': self._w,
             'miss_centres': np.array([c for c, _ in misses]).reshape(len(misses), 2),
             'miss_headings': np.array([h for _, h in misses], dtype=float),
-            'detections': [{'meas': d[0].tolist(),
-                            'Q': None if d[1] is None else d[1].tolist(),
-                            'centre': d[2].tolist(), 'heading': d[3],
-                            'R': None if d[4] is None else d[4].tolist()}
-                           for d in self._detections],
+            'detections': [_detection_tree(d) for d in self._detections],
+            'pictures': [{'centre': c.tolist(), 'heading': h, 'log_a0': log_a0,
+                          'detections': [dict(_detection_tree(d), log_a=log_a)
+                                         for d, log_a in dets]}
+                         for c, h, log_a0, dets in self._pictures],
             'log_z': self._log_z,
             'log_evidence': None if self.log_evidence == -math.inf else self.log_evidence,
             'component_ess': _or_none(self.component_ess), 'n_resampled': self.n_resampled,
@@ -296,14 +307,15 @@ class SampleBelief:
         centres = r.array('miss_centres', (None, 2))
         headings = r.array('miss_headings', (len(centres),))
         misses = [(c, float(h)) for c, h in zip(centres, headings)]
-        detections = []
-        for d in r.readers('detections'):
-            Q, R = state_cov(d, 'Q', optional=True), state_cov(d, 'R', optional=True)
-            if (Q is None) != (self.mode == 'pixel') or (R is not None and Q is not None):
-                raise StateError(f'{d.where}: a {self.mode}-mode detection carries '
-                                 f'{"a Q and no R" if self.mode == "gaussian" else "no Q"}')
-            detections.append((d.numbers('meas', (2,)), Q, d.numbers('centre', (2,)),
-                               d.number('heading'), R))
+        detections = [self._read_detection(d) for d in r.readers('detections')]
+        pictures = []
+        for p in r.readers('pictures'):
+            dets = [(self._read_detection(d), d.number('log_a'))
+                    for d in p.readers('detections')]
+            log_a0 = p.number('log_a0', optional=True)
+            if log_a0 is None and not dets:
+                raise StateError(f'{p.where}: a picture without any branch')
+            pictures.append((p.numbers('centre', (2,)), p.number('heading'), log_a0, dets))
         log_z = r.number('log_z')
         log_evidence = r.number('log_evidence', optional=True)
         component_ess, acceptance = r.number('component_ess', optional=True), \
@@ -312,10 +324,19 @@ class SampleBelief:
         apply_rng()
         self._x0, self._P0, self._x, self._w = x0, P0, x, w
         self._misses, self._detections, self._log_z = misses, detections, log_z
+        self._pictures = pictures
         self.log_evidence = -math.inf if log_evidence is None else log_evidence
         self.component_ess = math.nan if component_ess is None else component_ess
         self.acceptance = math.nan if acceptance is None else acceptance
         self.n_resampled = n_resampled
+
+    def _read_detection(self, d: StateReader) -> Detection:
+        """Return a Detection of the state (of _detection_tree), checked against the mode."""
+        Q, R = state_cov(d, 'Q', optional=True), state_cov(d, 'R', optional=True)
+        if (Q is None) != (self.mode == 'pixel') or (R is not None and Q is not None):
+            raise StateError(f'{d.where}: a {self.mode}-mode detection carries '
+                             f'{"a Q and no R" if self.mode == "gaussian" else "no Q"}')
+        return (d.numbers('meas', (2,)), Q, d.numbers('centre', (2,)), d.number('heading'), R)
 
     # --- updates -------------------------------------------------------------------------
     def miss(self, centre, heading) -> float:
@@ -370,26 +391,7 @@ class SampleBelief:
                 pose_cov = check_pose_cov(pose_cov)
             except ValueError as exc:
                 raise FilterInputError(str(exc)) from None
-        m, C = weighted_moments(self._x, self._w)
-        a = math.sqrt(1.0 - self.h ** 2)
-        mu = a * self._x + (1.0 - a) * m  # Liu-West kernel means
-        Sk = self.h ** 2 * C  # kernel covariance h^2 C
-        if self.mode == 'gaussian':
-            if pose_cov is not None:
-                Q = Q + pose_measurement_covariance(y, centre, pose_cov)  # Q + J S J^T
-            detection = (y, Q, centre, heading, None)
-            log_pdf, means, covs = kalman_components(mu, Sk, y, Q)
-        else:
-            if not world_to_camera(y, centre, heading)[1] > MIN_DEPTH_M:
-                raise ValueError(f'measurement {y.tolist()} is behind the camera of its '
-                                 f'rig pose')
-            z = pixels_from_point(self.stereo, y, centre, heading)
-            R = None
-            if pose_cov is not None:  # R = sigma^2 I + J_u S J_u^T
-                R = self.stereo.sigma ** 2 * np.eye(2) + pixel_pose_covariance(
-                    self.stereo, y, centre, heading, pose_cov)
-            detection = (z, None, centre, heading, R)
-            log_pdf, means, covs = self._pixel_components(z, mu, Sk, centre, heading, R)
+        detection, log_pdf, means, covs, _ = self._kernels(y, Q, centre, heading, pose_cov)
         with np.errstate(divide='ignore'):
             log_post = np.log(self._w) + log_pdf  # log w_i N(y; mu_i, S_i)
         log_norm = logsumexp(log_post)
@@ -425,7 +427,201 @@ class SampleBelief:
         self._resample_move()
         return log_lik
 
+    # --- association (activeloc_ros.perception) ----------------------------------------
+    def predictive(self, y, Q, centre, heading, pose_cov=None) -> Tuple[float, float]:
+        """
+        Return (log p(y), Mahalanobis^2) of a detection y (2,) before it is fused; no change.
+
+        p(y) = sum_i w_i N(meas; predicted_i, S_i), the predictive density of the kernel
+        mixture that :meth:`detect` builds, as a density of the triangulated point y: in
+        pixel mode the density of z times |det dz/dy| = f^2 b / Z^3 at y, so that beliefs
+        of either mode and a clutter density per m^2 compare. Mahalanobis^2 is the least of
+        the kernels carrying weight (w_i >= KERNEL_WEIGHT_MIN max w): a detection is inside
+        the gate when some part of the belief could have produced it. A point behind the
+        camera gives (-inf, inf).
+        """
+        y = check_vector('measurement', y)
+        Q = check_cov('measurement covariance', Q)
+        centre, heading = _check_pose(centre, heading)
+        if pose_cov is not None:
+            pose_cov = check_pose_cov(pose_cov)
+        cam = world_to_camera(y, centre, heading)
+        if not cam[1] > MIN_DEPTH_M:
+            return -math.inf, math.inf
+        _, log_pdf, _, _, maha = self._kernels(y, Q, centre, heading, pose_cov)
+        with np.errstate(divide='ignore'):
+            log_p = logsumexp(np.log(self._w) + log_pdf)  # log sum_i w_i N_i
+        if self.mode == 'pixel':  # p(y) = p(z) |det dz/dy|, |det dz/dy| = f^2 b / Z^3
+            log_p += math.log(self.stereo.f ** 2 * self.stereo.b) - 3.0 * math.log(cam[1])
+        carrying = self._w >= KERNEL_WEIGHT_MIN * float(np.max(self._w))
+        return log_p, float(np.min(maha[carrying]))
+
+    def associate(self, centre, heading, beta_miss: float, detections,
+                  pose_cov=None) -> float:
+        """
+        Fuse a picture whose detections are this target's with probabilities beta (JPDA).
+
+        `detections` is a list of (y (2,), Q (2, 2), beta_j); beta_miss + sum beta_j = 1 is
+        the association's probability that the picture missed this target, or that
+        detection j is its. The picture's likelihood of the target at x is the mixture
+
+            L(x) = a_0 (1 - p_d(x)) + sum_j a_j 1[visible(x)] l(meas_j | x),
+
+        a_0 = beta_0 / P(miss), a_j = beta_j / p(meas_j), with the belief's own P(miss) =
+        sum_i w_i (1 - p_d(x_i)) and kernel predictive p(meas_j): the posterior's branches
+        then carry beta_0 and beta_j. Branches below BRANCH_MIN are dropped; one branch
+        left is :meth:`miss` or :meth:`detect`, bit for bit. Otherwise the proposal is the
+        mixture of the branches (miss: the kernels N(mu_i, h^2 C) weighted w_i (1 - p_d);
+        detection j: the kernels' Kalman steps), N samples from it are weighted by
+        pi L / q, and the picture joins the history that :meth:`log_target` evaluates.
+
+        Raises ValueError (FilterInputError for malformed inputs), leaving the belief
+        unchanged, when no branch is possible under the belief.
+
+        :return: log L's normaliser, the importance-sampling estimate of the picture's
+            probability under the belief relative to the branches' (0 when exact).
+        """
+        centre, heading = _check_pose(centre, heading)
+        if pose_cov is not None:
+            try:
+                pose_cov = check_pose_cov(pose_cov)
+            except ValueError as exc:
+                raise FilterInputError(str(exc)) from None
+        beta_miss = _number('beta_miss', beta_miss)
+        checked = []
+        for y, Q, beta in detections:
+            checked.append((check_vector('measurement', y).copy(),
+                            check_cov('measurement covariance', Q).copy(),
+                            _number('beta', beta)))
+        betas = np.array([beta_miss] + [b for _, _, b in checked])
+        if not (np.all(np.isfinite(betas)) and np.all(betas >= 0.0) and betas.sum() > 0.0):
+            raise FilterInputError(f'association probabilities must be finite, >= 0 and not '
+                                   f'all zero, got {betas.tolist()}')
+        betas = betas / betas.sum()
+        p_d = detection_probability(self.stereo, self._x, centre, heading, self.mode,
+                                    self.dropout)
+        miss_w = self._w * (1.0 - p_d)  # w (1 - p_d)
+        p_miss = float(np.sum(miss_w))
+        use_miss = betas[0] >= BRANCH_MIN and p_miss > 0.0
+        kept = [(k, item) for k, item in enumerate(checked) if betas[k + 1] >= BRANCH_MIN]
+        if not use_miss and not kept:
+            raise ValueError('no branch of the association is possible under the belief')
+        if use_miss and not kept:
+            return math.log(self.miss(centre, heading))
+        if not use_miss and len(kept) == 1:
+            y, Q, _ = kept[0][1]
+            return self.detect(y, Q, centre, heading, pose_cov)
+        mu, Sk = self._kernel_means()
+        branches = []  # (log a, Detection or None)
+        comp_means, comp_covs, comp_logw = [], [], []
+        log_w = np.log(self._w, where=self._w > 0.0, out=np.full(self.n, -math.inf))
+        if use_miss:
+            with np.errstate(divide='ignore'):
+                log_mw = np.log(miss_w) - math.log(p_miss)
+            branches.append((math.log(betas[0]) - math.log(p_miss), None))
+            comp_means.append(mu)
+            comp_covs.append(np.broadcast_to(Sk, (self.n, 2, 2)))
+            comp_logw.append(math.log(betas[0]) + log_mw)
+        for k, (y, Q, _) in kept:
+            try:
+                detection, log_pdf, means, covs, _ = self._kernels(y, Q, centre, heading,
+                                                                   pose_cov)
+            except FilterInputError:
+                raise
+            except ValueError:
+                continue  # behind the camera: this detection cannot be the target's
+            log_post = log_w + log_pdf
+            log_p = logsumexp(log_post)
+            if not math.isfinite(log_p):
+                continue
+            log_beta = math.log(betas[k + 1])
+            branches.append((log_beta - log_p, detection))
+            comp_means.append(means)
+            comp_covs.append(np.broadcast_to(covs, (self.n, 2, 2)))
+            comp_logw.append(log_beta + log_post - log_p)
+        if not branches:
+            raise ValueError('no branch of the association is possible under the belief')
+        means, covs = np.concatenate(comp_means), np.concatenate(comp_covs)
+        log_q_w = np.concatenate(comp_logw)
+        log_q_w -= logsumexp(log_q_w)
+        state = self._rng.bit_generator.state
+        idx = systematic_resample(np.exp(log_q_w), self.n, self._rng)
+        eps = self._rng.standard_normal((self.n, 2))
+        x_new = means[idx] + np.einsum('nij,nj->ni', chol2(covs[idx]), eps)
+        keep = log_q_w > -50.0
+        keep[idx] = True
+        log_q = mixture_logpdf(x_new, means[keep], covs[keep], log_q_w[keep])
+        picture = (centre, heading, *self._picture_terms(branches))
+        with np.errstate(invalid='ignore'):
+            log_iw = self.log_target(x_new) + self._log_picture(x_new, *picture) - log_q
+        log_iw[np.isnan(log_iw)] = -math.inf
+        top = float(np.max(log_iw))
+        if not math.isfinite(top):
+            self._rng.bit_generator.state = state
+            raise ValueError('the picture is impossible under the belief (the posterior is 0 '
+                             'at every proposed sample)')
+        iw = np.exp(log_iw - top)
+        log_z = top + math.log(float(np.mean(iw)))  # integral of pi L = E_q[pi L / q]
+        log_lik = log_z - self._log_z
+        self._x, self._w = x_new, iw / float(np.sum(iw))
+        self._log_z = log_z
+        self._pictures.append(picture)
+        q = np.exp(log_q_w)
+        self.component_ess = 1.0 / float(q @ q)
+        self._resample_move()
+        return log_lik
+
+    @staticmethod
+    def _picture_terms(branches):
+        """Split branches [(log a, Detection or None)] into (log a_0 or None, [(det, log a)])."""
+        log_a0 = next((a for a, d in branches if d is None), None)
+        return log_a0, [(d, a) for a, d in branches if d is not None]
+
+    def _log_picture(self, x, centre, heading, log_a0, detections) -> np.ndarray:
+        """Return log L(x) (M,) of a picture fused by associate() (its docstring)."""
+        terms = []
+        if log_a0 is not None:
+            with np.errstate(divide='ignore'):
+                terms.append(log_a0 + np.log1p(-detection_probability(
+                    self.stereo, x, centre, heading, self.mode, self.dropout)))  # 1 - p_d
+        for detection, log_a in detections:
+            terms.append(log_a + self._log_likelihood(x, *detection))
+        return np.logaddexp.reduce(np.stack(terms), axis=0)
+
     # --- internals -----------------------------------------------------------------------
+    def _kernel_means(self):
+        """Return the Liu-West kernel means mu (N, 2) and their covariance h^2 C (2, 2)."""
+        m, C = weighted_moments(self._x, self._w)
+        a = math.sqrt(1.0 - self.h ** 2)
+        return a * self._x + (1.0 - a) * m, self.h ** 2 * C  # mu = a x + (1 - a) m
+
+    def _kernels(self, y, Q, centre, heading, pose_cov):
+        """
+        Return the kernels' Kalman step by a checked detection y (gaussian) or its pixels.
+
+        :return: (the detection as kept in the history, log N(meas; predicted, S_i) (N,)
+            in measurement space (y, or z in pixel mode), posterior means (N, 2),
+            covariances (2, 2) or (N, 2, 2), Mahalanobis^2 of each kernel's innovation (N,)).
+        """
+        mu, Sk = self._kernel_means()
+        if self.mode == 'gaussian':
+            if pose_cov is not None:
+                Q = Q + pose_measurement_covariance(y, centre, pose_cov)  # Q + J S J^T
+            log_pdf, means, covs = kalman_components(mu, Sk, y, Q)
+            nu = y - mu
+            maha = np.einsum('ni,ij,nj->n', nu, inv2(Sk + Q)[0], nu)  # nu^T S^-1 nu
+            return (y, Q, centre, heading, None), log_pdf, means, covs, maha
+        if not world_to_camera(y, centre, heading)[1] > MIN_DEPTH_M:
+            raise ValueError(f'measurement {y.tolist()} is behind the camera of its '
+                             f'rig pose')
+        z = pixels_from_point(self.stereo, y, centre, heading)
+        R = None
+        if pose_cov is not None:  # R = sigma^2 I + J_u S J_u^T
+            R = self.stereo.sigma ** 2 * np.eye(2) + pixel_pose_covariance(
+                self.stereo, y, centre, heading, pose_cov)
+        log_pdf, means, covs, maha = self._pixel_components(z, mu, Sk, centre, heading, R)
+        return (z, None, centre, heading, R), log_pdf, means, covs, maha
+
     def _log_likelihood(self, x, meas, Q, centre, heading, R=None) -> np.ndarray:
         """
         Return log [l(meas | x) 1[visible(x)]] (M,) of one detection at points x (M, 2).
@@ -483,8 +679,9 @@ class SampleBelief:
 
         Gauss-Newton: x <- mu + K (z - h(x) - H (mu - x)) with H at x, from x = mu, for
         IEKF_ITERATIONS steps (a step that leaves the front of the camera is not taken).
-        Returns (log N(z; h(x) + H (mu - x), S) (N,), means (N, 2), covariances (N, 2, 2)),
-        linearised at the last x; kernels behind the camera get log weight -inf.
+        Returns (log N(z; h(x) + H (mu - x), S) (N,), means (N, 2), covariances (N, 2, 2),
+        Mahalanobis^2 of the innovations (N,)), linearised at the last x; kernels behind the
+        camera get log weight -inf and Mahalanobis^2 inf.
         """
         x = mu
         for _ in range(IEKF_ITERATIONS):
@@ -495,7 +692,10 @@ class SampleBelief:
             x = np.where(ok[:, None], x_next, x)
         y_eq, R, log_jac = self._linearise(z, x, centre, heading, R_pix)
         log_pdf, means, covs = kalman_components(mu, Sk, y_eq, R)
-        return log_pdf - log_jac, means, covs
+        nu = y_eq - mu
+        with np.errstate(invalid='ignore'):
+            maha = np.einsum('ni,nij,nj->n', nu, inv2(Sk + R)[0], nu)  # nu^T S^-1 nu
+        return log_pdf - log_jac, means, covs, np.where(np.isnan(maha), math.inf, maha)
 
     def _resample_move(self) -> None:
         """Resample and move by Metropolis steps (module docstring) if the ESS < N / 2."""
@@ -518,6 +718,12 @@ class SampleBelief:
         self._x, self._w = x, np.full(self.n, 1.0 / self.n)
         self.n_resampled += 1
         self.acceptance = accepted / (MOVE_STEPS * self.n)
+
+
+def _detection_tree(d: Detection) -> dict:
+    """Return a Detection of the history as a JSON tree (read back by _read_detection)."""
+    return {'meas': d[0].tolist(), 'Q': None if d[1] is None else d[1].tolist(),
+            'centre': d[2].tolist(), 'heading': d[3], 'R': None if d[4] is None else d[4].tolist()}
 
 
 def _check_pose(centre, heading):

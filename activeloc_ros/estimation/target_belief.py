@@ -39,14 +39,18 @@ from typing import Optional, Tuple
 from activeloc_ros.estimation.detection import check_dropout, check_mode, detection_probability
 from activeloc_ros.estimation.kalman import (
     check_cov, check_vector, FilterInputError, MAX_CONSECUTIVE_REJECTIONS, REINIT_INFLATION,
-    StaticTargetKF,
+    state_cov, StaticTargetKF,
 )
-from activeloc_ros.estimation.pixel_filter import make_target_filter, PixelStereoFilter
-from activeloc_ros.estimation.rig_pose import check_pose_cov, pose_measurement_covariance
+from activeloc_ros.estimation.pixel_filter import (
+    make_target_filter, MIN_DEPTH_M, pixels_from_point, PixelStereoFilter,
+)
+from activeloc_ros.estimation.rig_pose import (
+    check_pose_cov, pixel_pose_covariance, pose_measurement_covariance,
+)
 from activeloc_ros.estimation.sample_belief import (
-    DEFAULT_N_SAMPLES, SampleBelief, TIGHT_TRACE_M2,
+    BRANCH_MIN, DEFAULT_N_SAMPLES, SampleBelief, TIGHT_TRACE_M2,
 )
-from activeloc_ros.estimation.stereo import StereoModel
+from activeloc_ros.estimation.stereo import StereoModel, world_to_camera
 from activeloc_ros.persistence import StateError, StateReader, to_json
 import numpy as np
 
@@ -128,6 +132,7 @@ class TargetBelief:
                  max_rejections: Optional[int] = MAX_CONSECUTIVE_REJECTIONS):
         x0 = check_vector('prior mean', x0)
         P0 = check_cov('prior covariance', P0)
+        self.prior = (x0.copy(), P0.copy())
         self.sensor = sensor
         self.stereo = StereoModel(sensor)
         self.mode = check_mode(mode)
@@ -189,7 +194,8 @@ class TargetBelief:
         Return the belief's state as a JSON tree: its phase, the sample set or the filter.
 
         ``{"type": "target_belief", <configuration>, "phase": "search" | "filter",
-        "n_negative", "n_reopened", "samples": SampleBelief.state() | null,
+        "n_negative", "n_reopened", "prior_mean", "prior_cov" (what :meth:`reopen` starts
+        from), "samples": SampleBelief.state() | null,
         "filter": StaticTargetKF.state() | PixelStereoFilter.state() | null}``.
         """
         return to_json({
@@ -198,6 +204,7 @@ class TargetBelief:
             'dropout': self.dropout, 'seed': self._seed, 'n_samples': self._n_samples,
             'tight_trace': self._tight_trace, 'phase': self.phase,
             'n_negative': self.n_negative, 'n_reopened': self.n_reopened,
+            'prior_mean': self.prior[0].tolist(), 'prior_cov': self.prior[1].tolist(),
             'samples': None if self.samples is None else self.samples.state(),
             'filter': None if self.filter is None else self.filter.state(),
         }, 'target_belief')
@@ -219,6 +226,7 @@ class TargetBelief:
             r.same(key, value, 'this belief')
         phase = r.text('phase', (SEARCH, FILTER))
         n_negative, n_reopened = r.integer('n_negative', 0), r.integer('n_reopened', 0)
+        prior = (r.numbers('prior_mean', (2,)), state_cov(r, 'prior_cov'))
         if r.is_null('samples') == (phase == SEARCH) or \
                 r.is_null('filter') == (phase == FILTER):
             raise StateError(f'{where}: a {phase!r} belief holds '
@@ -235,6 +243,124 @@ class TargetBelief:
             target_filter.restore(r.raw('filter'), r.path('filter'))
         self.samples, self.filter = samples, target_filter
         self.n_negative, self.n_reopened = n_negative, n_reopened
+        self.prior = prior
+
+    # --- association (activeloc_ros.perception) --------------------------------------
+    def detection_probability(self, centre, heading) -> float:
+        """
+        Return P_D = E[p_d(x)] of a picture from (centre (2,), heading) under the belief.
+
+        The samples' sum_i w_i p_d(x_i) while searching; the filter's Gaussian on the miss
+        update's Gauss-Hermite rule after hand-over.
+        """
+        centre = check_vector('rig centre', centre)
+        heading = float(check_vector('heading', [heading], 1)[0])
+        if self.samples is not None:
+            return float(self.samples.detectable_mass(centre[None], np.array([heading]))[0])
+        pts = self.filter.x + _NODES @ np.linalg.cholesky(self.filter.P).T  # x + L u
+        return float(_NODE_WEIGHTS @ detection_probability(
+            self.stereo, pts, centre, heading, self.mode, self.dropout))
+
+    def predictive(self, y, Q, centre, heading, pose_cov=None) -> Tuple[float, float]:
+        """
+        Return (log p(y), Mahalanobis^2) of a detection y (2,), Q (2, 2) before fusing it.
+
+        p(y) is the belief's predictive density of the triangulated point (per m^2): the
+        sample set's kernel mixture (SampleBelief.predictive), the world filter's N(y; x, P +
+        Q + J S J^T), or the pixel filter's N(z; h(x), H P H^T + R) |det dz/dy| at y (f^2 b /
+        Z^3). Mahalanobis^2 is the filter's innovation's (the samples': the least kernel's),
+        what the gate compares with chi-square. (-inf, inf) behind the camera. No change.
+
+        Raises FilterInputError for a malformed input.
+        """
+        y = check_vector('measurement', y)
+        Q = check_cov('measurement covariance', Q)
+        centre = check_vector('rig centre', centre)
+        heading = float(check_vector('heading', [heading], 1)[0])
+        if pose_cov is not None:
+            try:
+                pose_cov = check_pose_cov(pose_cov)
+            except ValueError as exc:
+                raise FilterInputError(str(exc)) from None
+        if self.samples is not None:
+            return self.samples.predictive(y, Q, centre, heading, pose_cov)
+        x, P = self.filter.x, self.filter.P
+        if isinstance(self.filter, StaticTargetKF):
+            R = Q if pose_cov is None else Q + pose_measurement_covariance(x, centre, pose_cov)
+            S, nu = P + R, y - x  # S = P + Q + J S J^T
+            log_jac = 0.0
+        else:
+            cam = world_to_camera(y, centre, heading)
+            if not cam[1] > MIN_DEPTH_M:
+                return -math.inf, math.inf
+            z = pixels_from_point(self.stereo, y, centre, heading)
+            R = None if pose_cov is None else self.stereo.sigma ** 2 * np.eye(2) + \
+                pixel_pose_covariance(self.stereo, x, centre, heading, pose_cov)
+            nu, S = self.filter.innovation(z, centre, heading, R)  # S = H P H^T + R
+            if not np.all(np.isfinite(S)):
+                return -math.inf, math.inf
+            log_jac = math.log(self.stereo.f ** 2 * self.stereo.b) - 3.0 * math.log(cam[1])
+        m2 = float(nu @ np.linalg.solve(S, nu))
+        log_p = -0.5 * m2 - 0.5 * math.log(float(np.linalg.det(S))) - math.log(2.0 * math.pi)
+        return log_p + log_jac, m2
+
+    def reopen(self, why: str) -> BeliefUpdate:
+        """
+        Start the search again from the prior (a new sample stream): the belief was wrong.
+
+        The front end calls it for a target whose tight belief sits on the object another
+        target holds (two targets are two objects): the search then finds its own.
+        """
+        self.n_reopened += 1
+        self._new_samples(*self.prior)
+        return BeliefUpdate(NEGATIVE, f'search re-opened from the prior: {why}',
+                            reinitialised=True)
+
+    def associate(self, centre, heading, beta_miss: float, detections,
+                  pose_cov=None, choice: Optional[int] = None) -> BeliefUpdate:
+        """
+        Fuse a picture whose detections are this target's with probabilities beta.
+
+        `detections`: [(y (2,), Q (2, 2), beta_j)]; beta_miss + sum beta_j = 1. While
+        searching, the sample set takes the whole mixture (SampleBelief.associate): a
+        wide belief keeps the hypotheses until later pictures tell them apart. A tight
+        belief takes the branch `choice` (0: the miss, k: detections[k - 1]; None: the most
+        probable), a detection (:meth:`detect`) or a miss (:meth:`miss`): inside a tight
+        gate the alternatives are rare, and the pixel filter's batch of measurements
+        cannot hold a mixture.
+
+        The result is FUSED if `choice` is a detection, else NEGATIVE.
+        """
+        weights = [beta_miss] + [b for _, _, b in detections]
+        best = int(np.argmax(weights)) if choice is None else int(choice)
+        if not 0 <= best <= len(detections):
+            raise ValueError(f'choice must be in [0, {len(detections)}], got {choice!r}')
+        if self.samples is None or len(detections) == 0 or max(weights) >= 1.0 - BRANCH_MIN:
+            if best == 0:
+                return self.miss(centre, heading)
+            y, Q, _ = detections[best - 1]
+            return self.detect(y, Q, centre, heading, pose_cov)
+        try:
+            self.samples.associate(centre, heading, beta_miss, detections, pose_cov)
+        except FilterInputError:
+            raise
+        except ValueError as err:
+            if best == 0:
+                return BeliefUpdate(NEGATIVE, f'the picture was impossible under the belief '
+                                    f'({err})')
+            y, Q, _ = detections[best - 1]
+            return self._restart_from(y, Q, str(err))
+        result = NEGATIVE if best == 0 else FUSED
+        if best == 0:
+            self.n_negative += 1
+        if not self.samples.is_tight():
+            return BeliefUpdate(result)
+        try:
+            check_cov('samples covariance', self.samples.cov)
+        except FilterInputError:
+            return BeliefUpdate(result)  # too degenerate for a filter yet: keep the samples
+        self._new_filter(self.samples.mean, self.samples.cov)
+        return BeliefUpdate(result, handed_over=True)
 
     # --- updates ---------------------------------------------------------------------
     def detect(self, y, Q, centre, heading, pose_cov=None) -> BeliefUpdate:
