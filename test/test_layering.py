@@ -19,7 +19,8 @@ PACKAGE = pathlib.Path(__file__).resolve().parents[1] / 'activeloc_ros'
 
 # First component of the module path under activeloc_ros -> rank; higher ranks sit on top.
 RANKS = {
-    '__init__': 9, 'persistence': 0, 'mission': 0, 'estimation': 1, 'solver': 2, 'planners': 3,
+    '__init__': 9, 'persistence': 0, 'mission': 0, 'estimation': 1, 'perception': 2, 'solver': 2,
+    'planners': 3,
     'direct_loop': 4, 'offline': 4, 'plotting': 4, 'nodes': 5, 'in_process': 6, 'bench': 6,
     'cli': 7,
 }

@@ -1,0 +1,277 @@
+"""
+The stereo front end: a picture's detections in, every target's belief updated.
+
+For one picture (the image detections of :mod:`.stereo_detections`, the rig pose it was
+taken from and that pose's covariance) and the beliefs of all targets
+(:class:`~activeloc_ros.estimation.target_belief.TargetBelief`):
+
+1. Triangulate every detection with the stereo model: model columns, disparity d, the point
+   y = c + R(h) [X, Z] and its first-order Q. A detection that is not finite or has d below
+   d_min (the model measures nothing there) is *invalid*: reported, never fused.
+2. Targets in view: P_D,i = E[p_d(x)] under target i's belief, at least P_D_MIN (and the
+   requested target, whatever its P_D: the planner waits for its outcome).
+3. Gate and score each pair: the belief's predictive density p_i(y_j) and Mahalanobis^2
+   (:meth:`~activeloc_ros.estimation.target_belief.TargetBelief.predictive`); outside the
+   chi-square gate (``gate_probability``, 2 dof) the pair is impossible.
+   The clutter density is kappa = clutter_rate / area of the measurable region, per m^2 as
+   the predictive densities are.
+4. Associate jointly (:mod:`.association`): ``jpda`` (default) gives each target the
+   probability beta_ij that detection j is its and beta_i0 that it was missed; ``gnn`` the
+   single most probable assignment. Measured in the README ("Detections, association and
+   clutter"): a wide belief in clutter keeps both hypotheses under jpda, and gnn commits to
+   the wrong one.
+5. Update every target in view (``TargetBelief.associate``): a searching belief takes the
+   mixture of the marginals, a tight one the branch of the most probable association event
+   (gnn's), which also labels each detection (a target, or clutter) and says whether the
+   picture counts as a measurement of a target or a miss. A target in view without any
+   detection gets a miss (negative information).
+
+6. Two targets are two objects: a tight belief in view whose estimate is, within the gate,
+   the same point as another tight belief's re-opens its search from its prior, if its
+   prior makes that point the less likely of the two (``TargetBelief.reopen``). Measured on
+   close layouts: without it two estimates settled on one object and its neighbour was
+   never found.
+
+A target that is not in view is not touched. The kf node and the direct loop run this same
+code, so a mission over DDS and in one process agree.
+"""
+
+from dataclasses import dataclass, field
+import math
+from typing import List, Optional, Sequence
+
+from activeloc_ros.estimation.detection import measurable_area
+from activeloc_ros.estimation.kalman import chi2_gate
+from activeloc_ros.estimation.stereo import camera_to_world, StereoModel
+from activeloc_ros.estimation.target_belief import BeliefUpdate, FILTER, FUSED
+from activeloc_ros.mission.model import SensorConfig
+from activeloc_ros.perception.association import gnn, jpda
+from activeloc_ros.perception.stereo_detections import CLUTTER, INVALID, StereoIntrinsics
+import numpy as np
+
+ASSOCIATIONS = ('jpda', 'gnn')
+
+P_D_MIN = 1e-3
+"""A target whose belief gives the picture a smaller detection probability is not in view."""
+
+CLUTTER_RATE_MIN = 1e-6
+"""Floor of the clutter rate in the scores: a detection outside every gate is always clutter."""
+
+
+@dataclass
+class TargetOutcome:
+    """
+    What one picture did to one target in view.
+
+    index: the target; p_detect: P_D,i; beta_miss and betas {detection: beta}: the
+    association's probabilities; detection: the detection fused as its most probable
+    branch (None: the picture counted as a miss); update: the belief's BeliefUpdate.
+    """
+
+    index: int
+    p_detect: float
+    beta_miss: float
+    betas: dict
+    detection: Optional[int]
+    update: BeliefUpdate
+
+    @property
+    def measured(self) -> bool:
+        """Return True if the picture counts as a measurement of this target."""
+        return self.update.result == FUSED
+
+
+@dataclass
+class PictureReport:
+    """
+    Outcome of one picture: the targets in view, and the label of every detection.
+
+    labels (N,): a target index, CLUTTER or INVALID; points (N, 2): the triangulated points
+    (nan where invalid); invalid: {detection: reason}; fallbacks: clusters associated by
+    gnn because jpda had too many events.
+    """
+
+    targets: List[TargetOutcome]
+    labels: np.ndarray
+    points: np.ndarray
+    invalid: dict = field(default_factory=dict)
+    fallbacks: int = 0
+
+    @property
+    def n_clutter(self) -> int:
+        """Return the number of detections labelled clutter."""
+        return int(np.sum(self.labels == CLUTTER))
+
+    @property
+    def n_associated(self) -> int:
+        """Return the number of detections labelled with a target."""
+        return int(np.sum(self.labels >= 0))
+
+    def outcome(self, index: int) -> Optional[TargetOutcome]:
+        """Return the outcome of target `index`, or None if it was not in view."""
+        return next((t for t in self.targets if t.index == index), None)
+
+
+def check_association(value) -> str:
+    """Return value if it is one of ASSOCIATIONS, else raise ValueError naming it."""
+    if value not in ASSOCIATIONS:
+        raise ValueError(f"association must be one of {', '.join(ASSOCIATIONS)}, got "
+                         f'{value!r}')
+    return value
+
+
+def check_clutter_rate(value) -> float:
+    """Return the clutter rate as a float >= 0, else raise ValueError naming it."""
+    try:
+        rate = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f'clutter_rate must be a number >= 0, got {value!r}') from None
+    if not (math.isfinite(rate) and rate >= 0.0):
+        raise ValueError(f'clutter_rate must be a finite number >= 0, got {value!r}')
+    return rate
+
+
+class StereoFrontEnd:
+    """
+    Associate the detections of each picture to targets and update their beliefs.
+
+    :param sensor: the mission's stereo rig (the model of Q, p_d and the gate).
+    :param intrinsics: how the detections' image coordinates map to the model's columns;
+        default: the sensor's (:meth:`StereoIntrinsics.from_sensor`).
+    :param clutter_rate: the detector's mean number of false detections per picture.
+    :param association: 'jpda' or 'gnn' (module docstring).
+    :param gate_probability: chi-square (2 dof) probability of the gate.
+    :param dropout: probability that a visible target yields nothing (as the beliefs').
+    """
+
+    def __init__(self, sensor: SensorConfig, intrinsics: Optional[StereoIntrinsics] = None,
+                 clutter_rate: float = 0.0, association: str = 'jpda',
+                 gate_probability: float = 0.999, dropout: float = 0.0):
+        self.stereo = StereoModel(sensor)
+        self.intrinsics = StereoIntrinsics.from_sensor(sensor) if intrinsics is None \
+            else intrinsics
+        self.clutter_rate = check_clutter_rate(clutter_rate)
+        self.association = check_association(association)
+        self.gate = chi2_gate(gate_probability)
+        self.dropout = float(dropout)
+        self.area = measurable_area(self.stereo)
+
+    @property
+    def log_clutter_density(self) -> float:
+        """Return log kappa, kappa = clutter_rate / measurable area (per m^2)."""
+        return math.log(max(self.clutter_rate, CLUTTER_RATE_MIN) / self.area)
+
+    def triangulate(self, detections, centre, heading):
+        """
+        Return (points (N, 2), covariances (N, 2, 2), {invalid detection: reason}).
+
+        :param detections: (N, 3) image coordinates (u_L, v, u_R).
+        """
+        det = np.asarray(detections, dtype=float).reshape(-1, 3)
+        columns = self.intrinsics.to_model(det)
+        n = len(det)
+        points, covs = np.full((n, 2), np.nan), np.full((n, 2, 2), np.nan)
+        invalid = {}
+        for j in range(n):
+            if not np.all(np.isfinite(det[j])):
+                invalid[j] = 'not finite'
+                continue
+            d = columns[j, 0] - columns[j, 1]
+            if not d >= self.stereo.d_min:
+                invalid[j] = (f'disparity {d:.4g} px below min_disparity_px '
+                              f'{self.stereo.d_min:g}')
+                continue
+            cam = self.stereo.triangulate(columns[j])  # Z = f b / d, X = b (u_L + u_R) / 2d
+            points[j] = camera_to_world(cam, centre, heading)
+            covs[j] = self.stereo.world_cov(points[j], centre, heading)
+        return points, covs, invalid
+
+    def process(self, beliefs: Sequence, detections, centre, heading, pose_cov=None,
+                requested: Optional[int] = None) -> PictureReport:
+        """
+        Fuse one picture into the beliefs (module docstring) and return what it did.
+
+        :param beliefs: every target's TargetBelief, in mission order (updated in place).
+        :param detections: (N, 3) image coordinates (u_L, v, u_R) of the picture.
+        :param centre: the rig centre (2,) and heading of the picture; pose_cov its (3, 3)
+            covariance over (c_x, c_y, h), or None (exact).
+        :param requested: the target the picture was taken for (always updated), or None.
+        """
+        centre = np.asarray(centre, dtype=float)
+        heading = float(heading)
+        points, covs, invalid = self.triangulate(detections, centre, heading)
+        n_det = len(points)
+        valid = [j for j in range(n_det) if j not in invalid]
+        in_view, p_detect = [], []
+        for i, belief in enumerate(beliefs):
+            p = belief.detection_probability(centre, heading)
+            if p >= P_D_MIN or i == requested:
+                in_view.append(i)
+                p_detect.append(p)
+        log_kappa = self.log_clutter_density
+        log_ratio = np.full((len(in_view), n_det), -math.inf)
+        log_drop = math.log1p(-self.dropout) if self.dropout < 1.0 else -math.inf
+        for row, i in enumerate(in_view):
+            if p_detect[row] <= 0.0:
+                continue
+            for j in valid:
+                log_p, m2 = beliefs[i].predictive(points[j], covs[j], centre, heading,
+                                                  pose_cov)
+                if m2 <= self.gate and math.isfinite(log_p):
+                    log_ratio[row, j] = log_drop + log_p - log_kappa  # log e_ij / kappa_j
+        with np.errstate(divide='ignore'):
+            log_miss = np.log1p(-np.minimum(np.array(p_detect), 1.0))  # log (1 - P_D)
+        event = gnn(log_ratio, log_miss)  # the most probable association: the labels
+        beta, fallbacks = (event, 0) if self.association == 'gnn' else \
+            jpda(log_ratio, log_miss)
+        labels = np.full(n_det, CLUTTER, dtype=int)
+        for j in invalid:
+            labels[j] = INVALID
+        outcomes = []
+        for row, i in enumerate(in_view):
+            dets = [(j, beta[row, 1 + j]) for j in valid if beta[row, 1 + j] > 0.0]
+            choice = int(np.argmax(event[row]))  # 0: missed, 1 + j: detection j
+            update = beliefs[i].associate(
+                centre, heading, float(beta[row, 0]),
+                [(points[j], covs[j], b) for j, b in dets], pose_cov,
+                choice=0 if choice == 0 else 1 + [j for j, _ in dets].index(choice - 1))
+            detection = None if choice == 0 else choice - 1
+            if detection is not None:
+                labels[detection] = i
+            outcomes.append(TargetOutcome(i, float(p_detect[row]), float(beta[row, 0]),
+                                          dict(dets), detection, update))
+        for outcome in outcomes:
+            duplicate = self._duplicate_of(beliefs, outcome.index, in_view)
+            if duplicate is not None:
+                outcome.update = beliefs[outcome.index].reopen(
+                    f'it sat on the object of target {duplicate}')
+        return PictureReport(outcomes, labels, points, invalid, fallbacks)
+
+    def _duplicate_of(self, beliefs, i: int, in_view) -> Optional[int]:
+        """
+        Return the target whose tight belief holds the same object as target i's, or None.
+
+        Two filters whose estimates are the same point within the gate (x_i - x_k)^T (P_i +
+        P_k)^-1 (x_i - x_k) <= gate hold one object, which two targets cannot be. The one
+        whose prior makes that point less likely (log N(x; prior)) is the duplicate: only
+        it is named here, so exactly one of the two re-opens.
+        """
+        if beliefs[i].phase != FILTER:
+            return None
+        x_i, P_i = beliefs[i].x, beliefs[i].P
+        for k in in_view:
+            if k == i or beliefs[k].phase != FILTER:
+                continue
+            d = x_i - beliefs[k].x
+            if float(d @ np.linalg.solve(P_i + beliefs[k].P, d)) > self.gate:
+                continue
+            if _prior_log_density(beliefs[i], x_i) < _prior_log_density(beliefs[k], x_i):
+                return k
+        return None
+
+
+def _prior_log_density(belief, x) -> float:
+    """Return log N(x; prior) of a target's prior (up to the common constant)."""
+    x0, P0 = belief.prior
+    d = np.asarray(x, dtype=float) - x0
+    return -0.5 * float(d @ np.linalg.solve(P0, d)) - 0.5 * math.log(np.linalg.det(P0))

@@ -1,0 +1,134 @@
+"""The stereo front end: triangulation, gates, joint association and the updates it makes."""
+
+import math
+
+from activeloc_ros.estimation.stereo import camera_to_world, StereoModel, world_to_camera
+from activeloc_ros.estimation.target_belief import FILTER, NEGATIVE, SEARCH, TargetBelief
+from activeloc_ros.mission.model import SensorConfig
+from activeloc_ros.perception.frontend import (
+    check_association, check_clutter_rate, StereoFrontEnd,
+)
+from activeloc_ros.perception.stereo_detections import CLUTTER, INVALID, StereoIntrinsics
+import numpy as np
+import pytest
+
+SENSOR = SensorConfig()
+STEREO = StereoModel(SENSOR)
+INTR = StereoIntrinsics.from_sensor(SENSOR)
+C, H = np.zeros(2), 0.0
+
+
+def image(points, centre=C, heading=H):
+    """Return the image detections (N, 3) of world points, from the geometry alone."""
+    cam = world_to_camera(np.asarray(points, dtype=float), centre, heading)
+    return INTR.to_image(STEREO.project(cam))
+
+
+def tight(x, P=None, estimator='world', seed=0):
+    return TargetBelief(x, 0.5 * np.eye(2) if P is None else P, SENSOR, 'gaussian',
+                        estimator, gate=None, seed=seed)
+
+
+def test_triangulation_recovers_the_points_and_marks_the_invalid():
+    pts = np.array([[10.0, 1.0], [25.0, -4.0]])
+    det = np.vstack([image(pts), [[600.0, 10.0, 599.9]], [[np.nan, 1.0, 2.0]]])
+    front = StereoFrontEnd(SENSOR)
+    points, covs, invalid = front.triangulate(det, C, H)
+    np.testing.assert_allclose(points[:2], pts, atol=1e-9)
+    np.testing.assert_allclose(covs[0], STEREO.world_cov(pts[0], C, H))
+    assert sorted(invalid) == [2, 3] and 'min_disparity_px' in invalid[2]
+
+
+def test_a_tight_target_takes_its_detection_as_a_kalman_step():
+    x, P = np.array([10.0, 0.5]), 0.5 * np.eye(2)
+    y = np.array([10.3, 0.2])
+    far_clutter = camera_to_world([-5.0, 30.0], C, H)  # 30 m deep, 5 m to the left
+    beliefs = [tight(x, P)]
+    report = StereoFrontEnd(SENSOR, clutter_rate=1.0).process(
+        beliefs, image([y, far_clutter]), C, H)
+    assert report.labels.tolist() == [0, CLUTTER] and report.n_clutter == 1
+    assert report.targets[0].measured and report.targets[0].detection == 0
+    Q = STEREO.world_cov(y, C, H)
+    K = P @ np.linalg.inv(P + Q)  # x+ = x + K (y - x), P+ = (I - K) P
+    np.testing.assert_allclose(beliefs[0].x, x + K @ (y - x), atol=1e-9)
+    np.testing.assert_allclose(beliefs[0].P, (np.eye(2) - K) @ P, atol=1e-9)
+
+
+def test_an_empty_picture_is_a_miss_of_the_targets_in_view_only():
+    beliefs = [tight([10.0, 0.0]), tight([-10.0, 0.0])]  # the second is behind the camera
+    report = StereoFrontEnd(SENSOR).process(beliefs, np.zeros((0, 3)), C, H)
+    assert [t.index for t in report.targets] == [0]
+    assert report.targets[0].update.result == NEGATIVE and not report.targets[0].measured
+    assert (beliefs[0].n_negative, beliefs[1].n_negative) == (1, 0)
+
+
+def test_the_requested_target_is_updated_even_out_of_view():
+    beliefs = [tight([-10.0, 0.0])]
+    report = StereoFrontEnd(SENSOR).process(beliefs, np.zeros((0, 3)), C, H, requested=0)
+    assert report.outcome(0) is not None and report.outcome(0).p_detect == 0.0
+
+
+@pytest.mark.parametrize('association', ['jpda', 'gnn'])
+def test_two_targets_side_by_side_are_told_apart_in_any_order(association):
+    xs = np.array([[12.0, 2.0], [12.0, -2.0]])
+    ys = xs + np.array([[0.2, -0.1], [-0.1, 0.15]])
+    for order in ([0, 1], [1, 0]):
+        beliefs = [tight(x) for x in xs]
+        report = StereoFrontEnd(SENSOR, clutter_rate=1.0, association=association).process(
+            beliefs, image(ys[order]), C, H)
+        assert report.labels.tolist() == order
+        for i in range(2):
+            assert np.linalg.norm(beliefs[i].x - ys[i]) < np.linalg.norm(xs[i] - ys[i])
+
+
+def test_a_detection_outside_every_gate_is_clutter_whatever_the_clutter_rate():
+    beliefs = [tight([10.0, 0.0], 0.01 * np.eye(2))]
+    report = StereoFrontEnd(SENSOR, clutter_rate=0.0).process(
+        beliefs, image([[10.0, 3.0]]), C, H)  # 3 m aside: far outside the lateral sigma
+    assert report.labels.tolist() == [CLUTTER] and not report.targets[0].measured
+
+
+def test_a_searching_belief_keeps_both_hypotheses_in_clutter():
+    belief = TargetBelief([15.0, 0.0], 25.0 * np.eye(2), SENSOR, 'gaussian', 'world', seed=4)
+    assert belief.phase == SEARCH
+    y, clutter = np.array([13.0, 2.0]), np.array([17.0, -3.0])
+    front = StereoFrontEnd(SENSOR, clutter_rate=3.0)
+    report = front.process([belief], image([y, clutter]), C, H)
+    outcome = report.outcome(0)
+    assert 0.0 < outcome.beta_miss < 1.0 and len(outcome.betas) == 2
+    samples, weights = belief.cloud()
+    near = [float(weights @ (np.linalg.norm(samples - p, axis=1) < 2.0)) for p in (y, clutter)]
+    assert min(near) > 0.05  # both modes carry weight: nothing is decided yet
+
+
+def test_the_pixel_filter_scores_in_pixel_space():
+    belief = tight([20.0, 0.0], np.diag([0.5, 3.0]), estimator='pixel')
+    assert belief.phase == FILTER
+    y = np.array([21.0, 0.1])
+    log_p, m2 = belief.predictive(y, STEREO.world_cov(y, C, H), C, H)
+    nu, S = belief.filter.innovation(belief.filter.pixels_from_point(y, C, H), C, H)
+    assert m2 == pytest.approx(float(nu @ np.linalg.solve(S, nu)))
+    Z = world_to_camera(y, C, H)[1]
+    want = -0.5 * m2 - 0.5 * math.log(np.linalg.det(S)) - math.log(2 * math.pi) + \
+        math.log(STEREO.f ** 2 * STEREO.b / Z ** 3)
+    assert log_p == pytest.approx(want)
+
+
+@pytest.mark.parametrize('value', ['nearest', None, 3])
+def test_bad_association_names_are_refused(value):
+    with pytest.raises(ValueError, match='association'):
+        check_association(value)
+
+
+@pytest.mark.parametrize('value', [-1.0, math.inf, 'many', None])
+def test_bad_clutter_rates_are_refused(value):
+    with pytest.raises(ValueError, match='clutter_rate'):
+        check_clutter_rate(value)
+    with pytest.raises(ValueError, match='clutter_rate'):
+        StereoFrontEnd(SENSOR, clutter_rate=value)
+
+
+def test_invalid_detections_are_labelled_and_never_fused():
+    beliefs = [tight([10.0, 0.0])]
+    report = StereoFrontEnd(SENSOR).process(beliefs, [[600.0, 1.0, 599.5]], C, H)
+    assert report.labels.tolist() == [INVALID] and not report.targets[0].measured
