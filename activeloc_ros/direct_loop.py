@@ -24,12 +24,17 @@ from typing import Callable, List, Optional, Sequence, Tuple, Union
 
 from activeloc_ros.estimation.kalman import chi2_gate, FilterInputError
 from activeloc_ros.estimation.stereo import StereoModel
-from activeloc_ros.estimation.target_belief import belief_seed, TargetBelief
+from activeloc_ros.estimation.target_belief import belief_seed, FILTER, TargetBelief
 from activeloc_ros.mission.model import Mission
 from activeloc_ros.mission.scenarios import draw_true_positions, TruthMode
+from activeloc_ros.perception.camera_sim import clutter_stream, simulate_picture
+from activeloc_ros.perception.frontend import StereoFrontEnd
 from activeloc_ros.planners.base import CLOSED, FAILED, OPEN, Planner
 from activeloc_ros.planners.search import SearchPlanner
 import numpy as np
+
+
+DETECTION_MODES = ('requested', 'all')
 
 
 def noise_streams(seed: int, n: int) -> List[np.random.Generator]:
@@ -136,6 +141,80 @@ class TargetResult:
     reason: str = ''
 
 
+CALIBRATION_BINS = 10
+
+
+@dataclass
+class DetectionCounts:
+    """
+    How the front end labelled the detections of a mission (``detections='all'``).
+
+    targets: true detections; clutter: false ones; swapped: a target's detection labelled
+    as another target's; lost: a target's detection labelled clutter (or invalid); false:
+    clutter labelled as a target's. Mis-associated = swapped + lost + false. The ``tight_``
+    counts are those of the detections the front end fused as hard decisions: of a target
+    whose belief was tight (a filter) before the picture (true detections: the true
+    target's; clutter: the target it was labelled with, if tight). A searching belief takes
+    the association's probabilities instead (a mixture), so its labels commit nothing.
+    calibration_n / calibration_hits (CALIBRATION_BINS,): the association probabilities
+    beta_ij of every (target in view, detection) pair by tenth, and how often the detection
+    was that target's.
+    """
+
+    pictures: int = 0
+    targets: int = 0
+    clutter: int = 0
+    swapped: int = 0
+    lost: int = 0
+    false: int = 0
+    tight_targets: int = 0
+    tight_clutter: int = 0
+    tight_wrong: int = 0
+    fallbacks: int = 0
+    calibration_n: List[int] = field(default_factory=lambda: [0] * CALIBRATION_BINS)
+    calibration_hits: List[int] = field(default_factory=lambda: [0] * CALIBRATION_BINS)
+    records: List[Tuple[int, int, bool]] = field(default_factory=list)
+    """Every detection as (true label, front end label, hard decision): for re-scoring."""
+
+    @property
+    def total(self) -> int:
+        """Return the number of detections."""
+        return self.targets + self.clutter
+
+    @property
+    def mis_associated(self) -> int:
+        """Return swapped + lost + false."""
+        return self.swapped + self.lost + self.false
+
+    def add(self, truth_labels, report, tight) -> None:
+        """
+        Count one picture: its true labels (N,) against the front end's PictureReport.
+
+        :param tight: per target, whether its belief was tight before the picture.
+        """
+        truth, got = np.asarray(truth_labels), np.asarray(report.labels)
+        true_det = truth >= 0
+        self.pictures += 1
+        self.targets += int(np.sum(true_det))
+        self.clutter += int(np.sum(~true_det))
+        wrong = (true_det & (got != truth)) | (~true_det & (got >= 0))
+        self.swapped += int(np.sum(true_det & (got >= 0) & (got != truth)))
+        self.lost += int(np.sum(true_det & (got < 0)))
+        self.false += int(np.sum(~true_det & (got >= 0)))
+        committed = np.array([bool(tight[t]) if t >= 0 else (g >= 0 and bool(tight[g]))
+                              for t, g in zip(truth, got)], dtype=bool)
+        self.tight_targets += int(np.sum(committed & true_det))
+        self.tight_clutter += int(np.sum(committed & ~true_det))
+        self.tight_wrong += int(np.sum(committed & wrong))
+        self.records += [(int(t), int(g), bool(c)) for t, g, c in zip(truth, got, committed)]
+        self.fallbacks += int(report.fallbacks)
+        for outcome in report.targets:
+            for j, beta in outcome.betas.items():
+                k = min(int(beta * CALIBRATION_BINS), CALIBRATION_BINS - 1)
+                self.calibration_n[k] += 1
+                self.calibration_hits[k] += int(truth[j] == outcome.index)
+
+
 @dataclass
 class MissionResult:
     """Outcome of one mission run (the fields of summary.json)."""
@@ -153,6 +232,7 @@ class MissionResult:
     path: List[List[float]] = field(default_factory=list)
     decision_seconds: List[float] = field(default_factory=list)
     search_decisions: List[bool] = field(default_factory=list)
+    detections: Optional[DetectionCounts] = None
 
 
 def target_status(log, n_measurements: int) -> str:
@@ -165,18 +245,24 @@ def target_status(log, n_measurements: int) -> str:
 
 
 def summarize(mission: Mission, planner: Planner, filters, truths, path, distance, steps,
-              noise, seed, wall, latencies, completed) -> MissionResult:
-    """Build the MissionResult from the final filters and the planner's logs."""
+              noise, seed, wall, latencies, completed, measured=None) -> MissionResult:
+    """
+    Build the MissionResult from the final filters and the planner's logs.
+
+    :param measured: per target the pictures that measured it, when pictures report every
+        target in view; None: the planner's count (a picture measures its target only).
+    """
     rho = mission.planner.rho
     results = []
     for i, (t, kf) in enumerate(zip(mission.targets, filters)):
         err = kf.x - truths[i]
+        n_meas = planner.targets[i].measurements if measured is None else int(measured[i])
         results.append(TargetResult(
             name=t.name, true_position=truths[i].tolist(), final_estimate=kf.x.tolist(),
             covariance=kf.P.tolist(), error_m=float(np.linalg.norm(err)),
             nees=float(err @ np.linalg.solve(kf.P, err)), trace=float(np.trace(kf.P)),
-            measurements=planner.targets[i].measurements, misses=planner.targets[i].misses,
-            status=target_status(planner.targets[i], planner.targets[i].measurements),
+            measurements=n_meas, misses=planner.targets[i].misses,
+            status=target_status(planner.targets[i], n_meas),
             reason=planner.targets[i].reason))
     objective = (1.0 - rho) * sum(math.sqrt(r.trace) for r in results) + rho * distance
     return MissionResult(
@@ -191,7 +277,8 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
                 gate_probability: Optional[float] = 0.999, dropout: float = 0.0,
                 on_step: Optional[Callable[[int], None]] = None,
                 estimator: str = 'world',
-                pose_noise: Optional[PoseNoise] = None) -> MissionResult:
+                pose_noise: Optional[PoseNoise] = None, *, detections: str = 'requested',
+                clutter_rate: float = 0.0, association: str = 'jpda') -> MissionResult:
     """
     Run one mission to completion with the direct loop.
 
@@ -208,6 +295,11 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
         :data:`activeloc_ros.estimation.pixel_filter.ESTIMATORS` ('pixel', ...), fed the pixels
         recovered from the triangulated point and the rig pose.
     :param pose_noise: rig pose noise (module docstring); None: exact poses.
+    :param detections: 'requested' (the picture measures the planner's target only, or
+        misses it) or 'all' (a camera: every visible target and clutter, through the
+        stereo front end, :mod:`activeloc_ros.perception`).
+    :param clutter_rate: 'all': mean false detections per picture, simulated and assumed.
+    :param association: 'all': the front end's 'jpda' or 'gnn'.
     """
     t0 = time.perf_counter()
     truths = mission_truths(mission) if truths is None else np.asarray(truths, dtype=float)
@@ -225,6 +317,16 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
         white = _three('white_stddev', pose_noise.white_stddev)
         bias = pose_noise.mission_bias(bias_rng)
         told = pose_noise.told()
+    if detections not in DETECTION_MODES:
+        raise ValueError(f"detections must be 'requested' or 'all', got {detections!r}")
+    camera = None
+    if detections == 'all':
+        frontend = StereoFrontEnd(mission.sensor, clutter_rate=clutter_rate,
+                                  association=association, dropout=dropout,
+                                  gate_probability=0.999 if gate_probability is None
+                                  else gate_probability)
+        camera = (frontend, clutter_stream(seed), DetectionCounts(),
+                  np.zeros(mission.n_targets, dtype=int))
     position = np.array(mission.robot.start, dtype=float)
     path = [position.copy()]
     distance, steps, latencies, searches = 0.0, 0, [], []
@@ -250,6 +352,22 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
             error = bias + white_rng.standard_normal(3) * white
             centre, heading = position + error[:2], float(action.heading + error[2])
             pose_cov = told
+        if camera is not None:
+            frontend, clutter_rng, counts, measured = camera
+            picture = simulate_picture(stereo, frontend.intrinsics, truths,
+                                       (position, action.heading), rngs, drop_rng,
+                                       clutter_rng, noise, dropout, clutter_rate,
+                                       (centre, heading))
+            tight = [f.phase == FILTER for f in filters]
+            report = frontend.process(filters, picture.detections, centre, heading,
+                                      pose_cov, requested=i)
+            counts.add(picture.labels, report, tight)
+            for outcome in report.targets:
+                measured[outcome.index] += outcome.measured
+            planner.report(report.outcome(i).measured)
+            if on_step is not None:
+                on_step(steps)
+            continue
         dropped = drop_rng.random() < dropout
         meas = None if dropped and stereo.visible(truths[i], position, action.heading) else \
             stereo.simulate(truths[i], position, action.heading, rngs[i], mode=noise,
@@ -267,11 +385,15 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
         if on_step is not None:
             on_step(steps)
     result = summarize(mission, planner, filters, truths, path, distance, steps, noise, seed,
-                       time.perf_counter() - t0, latencies, completed)
+                       time.perf_counter() - t0, latencies, completed,
+                       None if camera is None else camera[3])
     result.search_decisions = searches
+    if camera is not None:
+        result.detections = camera[2]
     return result
 
 
-__all__ = ['CLOSED', 'FAILED', 'OPEN', 'MissionResult', 'PoseNoise', 'TargetResult',
+__all__ = ['CLOSED', 'DETECTION_MODES', 'DetectionCounts', 'FAILED', 'OPEN',
+           'MissionResult', 'PoseNoise', 'TargetResult',
            'draw_truths', 'dropout_stream', 'mission_truths', 'noise_streams',
            'pose_noise_streams', 'run_mission']

@@ -20,11 +20,13 @@ SIGNATURES = {
     'cached_policy': ['mission', 'log'],
     'make_planner': ['kind', 'mission', 'policy', 'seed', 'views_per_target', 'max_misses'],
     'run_mission': ['mission', 'planner', 'seed', 'noise', 'truths', 'max_steps',
-                    'gate_probability', 'dropout', 'on_step', 'estimator', 'pose_noise'],
+                    'gate_probability', 'dropout', 'on_step', 'estimator', 'pose_noise',
+                    'detections', 'clutter_rate', 'association'],
     'draw_truths': ['mission', 'seed', 'max_sigma', 'mode'],
 }
 # Parameters added after the first release are keyword-only, so positional calls keep working.
-KEYWORD_ONLY = {'draw_truths': ['mode']}
+KEYWORD_ONLY = {'draw_truths': ['mode'],
+                'run_mission': ['detections', 'clutter_rate', 'association']}
 TYPES = ('Action', 'Mission', 'MissionError', 'MissionResult', 'Planner', 'Policy',
          'PolicyFileError', 'TargetResult')
 

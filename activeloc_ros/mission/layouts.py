@@ -37,26 +37,38 @@ SIGMA_RANGE_M = (3.0, 15.0)
 #: Candidate positions tried per target before giving up.
 TRIES_PER_TARGET = 2000
 
+#: ``close:M`` layouts (:func:`close_layout_mission`): every prior's sigma (m), the least
+#: spacing of the means (m) and the square's side per sqrt(M) (m). The spacing is half of
+#: 2 sigma, and random sequential addition at this side covers about half the square with
+#: the spacing discs, so every target has a neighbour within 2 sigma (measured: 20 layouts
+#: of 6, nearest neighbours 10.0-18.6 m, median 11.4 m).
+CLOSE_SIGMA_M = 10.0
+CLOSE_SPACING_M = 10.0
+CLOSE_SIDE_M = 12.5
+
 #: Second entry of the geometry stream's seed, ``default_rng([seed, LAYOUT_STREAM])``; the
 #: truths use ``default_rng(seed)`` (mode full), so the two are independent.
 LAYOUT_STREAM = 0x1A70
 
 
-def parse_layout(text: str) -> Optional[int]:
+def parse_layout(text: str, kinds=('random',)) -> Optional[int]:
     """
-    Parse a benchmark layout: ``'preset'`` gives None, ``'random:M'`` gives M (1..20).
+    Parse a benchmark layout: ``'preset'`` gives None, ``'<kind>:M'`` gives M (1..20).
 
+    :param kinds: the layout kinds accepted ('random', 'close').
     :raises ValueError: naming the text, for anything else.
     """
     if text == 'preset':
         return None
-    if isinstance(text, str) and text.startswith('random:'):
-        digits = text[len('random:'):]
-        if digits.isdigit() and 1 <= int(digits) <= MAX_TARGETS:
-            return int(digits)
-        raise ValueError(f'layout {text!r}: M must be an integer in 1..{MAX_TARGETS} '
-                         f'(e.g. random:6)')
-    raise ValueError(f'unknown layout {text!r}; choose preset or random:M')
+    for kind in kinds:
+        if isinstance(text, str) and text.startswith(f'{kind}:'):
+            digits = text[len(kind) + 1:]
+            if digits.isdigit() and 1 <= int(digits) <= MAX_TARGETS:
+                return int(digits)
+            raise ValueError(f'layout {text!r}: M must be an integer in 1..{MAX_TARGETS} '
+                             f'(e.g. {kind}:6)')
+    raise ValueError(f'unknown layout {text!r}; choose preset or ' +
+                     ' or '.join(f'{kind}:M' for kind in kinds))
 
 
 def scatter_points(m: int, side_m: float, min_spacing_m: float,
@@ -147,3 +159,17 @@ def random_layout_mission(m: int, seed: int, *, base: Optional[Mission] = None,
         for i in range(m)
     ]
     return mission_from_dict(data, f'random_layout_mission(m={m}, seed={seed})')
+
+
+def close_layout_mission(m: int, seed: int, *, base: Optional[Mission] = None) -> Mission:
+    """
+    Build a ``random`` mission whose targets are closer together than their priors' 2 sigma.
+
+    :func:`random_layout_mission` with isotropic priors of sigma CLOSE_SIGMA_M, means at
+    least CLOSE_SPACING_M apart in a square of side CLOSE_SIDE_M sqrt(m): the association
+    test of a stereo front end, where one picture often holds several targets whose priors
+    overlap. Truths from the whole prior (mode full), as in every random layout.
+    """
+    side = CLOSE_SIDE_M * math.sqrt(m) if isinstance(m, int) and m > 0 else None
+    return random_layout_mission(m, seed, base=base, min_spacing_m=CLOSE_SPACING_M,
+                                 side_m=side, sigma_range_m=(CLOSE_SIGMA_M, CLOSE_SIGMA_M))
