@@ -22,6 +22,13 @@ Conventions (README, 'ROS 2 interface'):
   and width N with the float64 fields ``x``, ``y``, ``weight`` (offsets 0, 8, 16, point_step
   24, the host's byte order, is_dense); no belief (None, a target handed over to its filter)
   is the empty cloud, width 0. The round trip is bit-exact.
+* A picture's stereo detections (N, 3) (u_L, v, u_R), image pixels of a rectified pair, are a
+  ``sensor_msgs/PointCloud2`` of height 1 and width N with the fields ``u_l``, ``v``,
+  ``u_r`` (:data:`DETECTION_FIELDS`; written float64, read float32 or float64, any offsets
+  and byte order; other fields are ignored). A picture with no detection is the empty
+  cloud: it still says "nothing was seen" (negative information).
+* The stereo intrinsics are the two cameras' ``sensor_msgs/CameraInfo``: the rectified
+  projection matrices P (the right one with P[3] = -f b) and the image size.
 
 Every reader and writer raises ValueError naming the offending field and value when a number
 is not finite (or a shape is wrong); structural checks on covariances (symmetry, positive
@@ -38,7 +45,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Quaternion
 import numpy as np
-from sensor_msgs.msg import PointCloud2, PointField
+from sensor_msgs.msg import CameraInfo, PointCloud2, PointField
 
 UNUSED_COVARIANCE = 0.0
 """Value written to every 6x6 covariance entry outside the top-left x-y block."""
@@ -53,6 +60,10 @@ _STAMP_TEXT = re.compile(r'([0-9]{1,10})\.([0-9]{9})')
 CLOUD_FIELDS = ('x', 'y', 'weight')
 """The fields of a belief cloud, float64 each, at offsets 0, 8, 16."""
 CLOUD_POINT_STEP = 24
+
+DETECTION_FIELDS = ('u_l', 'v', 'u_r')
+"""The fields of a stereo detection cloud, in the order of a detection (u_L, v, u_R)."""
+_FIELD_FORMATS = {PointField.FLOAT32: 'f4', PointField.FLOAT64: 'f8'}
 
 DiagnosticLevel = Union[int, bytes]
 Cloud = Optional[Tuple[np.ndarray, np.ndarray]]  # (samples (N, 2), weights (N,)) or None
@@ -388,6 +399,132 @@ def cloud_to_numpy(msg: PointCloud2, frame_id: str = 'map') -> Cloud:
     if not weights.sum() > 0.0:
         raise ValueError('weights must not all be zero')
     return samples, weights
+
+
+# --- stereo detections and intrinsics -----------------------------------------------------
+
+
+def detections_to_cloud(detections, stamp: Optional[Time] = None,
+                        frame_id: str = '') -> PointCloud2:
+    """
+    Build the PointCloud2 of a picture's detections (N, 3) (u_L, v, u_R), fields float64.
+
+    :raises ValueError: on a wrong shape or a non-finite coordinate.
+    """
+    det = np.asarray(detections, dtype=float)
+    det = _finite_array('detections', det.reshape(-1, 3) if det.size else np.zeros((0, 3)),
+                        (det.size // 3, 3))
+    msg = PointCloud2()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.height = 1
+    msg.fields = [PointField(name=name, offset=8 * k, datatype=PointField.FLOAT64, count=1)
+                  for k, name in enumerate(DETECTION_FIELDS)]
+    msg.is_bigendian = sys.byteorder == 'big'
+    msg.point_step = 24
+    msg.is_dense = True
+    msg.width = len(det)
+    msg.row_step = msg.point_step * msg.width
+    msg.data = np.ascontiguousarray(det, dtype='=f8').tobytes()
+    return msg
+
+
+def cloud_to_detections(msg: PointCloud2) -> np.ndarray:
+    """
+    Return the detections (N, 3) (u_L, v, u_R), float64, of a detection cloud.
+
+    Accepts any PointCloud2 of height 1 (or an empty one) whose fields include u_l, v and
+    u_r, each one FLOAT32 or FLOAT64 (count 1) inside the point, in either byte order; other
+    fields are ignored.
+
+    :raises ValueError: naming what is wrong: a field missing, repeated, of another type or
+        outside the point, sizes that do not add up, a coordinate that is not finite.
+    """
+    fields = {}
+    for field in msg.fields:
+        if field.name in fields:
+            raise ValueError(f'field {field.name!r} appears twice')
+        fields[field.name] = field
+    formats = []
+    for name in DETECTION_FIELDS:
+        field = fields.get(name)
+        if field is None:
+            raise ValueError(f'field {name!r} is missing (fields: '
+                             f'{", ".join(repr(f.name) for f in msg.fields) or "none"}): a '
+                             f'detection cloud has fields {", ".join(DETECTION_FIELDS)}')
+        if field.datatype not in _FIELD_FORMATS or field.count != 1:
+            raise ValueError(f'field {name!r} must be one FLOAT32 ({PointField.FLOAT32}) or '
+                             f'FLOAT64 ({PointField.FLOAT64}), got datatype {field.datatype} '
+                             f'count {field.count}')
+        size = 4 if field.datatype == PointField.FLOAT32 else 8
+        if field.offset + size > msg.point_step:
+            raise ValueError(f'field {name!r} at offset {field.offset} does not fit in '
+                             f'point_step {msg.point_step}')
+        formats.append(('>' if msg.is_bigendian else '<') + _FIELD_FORMATS[field.datatype])
+    spans = sorted((fields[n].offset, fields[n].offset + int(f[-1])) for n, f in
+                   zip(DETECTION_FIELDS, formats))
+    if any(a[1] > b[0] for a, b in zip(spans, spans[1:])):
+        raise ValueError(f'fields u_l, v, u_r overlap (offsets '
+                         f'{[fields[k].offset for k in DETECTION_FIELDS]})')
+    n = int(msg.height) * int(msg.width)
+    if n == 0:
+        if len(msg.data):
+            raise ValueError(f'an empty cloud ({msg.height} x {msg.width}) must have no data, '
+                             f'got {len(msg.data)} bytes')
+        return np.zeros((0, 3))
+    if msg.height != 1:
+        raise ValueError(f'height must be 1, got {msg.height}')
+    if msg.row_step != msg.point_step * msg.width:
+        raise ValueError(f'row_step must be point_step * width = '
+                         f'{msg.point_step * msg.width}, got {msg.row_step}')
+    if len(msg.data) != msg.row_step:
+        raise ValueError(f'data must have row_step = {msg.row_step} bytes, got '
+                         f'{len(msg.data)}')
+    dtype = np.dtype({'names': list(DETECTION_FIELDS), 'formats': formats,
+                      'offsets': [fields[k].offset for k in DETECTION_FIELDS],
+                      'itemsize': msg.point_step})
+    points = np.frombuffer(bytes(msg.data), dtype=dtype, count=n)
+    det = np.stack([points[name].astype(float) for name in DETECTION_FIELDS], -1)
+    bad = ~np.all(np.isfinite(det), axis=1)
+    if np.any(bad):
+        raise ValueError(f'detections must be finite (detection {int(np.argmax(bad))} is '
+                         f'{det[int(np.argmax(bad))].tolist()})')
+    return det
+
+
+def camera_info_message(P, width: int, height: int, stamp: Optional[Time] = None,
+                        frame_id: str = '') -> CameraInfo:
+    """
+    Build the CameraInfo of one rectified camera with projection matrix P (12 numbers).
+
+    K is P's left 3x3 block, R the identity, no distortion (the images are rectified).
+    """
+    P = [float(v) for v in np.asarray(P, dtype=float).reshape(12)]
+    msg = CameraInfo()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.width, msg.height = int(width), int(height)
+    msg.distortion_model = 'plumb_bob'
+    msg.d = [0.0] * 5
+    msg.k = [P[0], P[1], P[2], P[4], P[5], P[6], P[8], P[9], P[10]]
+    msg.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    msg.p = P
+    return msg
+
+
+def camera_info_projection(msg: CameraInfo) -> Tuple[np.ndarray, int, int]:
+    """
+    Return (P (12,), width, height) of a CameraInfo.
+
+    :raises ValueError: for a non-finite P or an image size of zero.
+    """
+    P = _finite_array('camera_info P', list(msg.p), (12,))
+    if msg.width < 1 or msg.height < 1:
+        raise ValueError(f'camera_info image size must be at least 1 x 1, got {msg.width} x '
+                         f'{msg.height}')
+    return P, int(msg.width), int(msg.height)
 
 
 # --- diagnostics --------------------------------------------------------------------------

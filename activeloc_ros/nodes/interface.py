@@ -34,6 +34,17 @@ PLANNER_PATH_TOPIC = 'planner/path'
 # The kf's last event of every target, latched: what a restarted planner missed.
 KF_STATUS_TOPIC = 'kf/status'
 PLANNER_MARKERS_TOPIC = 'planner/markers'
+# A stereo detector's pictures (sensor_msgs/PointCloud2, fields u_l, v, u_r: image pixels
+# of the rectified pair; conversions.cloud_to_detections), stamped with the picture's time
+# (a robot_pose stamp), frame_id the camera's; the empty cloud is a picture of nothing.
+DETECTIONS_TOPIC = 'stereo/detections'
+# The rectified cameras' intrinsics (sensor_msgs/CameraInfo): f, principal points, and
+# the baseline from the right one's P[3] = -f b.
+LEFT_CAMERA_INFO_TOPIC = 'stereo/left/camera_info'
+RIGHT_CAMERA_INFO_TOPIC = 'stereo/right/camera_info'
+# The believed base pose of each picture on stereo/detections (same stamp), kept with it,
+# as targets/<name>/picture_pose is with a measurement.
+STEREO_PICTURE_POSE_TOPIC = 'stereo/picture_pose'
 DIAGNOSTICS_TOPIC = 'diagnostics'
 
 
@@ -74,6 +85,13 @@ BELIEF_FIELDS = ('x', 'y', 'weight')
 
 
 # --- QoS ----------------------------------------------------------------------------------
+def sensor_data(depth: int = 5) -> QoSProfile:
+    """Return best effort, volatile, keep-last `depth`: matches any publisher (camera_info)."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.VOLATILE)
+
+
 def reliable(depth: int = 10) -> QoSProfile:
     """Return a reliable, volatile, keep-last profile of `depth` (a fresh object)."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
@@ -106,6 +124,18 @@ MISS_QOS = kept(10)
 # The robot pose of each measurement, kept with it: a restarted kf that never received the
 # robot_pose of a measurement sent while it was down still finds it.
 PICTURE_POSE_QOS = kept(10)
+# Pictures are kept like measurements (a restarted kf gets them again); a detector that
+# publishes volatile or best effort needs the kf's detections_qos 'reliable' or
+# 'sensor_data' (DETECTIONS_QOS_CHOICES).
+DETECTIONS_QOS = kept(10)
+DETECTIONS_QOS_CHOICES = {'kept': DETECTIONS_QOS, 'reliable': reliable(10),
+                          'sensor_data': sensor_data(10)}
+# Camera drivers publish camera_info best effort with every image: a best-effort
+# subscription matches them and a reliable (or latched) publisher alike.
+CAMERA_INFO_QOS = sensor_data(5)
+# The simulated camera's publishers: latched, so a late subscriber gets the intrinsics and
+# a best-effort one (CAMERA_INFO_QOS) matches too.
+CAMERA_INFO_PUBLISHER_QOS = latched()
 ESTIMATE_QOS = latched()
 BELIEF_QOS = latched()
 PLANNER_PATH_QOS = latched()
@@ -142,6 +172,8 @@ class StatusName(WireText):
     STEREO_SENSOR_CONFIG = 'stereo_sensor/config'  # once at start
     STEREO_SENSOR_INPUT = 'stereo_sensor/input'  # a rejected robot_pose
     KF = 'kf'  # one per measurement or miss message, key result
+    KF_PICTURE = 'kf/picture'  # one per detections message: association and clutter
+    KF_CAMERA = 'kf/camera_info'  # intrinsics received, refused or unlike the mission's
     ROBOT_SIM = 'robot_sim'  # one per goal event, key event
 
 
