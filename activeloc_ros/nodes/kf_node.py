@@ -24,6 +24,14 @@ Topics (relative names, QoS from :mod:`activeloc_ros.nodes.interface`):
   target, each reliable, transient local, depth 10 (the sensor keeps its last ten: a kf
   started late or restarted receives them; :mod:`activeloc_ros.nodes.kf_state` skips what it
   had processed);
+* subscribes ``stereo/detections`` (sensor_msgs/PointCloud2, fields u_l, v, u_r: a
+  stereo detector's picture of every target in view, frame ``camera_frame``, stamped with
+  the robot pose it was taken from; QoS ``detections_qos``, default reliable, transient
+  local, depth 10) and ``stereo/picture_pose`` (as ``targets/<name>/picture_pose``: the
+  robot pose of that stamp); ``observe_target`` (std_msgs/String, reliable, depth 10: the
+  target the next picture is taken for); with ``intrinsics_source`` ``camera_info``,
+  ``stereo/left/camera_info`` and ``stereo/right/camera_info`` (sensor_msgs/CameraInfo,
+  best effort, depth 5). Pictures: :mod:`activeloc_ros.nodes.kf_pictures` and below;
 * subscribes ``robot_pose`` (type ``robot_pose_type``: PoseStamped, Odometry or
   PoseWithCovarianceStamped; reliable, depth 10; :mod:`activeloc_ros.nodes.pose_input`) and
   keeps the last 200 valid poses (frame ``map``, finite, non-zero stamp) as rig poses
@@ -55,14 +63,15 @@ search the belief re-opens its new samples), the estimate, then the event's stat
 three stamped with the event's stamp. A rejection publishes its status only: the latched
 cloud and estimate stay valid.
 
-Diagnostics contract: every measurement or miss message received gets exactly ONE status
-named ``kf`` (hardware_id = the node's fully qualified name), level OK (``fused``,
-``negative``) or WARN (``rejected``), with these keys, all values strings, in this order:
+Diagnostics contract: every measurement or miss message received, and every target a
+picture updates, gets exactly ONE status named ``kf`` (hardware_id = the node's fully
+qualified name), level OK (``fused``, ``negative``) or WARN (``rejected``), with these keys,
+all values strings, in this order:
 
 =============  ============================================================================
 key            value
 =============  ============================================================================
-target         the target whose topic it came in on
+target         the target whose topic it came in on (a picture: the target updated)
 result         ``fused`` (a measurement) | ``negative`` (a miss) | ``rejected`` (either)
 category       '' when fused; ``reinitialised`` when the belief restarted (see below); else
                ``frame_id`` (frame is not 'map'), ``non_finite`` (NaN/Inf in x, y or the 2x2
@@ -102,6 +111,47 @@ rig pose of its message, and the pose covariance does not enter the detection pr
 These terms are honest for pose errors independent between pictures; a bias constant over
 the mission (a map offset) is not absorbed by them (README, "Pose uncertainty").
 
+Pictures (``stereo/detections``). A picture names no target: the stereo front end
+(:class:`~activeloc_ros.perception.frontend.StereoFrontEnd` on the mission's sensor, the
+intrinsics in use, ``clutter_rate``, ``association``, the gate of ``gate_probability`` (also
+with ``gate_enabled`` false: association needs a gate) and ``dropout``; the direct loop's
+``detections='all'``) triangulates its detections from the rig pose of its stamp (found as
+a measurement's: ``stereo/picture_pose``, else robot_pose, waiting the same way), associates
+them with the targets in view and updates each one. Every target in view then gets its
+usual event (cloud, estimate, ``kf`` status with result ``fused`` if the picture measured it,
+else ``negative``; ``rejected`` with category ``gate`` or ``posterior`` if a tight filter
+refused the detection it was given), counted as a measurement's or a miss's. The target
+last named on ``observe_target`` is passed to the next picture processed and then cleared:
+it is updated whatever its detection probability, so the planner always gets an outcome
+event for the target it asked about. A picture processed before (its key in the book of any
+target, :mod:`.kf_state`) is skipped without a status. Then ONE status ``kf/picture``, level
+OK, message ``processed``, keys ``result`` (processed), ``category`` (''), ``reason``
+(''), ``stamp``, ``detections`` (how many), ``associated`` (labelled with a target),
+``clutter``, ``invalid`` (not triangulable: disparity below d_min), ``in_view`` (the
+targets updated, comma-separated names), ``labels`` (each detection's most probable origin,
+e.g. '0:T1,1:clutter,2:invalid'), ``association``, ``clutter_rate``, ``fallbacks``
+(clusters jpda handed to gnn) and ``requested`` (the target passed, or ''). A refused
+picture changes no belief and gets one ``kf/picture`` WARN, message ``refused``, keys
+``result``, ``category``, ``reason`` and ``stamp``; categories ``frame_id`` (frame_id is
+not ``camera_frame``), ``stamp`` (zero, more than ``max_future_s`` ahead, or older than the
+last picture processed or any target's last event), ``cloud`` (malformed: a field missing
+or of another type, sizes, a non-finite detection), ``camera_info`` (source camera_info and
+no valid pair yet), ``pose`` (no robot_pose at its stamp) and ``posterior`` (the front end
+raised; every belief is put back).
+
+Status ``kf/camera_info`` (source ``camera_info``): the latest valid left/right pair is
+used (:meth:`~activeloc_ros.perception.stereo_detections.StereoIntrinsics.from_projections`).
+The first valid pair, and any change of it, publishes level OK, message ``received``, or
+WARN ``mismatch`` when f, b or the image width differ from the mission's sensor (the
+beliefs' model stays the mission's); keys ``result``, ``reason``, ``in_use``, ``focal_px``,
+``baseline_m``, ``cx_left``, ``cx_right``, ``cy``, ``width``, ``height``, ``mismatch``. A
+refused CameraInfo (non-finite P, image size 0) or pair (focal length <= 0, baseline <= 0,
+left P[3] != 0, left and right focal lengths or image sizes differ) is ignored (the pair in
+use stays) and publishes WARN ``refused`` with the reason, once per new reason (cameras
+publish at frame rate); a pair whose two stamps differ is not refused but waited on (the
+mate of a new calibration may be on its way), and a picture refused for want of intrinsics
+names the pair's problem.
+
 A rejected message leaves that target's belief unchanged and the node keeps running.
 Restarts (category ``reinitialised``, reason saying which), so a wrong belief can never lock
 a target out for good: the ``max_consecutive_rejections``-th gate rejection in a row of a
@@ -126,10 +176,18 @@ may be from a measurement's). ``noise_mode`` (read-only, ``gaussian`` | ``pixel`
 0, default 0): the sensor's, as the stereo_sensor node is given them; target i's samples are
 seeded :func:`~activeloc_ros.estimation.target_belief.belief_seed` (seed, i).
 ``state_file`` (read-only, '' = none): the crash-safe state of :mod:`.kf_state`, written
-after every message processed and restored at start.
+after every message processed (once per picture) and restored at start. Pictures:
+``clutter_rate`` (float in [0, 1e6], default 1.0: the detector's mean false detections per
+picture) and ``association`` (``jpda`` | ``gnn``, default ``jpda``), both may change at run
+time (the front end is rebuilt, as on a change of ``gate_probability``);
+``intrinsics_source`` (read-only, ``mission`` | ``camera_info``, default ``mission``),
+``camera_frame`` (read-only, default ``stereo_camera``), ``detections_qos`` (read-only,
+``kept`` | ``reliable`` | ``sensor_data``, default ``kept``: the subscription's QoS, to match
+a detector that publishes volatile or best effort).
 """
 
 from collections import deque, OrderedDict
+import contextlib
 import functools
 import time
 
@@ -157,6 +215,7 @@ from activeloc_ros.nodes.interface import (
     MISS_QOS, miss_topic, NodeName, PICTURE_POSE_QOS, picture_pose_topic, StatusKey,
     StatusName,
 )
+from activeloc_ros.nodes.kf_pictures import PictureInput
 from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.pose_history import NONE, PoseHistory, WAIT
 from activeloc_ros.nodes.pose_input import RobotPose, RobotPoseInput
@@ -224,6 +283,7 @@ class KalmanFilterNode(Node):
         self._mission_sha = mission.sha256
         self._books = {name: kf_state.TargetBook() for name in names}
         self._key = None  # kf_state.message_key of the message being processed
+        self._deferred = None  # statuses of a picture's events, until its one save
         self._restore()
 
         self._status = StatusPublisher(self)
@@ -244,9 +304,10 @@ class KalmanFilterNode(Node):
             self._subs.append(self.create_subscription(
                 PoseWithCovarianceStamped, picture_pose_topic(name),
                 self._on_picture_pose, PICTURE_POSE_QOS))
+        self._pictures = PictureInput(self, p, mission, dropout)
         self.add_post_set_parameters_callback(self._on_parameters_set)
         self._poses = PoseHistory()
-        self._pending = deque()  # (name, msg, deadline or None) waiting for a pose
+        self._pending = deque()  # (retry, refuse, msg, deadline or None) waiting for a pose
         self._picture_poses = OrderedDict()  # stamp ns -> (pose, S) from picture_pose
         self._pending_timer = self.create_timer(0.1, self._retry_pending)
 
@@ -271,6 +332,11 @@ class KalmanFilterNode(Node):
         return dict(self._beliefs)
 
     @property
+    def pictures(self) -> PictureInput:
+        """Return the picture input (its front end, intrinsics and counts; read them)."""
+        return self._pictures
+
+    @property
     def fused_counts(self):
         """Return the number of measurements fused so far, by target name."""
         return {name: book.fused for name, book in self._books.items()}
@@ -291,7 +357,7 @@ class KalmanFilterNode(Node):
 
     @property
     def pending_count(self) -> int:
-        """Return the number of measurements waiting for a later robot pose."""
+        """Return the number of measurements and pictures waiting for a later robot pose."""
         return len(self._pending)
 
     # --- parameters -----------------------------------------------------------------------
@@ -308,6 +374,7 @@ class KalmanFilterNode(Node):
                 belief.gate = gate  # the filter a hand-over builds
                 if belief.filter is not None:
                     belief.filter.gate = gate
+        self._pictures.on_parameters(parameters)
 
     # --- callbacks ------------------------------------------------------------------------
     def _check_stamp(self, name: str, stamp, what: str = 'stamp') -> bool:
@@ -357,7 +424,8 @@ class KalmanFilterNode(Node):
         except ValueError as exc:
             self._reject(name, KfCategory.NON_FINITE, str(exc), stamp)
             return
-        found = self._pose_for(name, msg, deadline)
+        found = self._pose_for(msg, functools.partial(self._on_measurement, name),
+                               functools.partial(self._refuse_measurement, name), deadline)
         if found is None:
             return  # rejected, or waiting for a later pose
         pose, pose_cov = found
@@ -374,10 +442,7 @@ class KalmanFilterNode(Node):
             self._reject(name, KfCategory.COVARIANCE, str(exc), stamp)
             return
         if update.result == REJECTED:
-            gated = not searching and belief.gate is not None and \
-                update.mahalanobis2 > belief.gate
-            self._reject(name, KfCategory.GATE if gated else KfCategory.POSTERIOR,
-                         update.reason, stamp, update.mahalanobis2)
+            self._refused_update(name, stamp, searching, update)
             return
         self._books[name].fused += 1
         self._event(name, stamp, searching, update, KfResult.FUSED)
@@ -438,18 +503,20 @@ class KalmanFilterNode(Node):
         self._retry_pending()
 
     def _retry_pending(self) -> None:
-        """Try the measurements waiting for a pose again (each waits again, or is done)."""
+        """Try the messages waiting for a pose again (each waits again, or is done)."""
         waiting, self._pending = self._pending, deque()
-        for name, measurement, deadline in waiting:
-            self._on_measurement(name, measurement, deadline)
+        for retry, _, msg, deadline in waiting:
+            retry(msg, deadline)
 
-    def _pose_for(self, name: str, msg: PoseWithCovarianceStamped, deadline=None):
+    def _pose_for(self, msg, retry, refuse, deadline=None):
         """
         Return ((centre (2,), heading), S (3, 3) or None) of the rig pose at msg's stamp.
 
         The sensor's picture_pose of that stamp, else the robot_pose nearest it. None if the
-        measurement was rejected or waits: for a later robot_pose, or (POSE_WAIT_S) for its
-        picture_pose, which a restarted kf may receive after the measurement.
+        message (a measurement or a picture) was refused or waits: for a later robot_pose,
+        or (POSE_WAIT_S) for its picture_pose, which a restarted kf may receive after it.
+        A waiting message is processed again by retry(msg, deadline) once a pose arrives;
+        refuse(msg, reason) refuses it (no pose for its stamp).
         """
         stamp_ns = stamp_to_nanoseconds(msg.header.stamp)
         if stamp_ns in self._picture_poses:
@@ -460,22 +527,26 @@ class KalmanFilterNode(Node):
             now = time.monotonic()
             deadline = now + POSE_WAIT_S if deadline is None else deadline
             if now < deadline:
-                self._pending.append((name, msg, deadline))
+                self._pending.append((retry, refuse, msg, deadline))
                 return None
         if found.outcome == WAIT:
             if len(self._pending) >= MAX_PENDING:
-                old_name, old, _ = self._pending.popleft()
-                key, self._key = self._key, kf_state.message_key(old)
-                self._reject(old_name, KfCategory.POSE,
-                             f'no robot_pose arrived for its stamp ({MAX_PENDING} '
-                             f'measurements waiting)', old.header.stamp)
-                self._key = key
-            self._pending.append((name, msg, deadline))
+                _, old_refuse, old, _ = self._pending.popleft()
+                old_refuse(old, f'no robot_pose arrived for its stamp ({MAX_PENDING} '
+                           f'messages waiting)')
+            self._pending.append((retry, refuse, msg, deadline))
             return None
         if found.outcome == NONE:
-            self._reject(name, KfCategory.POSE, found.reason, msg.header.stamp)
+            refuse(msg, found.reason)
             return None
         return found.pose, found.cov
+
+    def _refuse_measurement(self, name: str, msg: PoseWithCovarianceStamped,
+                            reason: str) -> None:
+        """Reject a measurement that has no rig pose (it may be a waiting one: its own key)."""
+        key, self._key = self._key, kf_state.message_key(msg)
+        self._reject(name, KfCategory.POSE, reason, msg.header.stamp)
+        self._key = key
 
     # --- outputs --------------------------------------------------------------------------
     def _event(self, name: str, stamp, searching: bool, update: BeliefUpdate,
@@ -492,6 +563,14 @@ class KalmanFilterNode(Node):
         self._publish_belief(name, stamp, searching or belief.phase == SEARCH)
         self._publish_status(name, result, KfCategory.REINITIALISED if update.reinitialised
                              else KfCategory.NONE, update.reason, stamp, update.mahalanobis2)
+
+    def _refused_update(self, name: str, stamp, searching: bool, update: BeliefUpdate) -> None:
+        """Reject a detection the belief refused: its filter's gate, or the posterior."""
+        belief = self._beliefs[name]
+        gated = not searching and belief.gate is not None and \
+            update.mahalanobis2 > belief.gate
+        self._reject(name, KfCategory.GATE if gated else KfCategory.POSTERIOR,
+                     update.reason, stamp, update.mahalanobis2)
 
     def _reject(self, name: str, category: KfCategory, reason: str, stamp,
                 mahalanobis2=None) -> None:
@@ -530,9 +609,31 @@ class KalmanFilterNode(Node):
         status = self._status.make(StatusName.KF, level, result, values)
         book.last_status = (status.level[0], status.message,
                             [(kv.key, kv.value) for kv in status.values])
+        if self._deferred is not None:
+            self._deferred.append(status)  # a picture: sent after its one save
+            return
         self._save()  # before anything says what happened: a restart then knows it too
         self._status.send(status)
         self._publish_kf_status()
+
+    @contextlib.contextmanager
+    def _one_save(self):
+        """
+        Save the state once for every event inside, then send their statuses in order.
+
+        A picture updates several targets: one write holds all of them (with the picture's
+        key in each one's book), so a restart finds the picture whole or not at all.
+        """
+        self._deferred = []
+        try:
+            yield
+        finally:
+            deferred, self._deferred = self._deferred, None
+            if deferred:
+                self._save()
+                for status in deferred:
+                    self._status.send(status)
+                self._publish_kf_status()
 
     def _publish_kf_status(self) -> None:
         """Publish the last status of every target that has one on kf/status (latched)."""

@@ -15,6 +15,13 @@ without a status. So the measurement and miss topics can be transient local: a k
 restarts receives again what the sensor sent while it was down (and what it processed but
 had not saved yet), and fuses each exactly once. (A message with a zero stamp has no key: it
 is refused each time it comes.)
+
+A picture (``stereo/detections``, :mod:`activeloc_ros.nodes.kf_pictures`) updates several
+targets at once: its key goes into the book of every target it updated, a picture whose key
+is in any book is skipped, and the file is written once for the whole picture, after every
+target's update and before any of its statuses. So a restart finds a picture either in
+every book it updated or in none (nothing of it fused, it is processed again). A picture
+that updated no target leaves no key: processed again, it changes nothing.
 """
 
 from dataclasses import dataclass, field
@@ -46,22 +53,32 @@ class TargetBook:
 
 def message_key(msg) -> Optional[int]:
     """
-    Return the key (a signed 64-bit int) of a measurement or miss message; None: zero stamp.
+    Return the key (a signed 64-bit int) of a measurement, miss or picture; None: zero stamp.
 
     The blake2b digest of the frame, the stamp and every number the kf reads: two messages
-    with the same key are the same picture's.
+    with the same key are the same picture's. A picture (sensor_msgs/PointCloud2 of
+    ``stereo/detections``) is keyed by its frame, stamp, layout (fields, sizes, byte order)
+    and data bytes.
     """
     stamp = msg.header.stamp
     if stamp.sec == 0 and stamp.nanosec == 0:
         return None
+    digest = hashlib.blake2b(digest_size=8)
+    digest.update(msg.header.frame_id.encode('utf-8', 'replace'))
+    digest.update(struct.pack('<iI', stamp.sec, stamp.nanosec))
+    if hasattr(msg, 'fields'):  # a picture: its layout, then its bytes as they are
+        for f in msg.fields:
+            digest.update(f.name.encode('utf-8', 'replace') + b'\0')
+            digest.update(struct.pack('<IBI', f.offset, f.datatype, f.count))
+        digest.update(struct.pack('<IIIIB?', msg.height, msg.width, msg.point_step,
+                                  msg.row_step, msg.is_bigendian, msg.is_dense))
+        digest.update(bytes(msg.data))
+        return int.from_bytes(digest.digest(), 'little', signed=True)
     pose = msg.pose.pose if hasattr(msg.pose, 'covariance') else msg.pose
     numbers = [pose.position.x, pose.position.y, pose.position.z, pose.orientation.x,
                pose.orientation.y, pose.orientation.z, pose.orientation.w]
     if hasattr(msg.pose, 'covariance'):
         numbers += list(msg.pose.covariance)
-    digest = hashlib.blake2b(digest_size=8)
-    digest.update(msg.header.frame_id.encode('utf-8', 'replace'))
-    digest.update(struct.pack('<iI', stamp.sec, stamp.nanosec))
     digest.update(struct.pack(f'<{len(numbers)}d', *numbers))
     return int.from_bytes(digest.digest(), 'little', signed=True)
 
