@@ -96,3 +96,11 @@ def test_bad_inputs_are_refused(log_ratio, log_miss):
         jpda(log_ratio, log_miss)
     with pytest.raises(ValueError):
         gnn(log_ratio, log_miss)
+
+
+def test_a_surely_detected_target_with_nothing_in_its_gate_is_missed():
+    # No event is possible (P_D = 1, no gated detection): the honest report is the miss.
+    log_ratio = np.array([[-math.inf, -math.inf]])
+    for beta in (gnn(log_ratio, np.array([-math.inf])),
+                 jpda(log_ratio, np.array([-math.inf]))[0]):
+        np.testing.assert_array_equal(beta, [[1.0, 0.0, 0.0]])

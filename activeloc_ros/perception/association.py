@@ -18,7 +18,8 @@ unassigned detections is common to every event, Bar-Shalom & Fortmann's JPDA).
   of each cluster (targets linked by a shared gated detection); a cluster with more than
   MAX_EVENTS events falls back to :func:`gnn`.
 * :func:`gnn` returns the single most probable event (scipy's linear_sum_assignment on the
-  costs -log), as 0/1 marginals in the same layout.
+  costs -log), as 0/1 marginals in the same layout. Where no event is possible (a target
+  with P_D = 1 and nothing in its gate) that target is reported missed.
 """
 
 import math
@@ -100,7 +101,9 @@ def gnn(log_ratio, log_miss) -> np.ndarray:
     cost[np.arange(n_t), n_d + np.arange(n_t)] = np.where(np.isfinite(m), -m, FORBIDDEN)
     rows, cols = linear_sum_assignment(cost)
     for i, c in zip(rows, cols):
-        beta[i, 1 + c if c < n_d else 0] = 1.0
+        # A forbidden cost is no assignment: a target surely detected (P_D = 1) with no
+        # detection in its gate is reported missed, which says its belief was wrong.
+        beta[i, 1 + c if c < n_d and cost[i, c] < FORBIDDEN else 0] = 1.0
     return beta
 
 
