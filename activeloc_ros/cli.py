@@ -144,6 +144,18 @@ def _register_sim(subparsers):
     parser.add_argument('--abort', type=float, default=0.0, metavar='P',
                         help='imperfect robot: give a goal up mid-way with probability P '
                              '(default: 0)')
+    parser.add_argument('--detections', choices=('requested', 'all'), default='requested',
+                        help='requested: the sensor measures the target it is told to look at '
+                             '(default); all: it is a camera that reports every target in '
+                             'view, unnamed, and the kf associates them')
+    parser.add_argument('--clutter', type=float, default=0.0, metavar='RATE',
+                        help='with --detections all: false detections per picture, simulated '
+                             'and assumed by the kf (default: 0)')
+    parser.add_argument('--association', choices=('jpda', 'gnn'), default='jpda',
+                        help='with --detections all: the kf\'s association (default: jpda)')
+    parser.add_argument('--rate-hz', type=float, default=0.0, metavar='HZ',
+                        help='with --detections all: also take pictures at this rate, per wall '
+                             'second (default: 0, on request only)')
     parser.add_argument('--resume', action='store_true',
                         help='go on from the state files of an interrupted run in OUT/state '
                              '(default: start afresh)')
@@ -164,12 +176,21 @@ def _cmd_sim(args) -> int:
         raise MissionError('--abort', '', f'must be in [0, 1], got {args.abort}')
     if not 0.0 <= args.stop_short <= 1000.0:
         raise MissionError('--stop-short', '', f'must be in [0, 1000], got {args.stop_short}')
+    if not 0.0 <= args.clutter <= 100.0:
+        raise MissionError('--clutter', '', f'must be in [0, 100], got {args.clutter}')
+    if not 0.0 <= args.rate_hz <= 100.0:
+        raise MissionError('--rate-hz', '', f'must be in [0, 100], got {args.rate_hz}')
+    if args.detections == 'requested' and (args.clutter or args.rate_hz):
+        raise MissionError('--clutter/--rate-hz', '', 'need --detections all (a sensor told '
+                                                      'which target to look at sees no clutter)')
     try:
         summary = run_sim(args.mission, args.policy, args.out, seed=args.seed,
                           noise=args.noise, planner=args.planner, time_scale=args.time_scale,
                           timeout_s=args.timeout, progress=not args.quiet,
                           dropout=args.dropout, estimator=args.estimator,
-                          stop_short=args.stop_short, abort=args.abort, resume=args.resume)
+                          stop_short=args.stop_short, abort=args.abort, resume=args.resume,
+                          detections=args.detections, clutter_rate=args.clutter,
+                          association=args.association, rate_hz=args.rate_hz)
     except PolicyFileError as exc:
         print(f'error: {exc}', file=sys.stderr)
         return EXIT_USAGE
@@ -247,6 +268,31 @@ def _register_bench(subparsers):
                             help='output folder (default: bench/estimators)')
     estimators.set_defaults(func=_cmd_bench_estimators)
 
+    frontend = commands.add_parser(
+        'frontend', help='stereo front end (every target in view, clutter) vs told-which-target',
+        description='Run the DP policy with the sensor told which target to look at, and with '
+                    'a camera that reports every target in view and a Poisson number of false '
+                    'detections per picture through the front end (jpda or gnn), on the same '
+                    'seeds and truths (whole prior), for a preset and a close layout; report '
+                    'localized targets, NEES beyond 99.9 %, H, pictures, mis-associated '
+                    'detections and the calibration of the association probabilities.')
+    _add_mission_argument(frontend)
+    frontend.add_argument('--seeds', type=int, default=20, help='seeds 0..N-1 (default: 20)')
+    frontend.add_argument('--layouts', default='preset,close:6', metavar='LIST',
+                          help='comma-separated: preset (the mission) and/or close:M '
+                               '(default: preset,close:6)')
+    frontend.add_argument('--clutter', default='0,1,5', metavar='LIST',
+                          help='false detections per picture (default: 0,1,5)')
+    frontend.add_argument('--association', default='jpda,gnn', metavar='LIST',
+                          help='jpda and/or gnn (default: jpda,gnn)')
+    frontend.add_argument('--noise', choices=('gaussian', 'pixel'), default='pixel',
+                          help='noise mode (default: pixel)')
+    frontend.add_argument('--estimator', choices=('world', 'pixel'), default='pixel',
+                          help='filter after hand-over (default: pixel)')
+    frontend.add_argument('--out', default='bench/frontend', metavar='DIR',
+                          help='output folder (default: bench/frontend)')
+    frontend.set_defaults(func=_cmd_bench_frontend)
+
     figures = commands.add_parser(
         'figures', help="regenerate the paper's figures (PNG)",
         description='Regenerate Fig. 1-4 of the paper with this package (DP planner, direct '
@@ -321,6 +367,27 @@ def _cmd_bench_estimators(args) -> int:
     return estimators.main(args.mission, _positive_seeds(args.seeds), args.noise,
                            Path(args.out), truths=args.truths,
                            pose_noise=estimators.pose_noise_from_args(args))
+
+
+def _cmd_bench_frontend(args) -> int:
+    from pathlib import Path
+    from activeloc_ros.bench import frontend
+    from activeloc_ros.mission.layouts import parse_layout
+    from activeloc_ros.perception.frontend import check_association, check_clutter_rate
+    try:
+        layouts = [k.strip() for k in args.layouts.split(',') if k.strip()]
+        for layout in layouts:
+            parse_layout(layout, kinds=('close',))
+        clutter = [check_clutter_rate(k) for k in args.clutter.split(',') if k.strip()]
+        associations = [check_association(k.strip()) for k in args.association.split(',')
+                        if k.strip()]
+    except ValueError as exc:
+        raise MissionError('bench frontend', '', str(exc)) from None
+    if not layouts or not associations:
+        raise MissionError('bench frontend', '', '--layouts and --association must not be '
+                                                 'empty')
+    return frontend.main(args.mission, _positive_seeds(args.seeds), Path(args.out), layouts,
+                         clutter, associations, args.noise, args.estimator)
 
 
 def _cmd_bench_figures(args) -> int:

@@ -44,7 +44,9 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
             seed: int = 0, noise: str = 'pixel', planner: str = 'dp',
             time_scale: float = 200.0, timeout_s: float = 600.0, progress: bool = True,
             dropout: float = 0.0, estimator: Optional[str] = None, stop_short: float = 0.0,
-            abort: float = 0.0, resume: bool = False) -> dict:
+            abort: float = 0.0, resume: bool = False, detections: str = 'requested',
+            clutter_rate: float = 0.0, association: str = 'jpda',
+            rate_hz: float = 0.0) -> dict:
     """
     Run one mission through the real nodes in this process and write its outputs.
 
@@ -58,6 +60,12 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
     :param stop_short: robot_sim's ``stop_short_m`` (an imperfect robot stops up to this
         far short of each goal).
     :param abort: robot_sim's ``abort_probability`` (of giving a goal up mid-way).
+    :param detections: 'requested' (the sensor measures the target it is told to) or 'all'
+        (the sensor is a camera: ``report_all``, every target in view and ``clutter_rate``
+        false detections per picture; the kf's front end associates them with
+        ``association``, assuming that clutter rate).
+    :param rate_hz: 'all': the sensor also takes pictures at this rate (per wall second:
+        the robot runs time_scale times faster), 0: on request only.
 
     :return: the summary dictionary (also written to out_dir/summary.json).
     """
@@ -148,13 +156,18 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
         sensor = StereoSensorNode(context=ctx, parameter_overrides=[
             mission_param, Parameter('noise_mode', value=noise),
             Parameter('seed', value=int(seed)), Parameter('dropout', value=float(dropout)),
+            Parameter('report_all', value=detections == 'all'),
+            Parameter('clutter_rate', value=float(clutter_rate)),
+            Parameter('rate_hz', value=float(rate_hz) if detections == 'all' else 0.0),
             state('stereo_sensor')])
         # The kf's sample beliefs and the planner's search views use the sensor's detection
         # model: the same noise mode and dropout (and the seed) as the sensor.
         kf = KalmanFilterNode(context=ctx, parameter_overrides=[
             mission_param, Parameter('measurement_model', value=estimator),
             Parameter('noise_mode', value=noise), Parameter('dropout', value=float(dropout)),
-            Parameter('seed', value=int(seed)), state('kf')])
+            Parameter('seed', value=int(seed)),
+            Parameter('clutter_rate', value=float(clutter_rate)),
+            Parameter('association', value=association), state('kf')])
         plan = PlannerNode(policy=policy, context=ctx, parameter_overrides=[
             mission_param, Parameter('planner', value=planner),
             Parameter('seed', value=int(seed)), Parameter('noise_mode', value=noise),
@@ -188,7 +201,9 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
         result = summarize(mission, plan.planner, filters, mission_truths(mission),
                            [mission.robot.start] + plan.path, plan.distance_m,
                            len(plan.outcomes), noise, seed, time.perf_counter() - t0,
-                           plan.latencies, completed)
+                           plan.latencies, completed,
+                           None if detections == 'requested' else
+                           [kf.fused_counts[name] for name in plan.names])
     finally:
         restore_handlers()
         if executor is not None:

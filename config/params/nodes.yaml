@@ -33,6 +33,10 @@ stereo_sensor:
     # camera_mount: [0.0, 0.0, 0.0]  # read-only [x, y, yaw] of the rig in the base frame
     # pose_stddev: [0.0, 0.0, 0.0]   # [x, y, yaw] used where robot_pose has no covariance
     # state_file: ''               # read-only: JSON state (random streams, hits, last pictures)
+    # report_all: false            # read-only: a camera: every visible target on stereo/detections
+    # clutter_rate: 0.0            # [0, 100] report_all: Poisson mean false detections per picture
+    # rate_hz: 0.0                 # [0, 100] report_all: also a picture at this rate (node clock)
+    # camera_frame: stereo_camera  # read-only: frame_id of stereo/detections and camera_info
 
 kf:
   ros__parameters:
@@ -50,6 +54,11 @@ kf:
     # camera_mount: [0.0, 0.0, 0.0]  # read-only [x, y, yaw] of the rig in the base frame
     # pose_stddev: [0.0, 0.0, 0.0]   # [x, y, yaw] used where robot_pose has no covariance
     # state_file: ''               # read-only: JSON state (every belief), restored at start
+    # clutter_rate: 1.0            # stereo/detections: the detector's mean false detections per picture
+    # association: jpda            # jpda | gnn
+    # intrinsics_source: mission   # read-only: mission | camera_info (stereo/{left,right}/camera_info)
+    # camera_frame: stereo_camera  # read-only: the frame_id stereo/detections must carry
+    # detections_qos: kept         # read-only: kept | reliable | sensor_data (match your detector)
 
 planner:
   ros__parameters:

@@ -1,0 +1,92 @@
+"""`activeloc bench frontend`: its scoring against hand cases, and a small run end to end."""
+
+import json
+
+from activeloc_ros import cli
+from activeloc_ros.bench import frontend
+from activeloc_ros.direct_loop import MissionResult, TargetResult
+from activeloc_ros.mission.config import load_mission, mission_to_dict
+from activeloc_ros.mission.layouts import close_layout_mission
+import numpy as np
+import pytest
+
+
+def _result(estimates, sd=0.1):
+    targets = [TargetResult(f't{i}', [0.0, 0.0], list(x), (sd ** 2 * np.eye(2)).tolist(),
+                            0.0, 0.0, 0.0, 1, 0, 'localized') for i, x in enumerate(estimates)]
+    return MissionResult('dp', 'pixel', 0, targets, 0.0, 0, 0.0, True, '', 0.0)
+
+
+def test_relabelling_finds_the_object_each_estimate_holds():
+    truths = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]])
+    sigma = frontend.relabelling(_result([[10.05, 0.0], [0.0, 0.02], [0.0, 9.9]]), truths)
+    assert sigma == [1, 0, 2]
+    # Target 0 took truth 1's detections, target 1 truth 0's; clutter went to target 2.
+    records = [(1, 0, True), (0, 1, True), (2, 2, False), (-1, 2, True), (-1, -1, False),
+               (2, -1, False)]
+    assert frontend.rescored(records, sigma) == {'targets': 4, 'clutter': 2, 'wrong': 2,
+                                                 'tight': 3, 'tight_wrong': 1}
+
+
+def test_ambiguous_targets_are_those_the_priors_would_name_otherwise():
+    data = mission_to_dict(load_mission('hex10'))
+    data['targets'] = data['targets'][:2]
+    data['targets'][0].update(prior_mean=[0.0, 0.0], true_position=[9.0, 0.0])
+    data['targets'][1].update(prior_mean=[10.0, 0.0], true_position=[1.0, 0.0])
+    from activeloc_ros.mission.config import mission_from_dict
+    mission = mission_from_dict(data, 'test')
+    truths = np.array([t.true_position for t in mission.targets])
+    assert frontend.ambiguous_targets(mission, truths) == [True, True]
+    assert frontend.ambiguous_targets(mission, truths[::-1]) == [False, False]
+
+
+def test_close_layouts_keep_a_neighbour_within_two_sigma():
+    for seed in range(5):
+        mission = close_layout_mission(6, seed)
+        means = np.array([t.prior_mean for t in mission.targets])
+        d = np.hypot(*(means[:, None] - means[None]).transpose(2, 0, 1))
+        np.fill_diagonal(d, np.inf)
+        sigma = np.sqrt(np.array([t.prior_cov for t in mission.targets])[:, 0, 0])
+        assert np.all(d.min(axis=1) < 2.0 * sigma) and np.all(d >= 10.0)
+
+
+def test_a_small_run_reports_what_it_counted(tmp_path, monkeypatch):
+    monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path / 'cache'))
+    report = frontend.run('hex10', 1, ['close:2'], [1.0], ['jpda'], noise='gaussian',
+                          estimator='world', progress=False)
+    results = report['layouts'][0]['results']
+    assert [r['config'] for r in results] == ['requested', 'all/jpda/1']
+    s = results[1]['summary']
+    det = s['detections']
+    assert det['targets'] > 0 and det['clutter'] > 0
+    assert sum(s['calibration_n']) >= det['targets'] - det['lost']
+    assert s['detections_set']['targets'] == det['targets']
+    assert 'mis_associated' not in results[0]['summary']
+    table = frontend.markdown(report)
+    assert '| all/jpda/1 |' in table and '**random2_seed0**' not in table
+
+
+@pytest.mark.parametrize('args, message', [
+    (['--layouts', 'random:3'], "unknown layout 'random:3'"),
+    (['--clutter', '-1'], 'clutter_rate must be'),
+    (['--association', 'nearest'], 'association must be'),
+])
+def test_bench_frontend_refuses_bad_options(args, message, capsys):
+    assert cli.main(['bench', 'frontend', '--seeds', '1', *args]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_sim_refuses_clutter_for_a_told_sensor(capsys):
+    assert cli.main(['sim', '--clutter', '1']) == 2
+    assert 'need --detections all' in capsys.readouterr().err
+
+
+def test_bench_frontend_writes_its_report(tmp_path, monkeypatch):
+    monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path / 'cache'))
+    out = tmp_path / 'out'
+    assert cli.main(['bench', 'frontend', '--seeds', '1', '--layouts', 'close:2',
+                     '--clutter', '0', '--association', 'gnn', '--noise', 'gaussian',
+                     '--estimator', 'world', '--out', str(out)]) == 0
+    report = json.loads((out / 'frontend_gaussian_world_1.json').read_text())
+    assert [r['config'] for r in report['layouts'][0]['results']] == ['requested',
+                                                                      'all/gnn/0']
