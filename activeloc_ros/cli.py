@@ -152,7 +152,7 @@ def _register_sim(subparsers):
                         help='with --detections all: false detections per picture, simulated '
                              'and assumed by the kf (default: 0)')
     parser.add_argument('--association', choices=('jpda', 'gnn'), default='jpda',
-                        help='with --detections all: the kf\'s association (default: jpda)')
+                        help='with --detections all: how the kf associates (default: jpda)')
     parser.add_argument('--rate-hz', type=float, default=0.0, metavar='HZ',
                         help='with --detections all: also take pictures at this rate, per wall '
                              'second (default: 0, on request only)')

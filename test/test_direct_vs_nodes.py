@@ -62,7 +62,7 @@ def test_direct_loop_matches_the_nodes(tmp_path, noise, estimator, seed, dropout
     ('gaussian', 'world', 0, 0.0, False), ('pixel', 'pixel', 2, 1.0, False),
     ('gaussian', 'world', 1, 2.0, True)])
 def test_the_front_end_gives_the_same_mission_over_dds(tmp_path, noise, estimator, seed,
-                                                        clutter, search):
+                                                       clutter, search):
     # A camera that reports every target in view (b is within range of a's views) and
     # clutter; the kf's front end associates. Direct: run_mission(detections='all').
     path = _search_mission(tmp_path) if search else h.write_mission(tmp_path, seed=seed)
