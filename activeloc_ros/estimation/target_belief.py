@@ -142,6 +142,7 @@ class TargetBelief:
         self.dropout = check_dropout(dropout)
         self.n_negative = 0
         self.n_reopened = 0
+        self.unexplained = 0  # pictures in a row a tight belief missed beside clutter
         self._seed = seed
         self._n_samples = n_samples
         self._tight_trace = tight_trace
@@ -194,8 +195,8 @@ class TargetBelief:
         Return the belief's state as a JSON tree: its phase, the sample set or the filter.
 
         ``{"type": "target_belief", <configuration>, "phase": "search" | "filter",
-        "n_negative", "n_reopened", "prior_mean", "prior_cov" (what :meth:`reopen` starts
-        from), "samples": SampleBelief.state() | null,
+        "n_negative", "n_reopened", "unexplained" (:meth:`note_picture`), "prior_mean",
+        "prior_cov" (what :meth:`reopen` starts from), "samples": SampleBelief.state() | null,
         "filter": StaticTargetKF.state() | PixelStereoFilter.state() | null}``.
         """
         return to_json({
@@ -204,7 +205,8 @@ class TargetBelief:
             'dropout': self.dropout, 'seed': self._seed, 'n_samples': self._n_samples,
             'tight_trace': self._tight_trace, 'phase': self.phase,
             'n_negative': self.n_negative, 'n_reopened': self.n_reopened,
-            'prior_mean': self.prior[0].tolist(), 'prior_cov': self.prior[1].tolist(),
+            'unexplained': self.unexplained, 'prior_mean': self.prior[0].tolist(),
+            'prior_cov': self.prior[1].tolist(),
             'samples': None if self.samples is None else self.samples.state(),
             'filter': None if self.filter is None else self.filter.state(),
         }, 'target_belief')
@@ -227,6 +229,7 @@ class TargetBelief:
         phase = r.text('phase', (SEARCH, FILTER))
         n_negative, n_reopened = r.integer('n_negative', 0), r.integer('n_reopened', 0)
         prior = (r.numbers('prior_mean', (2,)), state_cov(r, 'prior_cov'))
+        unexplained = r.integer('unexplained', 0)
         if r.is_null('samples') == (phase == SEARCH) or \
                 r.is_null('filter') == (phase == FILTER):
             raise StateError(f'{where}: a {phase!r} belief holds '
@@ -243,7 +246,7 @@ class TargetBelief:
             target_filter.restore(r.raw('filter'), r.path('filter'))
         self.samples, self.filter = samples, target_filter
         self.n_negative, self.n_reopened = n_negative, n_reopened
-        self.prior = prior
+        self.prior, self.unexplained = prior, unexplained
 
     # --- association (activeloc_ros.perception) --------------------------------------
     def detection_probability(self, centre, heading) -> float:
@@ -315,6 +318,31 @@ class TargetBelief:
         self._new_samples(*self.prior)
         return BeliefUpdate(NEGATIVE, f'search re-opened from the prior: {why}',
                             reinitialised=True)
+
+    def note_picture(self, missed_beside_clutter: bool) -> Optional[BeliefUpdate]:
+        """
+        Count the pictures in a row that a tight belief in view missed while clutter was seen.
+
+        A filter sure of the wrong place labels its own target's detections clutter (they
+        fall outside its gate) and takes each picture as a miss it could have had; the
+        measurement path's lock-out recovery never sees a rejection. After
+        ``max_rejections`` such pictures in a row (a fused detection, a miss without clutter
+        or a search starts the count again) the search re-opens around the filter, as a
+        contradicted miss does: N(x, REINIT_INFLATION P + REOPEN_SIGMA_M^2 I). Returns that
+        update, or None.
+        """
+        if self.samples is not None or not missed_beside_clutter:
+            self.unexplained = 0
+            return None
+        self.unexplained += 1
+        if self.max_rejections is None or self.unexplained < self.max_rejections:
+            return None
+        x, P = self.filter.x, self.filter.P
+        self.unexplained = 0
+        self.n_reopened += 1
+        self._new_samples(x, REINIT_INFLATION * P + REOPEN_SIGMA_M ** 2 * np.eye(2))
+        return BeliefUpdate(NEGATIVE, f'missed {self.max_rejections} pictures in a row beside '
+                            f'clutter: search re-opened', reinitialised=True)
 
     def associate(self, centre, heading, beta_miss: float, detections,
                   pose_cov=None, choice: Optional[int] = None) -> BeliefUpdate:

@@ -23,6 +23,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 # --- frame and topics ---------------------------------------------------------------------
 FRAME_ID = 'map'
+# Default frame_id of a stereo detector's pictures and camera_info (parameter camera_frame).
+CAMERA_FRAME_ID = 'stereo_camera'
 
 ROBOT_POSE_TOPIC = 'robot_pose'
 # robot_sim's ground truth (same stamps as robot_pose): the simulated sensor takes its

@@ -32,7 +32,7 @@ from activeloc_ros.nodes.conversions import (
     stamp_to_text,
 )
 from activeloc_ros.nodes.interface import (
-    CAMERA_INFO_QOS, DETECTIONS_QOS_CHOICES, DETECTIONS_TOPIC, KfResult,
+    CAMERA_FRAME_ID, CAMERA_INFO_QOS, DETECTIONS_QOS_CHOICES, DETECTIONS_TOPIC, KfResult,
     LEFT_CAMERA_INFO_TOPIC, OBSERVE_TARGET_QOS, OBSERVE_TARGET_TOPIC, PICTURE_POSE_QOS,
     RIGHT_CAMERA_INFO_TOPIC, StatusKey, StatusName, STEREO_PICTURE_POSE_TOPIC,
 )
@@ -44,7 +44,6 @@ from sensor_msgs.msg import CameraInfo, PointCloud2
 from std_msgs.msg import String
 
 INTRINSICS_SOURCES = ('mission', 'camera_info')
-DEFAULT_CAMERA_FRAME = 'stereo_camera'  # the stereo_sensor node's default camera_frame
 CLUTTER_RATE_RANGE = (0.0, 1e6)
 PICTURE_PARAMETERS = ('clutter_rate', 'association', 'gate_probability')
 """The parameters the front end is built from that may change at run time."""
@@ -77,7 +76,7 @@ class PictureInput:
         self.source = p('intrinsics_source', 'mission', 'Stereo intrinsics of the detections: '
                         "'mission' (the mission's sensor) or 'camera_info' (the left and right "
                         'CameraInfo).', choices=INTRINSICS_SOURCES, read_only=True)
-        self.frame = p('camera_frame', DEFAULT_CAMERA_FRAME, 'frame_id a picture on '
+        self.frame = p('camera_frame', CAMERA_FRAME_ID, 'frame_id a picture on '
                        'stereo/detections must carry.', read_only=True,
                        check=lambda v: '' if v else 'must not be empty')
         qos = p('detections_qos', 'kept', 'QoS of the stereo/detections subscription: '

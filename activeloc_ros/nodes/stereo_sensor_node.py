@@ -156,7 +156,7 @@ from activeloc_ros.nodes.conversions import (
 )
 from activeloc_ros.nodes.diagnostics import StatusPublisher
 from activeloc_ros.nodes.interface import (
-    CAMERA_INFO_PUBLISHER_QOS, DETECTIONS_QOS, DETECTIONS_TOPIC, FRAME_ID,
+    CAMERA_FRAME_ID, CAMERA_INFO_PUBLISHER_QOS, DETECTIONS_QOS, DETECTIONS_TOPIC, FRAME_ID,
     LEFT_CAMERA_INFO_TOPIC, MEASUREMENT_QOS, measurement_topic, MISS_QOS, miss_topic,
     NodeName, OBSERVE_TARGET_QOS, OBSERVE_TARGET_TOPIC, PICTURE_POSE_QOS,
     picture_pose_topic, RIGHT_CAMERA_INFO_TOPIC, SensorReason, SensorResult, StatusKey,
@@ -228,7 +228,7 @@ class StereoSensorNode(Node):
         rate_hz = p('rate_hz', 0.0, 'Also take pictures at this rate (node clock), at most one '
                     'per robot_pose; 0: on request only. report_all only (ignored, with a '
                     'WARN, otherwise).', bounds=(0.0, 100.0))
-        self._camera_frame = p('camera_frame', 'stereo_camera', 'frame_id of '
+        self._camera_frame = p('camera_frame', CAMERA_FRAME_ID, 'frame_id of '
                                'stereo/detections and camera_info.', read_only=True,
                                check=lambda v: '' if v.strip() else 'must not be empty')
         self._pose_input = RobotPoseInput(self, p, self._on_pose, self._reject_pose)

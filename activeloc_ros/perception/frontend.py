@@ -25,12 +25,17 @@ taken from and that pose's covariance) and the beliefs of all targets
    (gnn's), which also labels each detection (a target, or clutter) and says whether the
    picture counts as a measurement of a target or a miss. A target in view without any
    detection gets a miss (negative information).
-
 6. Two targets are two objects: a tight belief in view whose estimate is, within the gate,
    the same point as another tight belief's re-opens its search from its prior, if its
    prior makes that point the less likely of the two (``TargetBelief.reopen``). Measured on
    close layouts: without it two estimates settled on one object and its neighbour was
    never found.
+7. A tight belief that misses ``max_rejections`` pictures in a row (P_D >= LOST_P_D) while
+   the picture had clutter re-opens its search around itself
+   (``TargetBelief.note_picture``): a filter sure of the wrong place calls its own target's
+   detections clutter, so the filter's lock-out recovery (which counts gate rejections)
+   never fires (measured on hex10 at one false detection per picture: one target took 39
+   such pictures and failed).
 
 A target that is not in view is not touched. The kf node and the direct loop run this same
 code, so a mission over DDS and in one process agree.
@@ -53,6 +58,9 @@ ASSOCIATIONS = ('jpda', 'gnn')
 
 P_D_MIN = 1e-3
 """A target whose belief gives the picture a smaller detection probability is not in view."""
+
+LOST_P_D = 0.5
+"""A tight target missed beside clutter counts towards re-opening when P_D was at least this."""
 
 CLUTTER_RATE_MIN = 1e-6
 """Floor of the clutter rate in the scores: a detection outside every gate is always clutter."""
@@ -240,11 +248,17 @@ class StereoFrontEnd:
                 labels[detection] = i
             outcomes.append(TargetOutcome(i, float(p_detect[row]), float(beta[row, 0]),
                                           dict(dets), detection, update))
+        clutter_seen = bool(np.any(labels == CLUTTER))
         for outcome in outcomes:
+            belief = beliefs[outcome.index]
             duplicate = self._duplicate_of(beliefs, outcome.index, in_view)
             if duplicate is not None:
-                outcome.update = beliefs[outcome.index].reopen(
-                    f'it sat on the object of target {duplicate}')
+                outcome.update = belief.reopen(f'it sat on the object of target {duplicate}')
+                continue
+            lost = belief.note_picture(outcome.detection is None and clutter_seen and
+                                       outcome.p_detect >= LOST_P_D)
+            if lost is not None:
+                outcome.update = lost
         return PictureReport(outcomes, labels, points, invalid, fallbacks)
 
     def _duplicate_of(self, beliefs, i: int, in_view) -> Optional[int]:
