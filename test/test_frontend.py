@@ -132,3 +132,32 @@ def test_invalid_detections_are_labelled_and_never_fused():
     beliefs = [tight([10.0, 0.0])]
     report = StereoFrontEnd(SENSOR).process(beliefs, [[600.0, 1.0, 599.5]], C, H)
     assert report.labels.tolist() == [INVALID] and not report.targets[0].measured
+
+
+def test_a_filter_sure_of_the_wrong_place_re_opens_after_five_pictures():
+    # The truth is 1 m aside of a filter with sigma 1 cm, 25 m away in pixel noise (P_D
+    # about 0.6, so a miss is plausible): its detections fall outside the gate and are
+    # labelled clutter; the fifth such picture in a row re-opens the search.
+    belief = TargetBelief([25.0, 0.0], 1e-4 * np.eye(2), SENSOR, 'pixel', 'world', seed=1)
+    front = StereoFrontEnd(SENSOR, clutter_rate=1.0)
+    assert 0.5 < belief.detection_probability(C, H) < 0.9
+    phases = []
+    for _ in range(5):
+        report = front.process([belief], image([[25.0, 1.0]]), C, H)
+        assert report.labels.tolist() == [CLUTTER]
+        phases.append(belief.phase)
+    assert phases == [FILTER] * 4 + [SEARCH]
+    assert report.targets[0].update.reinitialised and belief.n_reopened == 1
+    report = front.process([belief], image([[25.0, 1.0]]), C, H)
+    assert report.labels.tolist() == [0]  # the re-opened search takes it
+
+
+def test_of_two_filters_on_one_object_the_less_likely_one_re_opens():
+    a = TargetBelief([25.0, 0.0], 0.5 * np.eye(2), SENSOR, 'pixel', 'world', seed=1)
+    b = TargetBelief([25.0, 3.0], 0.5 * np.eye(2), SENSOR, 'pixel', 'world', seed=2)
+    b.filter.x = np.array([25.02, 0.01])  # b's filter sits on a's object
+    report = StereoFrontEnd(SENSOR).process([a, b], image([[25.0, 0.0]]), C, H)
+    assert (a.phase, b.phase) == (FILTER, SEARCH)
+    assert report.labels.tolist() == [0]
+    assert 'object of target 0' in report.outcome(1).update.reason
+    np.testing.assert_allclose(b.x, [25.0, 3.0], atol=1.0)  # from its own prior again
