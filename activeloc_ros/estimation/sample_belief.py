@@ -386,11 +386,7 @@ class SampleBelief:
         y = check_vector('measurement', y).copy()  # kept in the history: no aliasing
         Q = check_cov('measurement covariance', Q).copy()
         centre, heading = _check_pose(centre, heading)
-        if pose_cov is not None:
-            try:
-                pose_cov = check_pose_cov(pose_cov)
-            except ValueError as exc:
-                raise FilterInputError(str(exc)) from None
+        pose_cov = _checked_pose_cov(pose_cov)
         detection, log_pdf, means, covs, _ = self._kernels(y, Q, centre, heading, pose_cov)
         with np.errstate(divide='ignore'):
             log_post = np.log(self._w) + log_pdf  # log w_i N(y; mu_i, S_i)
@@ -443,8 +439,7 @@ class SampleBelief:
         y = check_vector('measurement', y)
         Q = check_cov('measurement covariance', Q)
         centre, heading = _check_pose(centre, heading)
-        if pose_cov is not None:
-            pose_cov = check_pose_cov(pose_cov)
+        pose_cov = _checked_pose_cov(pose_cov)
         cam = world_to_camera(y, centre, heading)
         if not cam[1] > MIN_DEPTH_M:
             return -math.inf, math.inf
@@ -482,11 +477,7 @@ class SampleBelief:
             probability under the belief relative to the branches' (0 when exact).
         """
         centre, heading = _check_pose(centre, heading)
-        if pose_cov is not None:
-            try:
-                pose_cov = check_pose_cov(pose_cov)
-            except ValueError as exc:
-                raise FilterInputError(str(exc)) from None
+        pose_cov = _checked_pose_cov(pose_cov)
         beta_miss = _number('beta_miss', beta_miss)
         checked = []
         for y, Q, beta in detections:
@@ -724,6 +715,16 @@ def _detection_tree(d: Detection) -> dict:
     """Return a Detection of the history as a JSON tree (read back by _read_detection)."""
     return {'meas': d[0].tolist(), 'Q': None if d[1] is None else d[1].tolist(),
             'centre': d[2].tolist(), 'heading': d[3], 'R': None if d[4] is None else d[4].tolist()}
+
+
+def _checked_pose_cov(pose_cov) -> Optional[np.ndarray]:
+    """Return a checked rig pose covariance (3, 3), or None; FilterInputError if it is bad."""
+    if pose_cov is None:
+        return None
+    try:
+        return check_pose_cov(pose_cov)
+    except ValueError as exc:
+        raise FilterInputError(str(exc)) from None
 
 
 def _check_pose(centre, heading):

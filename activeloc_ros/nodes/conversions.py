@@ -298,6 +298,21 @@ def _cloud_dtype(big_endian: bool, offsets=(0, 8, 16), itemsize=CLOUD_POINT_STEP
                      'offsets': list(offsets), 'itemsize': itemsize})
 
 
+def _float64_cloud(names, stamp: Optional[Time], frame_id: str) -> PointCloud2:
+    """Return an empty PointCloud2 of height 1 with float64 fields `names`, packed, host order."""
+    msg = PointCloud2()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.height = 1
+    msg.fields = [PointField(name=name, offset=8 * k, datatype=PointField.FLOAT64, count=1)
+                  for k, name in enumerate(names)]
+    msg.is_bigendian = sys.byteorder == 'big'
+    msg.point_step = 8 * len(names)
+    msg.is_dense = True
+    return msg
+
+
 def numpy_to_cloud(cloud: Cloud, stamp: Optional[Time] = None,
                    frame_id: str = 'map') -> PointCloud2:
     """
@@ -306,16 +321,7 @@ def numpy_to_cloud(cloud: Cloud, stamp: Optional[Time] = None,
     :param stamp: header stamp (default: zero).
     :raises ValueError: on a wrong shape or a non-finite sample or weight.
     """
-    msg = PointCloud2()
-    msg.header.frame_id = frame_id
-    if stamp is not None:
-        msg.header.stamp = stamp
-    msg.height = 1
-    msg.fields = [PointField(name=name, offset=8 * k, datatype=PointField.FLOAT64, count=1)
-                  for k, name in enumerate(CLOUD_FIELDS)]
-    msg.is_bigendian = sys.byteorder == 'big'
-    msg.point_step = CLOUD_POINT_STEP
-    msg.is_dense = True
+    msg = _float64_cloud(CLOUD_FIELDS, stamp, frame_id)
     if cloud is None:
         msg.width, msg.row_step = 0, 0
         return msg
@@ -414,16 +420,7 @@ def detections_to_cloud(detections, stamp: Optional[Time] = None,
     det = np.asarray(detections, dtype=float)
     det = _finite_array('detections', det.reshape(-1, 3) if det.size else np.zeros((0, 3)),
                         (det.size // 3, 3))
-    msg = PointCloud2()
-    msg.header.frame_id = frame_id
-    if stamp is not None:
-        msg.header.stamp = stamp
-    msg.height = 1
-    msg.fields = [PointField(name=name, offset=8 * k, datatype=PointField.FLOAT64, count=1)
-                  for k, name in enumerate(DETECTION_FIELDS)]
-    msg.is_bigendian = sys.byteorder == 'big'
-    msg.point_step = 24
-    msg.is_dense = True
+    msg = _float64_cloud(DETECTION_FIELDS, stamp, frame_id)
     msg.width = len(det)
     msg.row_step = msg.point_step * msg.width
     msg.data = np.ascontiguousarray(det, dtype='=f8').tobytes()
