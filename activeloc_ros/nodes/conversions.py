@@ -313,6 +313,35 @@ def _float64_cloud(names, stamp: Optional[Time], frame_id: str) -> PointCloud2:
     return msg
 
 
+def _fields_by_name(msg: PointCloud2) -> dict:
+    """Return {name: PointField} of a cloud; ValueError if a name appears twice."""
+    fields = {}
+    for field in msg.fields:
+        if field.name in fields:
+            raise ValueError(f'field {field.name!r} appears twice')
+        fields[field.name] = field
+    return fields
+
+
+def _point_count(msg: PointCloud2) -> int:
+    """Return the points of a cloud of height 1 (0: empty), checking that the sizes add up."""
+    n = int(msg.height) * int(msg.width)
+    if n == 0:
+        if len(msg.data):
+            raise ValueError(f'an empty cloud ({msg.height} x {msg.width}) must have no data, '
+                             f'got {len(msg.data)} bytes')
+        return 0
+    if msg.height != 1:
+        raise ValueError(f'height must be 1, got {msg.height}')
+    if msg.row_step != msg.point_step * msg.width:
+        raise ValueError(f'row_step must be point_step * width = '
+                         f'{msg.point_step * msg.width}, got {msg.row_step}')
+    if len(msg.data) != msg.row_step:
+        raise ValueError(f'data must have row_step = {msg.row_step} bytes, got '
+                         f'{len(msg.data)}')
+    return n
+
+
 def numpy_to_cloud(cloud: Cloud, stamp: Optional[Time] = None,
                    frame_id: str = 'map') -> PointCloud2:
     """
@@ -354,11 +383,7 @@ def cloud_to_numpy(msg: PointCloud2, frame_id: str = 'map') -> Cloud:
     """
     if msg.header.frame_id != frame_id:
         raise ValueError(f'frame_id must be {frame_id!r}, got {msg.header.frame_id!r}')
-    fields = {}
-    for field in msg.fields:
-        if field.name in fields:
-            raise ValueError(f'field {field.name!r} appears twice')
-        fields[field.name] = field
+    fields = _fields_by_name(msg)
     for name in CLOUD_FIELDS:
         field = fields.get(name)
         if field is None:
@@ -374,20 +399,9 @@ def cloud_to_numpy(msg: PointCloud2, frame_id: str = 'map') -> Cloud:
     if offsets[1] - offsets[0] < 8 or offsets[2] - offsets[1] < 8:
         raise ValueError(f'fields x, y, weight overlap (offsets '
                          f'{[fields[k].offset for k in CLOUD_FIELDS]})')
-    n = int(msg.height) * int(msg.width)
+    n = _point_count(msg)
     if n == 0:
-        if len(msg.data):
-            raise ValueError(f'an empty cloud ({msg.height} x {msg.width}) must have no data, '
-                             f'got {len(msg.data)} bytes')
         return None
-    if msg.height != 1:
-        raise ValueError(f'height must be 1, got {msg.height}')
-    if msg.row_step != msg.point_step * msg.width:
-        raise ValueError(f'row_step must be point_step * width = '
-                         f'{msg.point_step * msg.width}, got {msg.row_step}')
-    if len(msg.data) != msg.row_step:
-        raise ValueError(f'data must have row_step = {msg.row_step} bytes, got '
-                         f'{len(msg.data)}')
     dtype = _cloud_dtype(bool(msg.is_bigendian), [fields[k].offset for k in CLOUD_FIELDS],
                          msg.point_step)
     points = np.frombuffer(msg.data, dtype=dtype, count=n)
@@ -438,11 +452,7 @@ def cloud_to_detections(msg: PointCloud2) -> np.ndarray:
     :raises ValueError: naming what is wrong: a field missing, repeated, of another type or
         outside the point, sizes that do not add up, a coordinate that is not finite.
     """
-    fields = {}
-    for field in msg.fields:
-        if field.name in fields:
-            raise ValueError(f'field {field.name!r} appears twice')
-        fields[field.name] = field
+    fields = _fields_by_name(msg)
     formats = []
     for name in DETECTION_FIELDS:
         field = fields.get(name)
@@ -464,20 +474,9 @@ def cloud_to_detections(msg: PointCloud2) -> np.ndarray:
     if any(a[1] > b[0] for a, b in zip(spans, spans[1:])):
         raise ValueError(f'fields u_l, v, u_r overlap (offsets '
                          f'{[fields[k].offset for k in DETECTION_FIELDS]})')
-    n = int(msg.height) * int(msg.width)
+    n = _point_count(msg)
     if n == 0:
-        if len(msg.data):
-            raise ValueError(f'an empty cloud ({msg.height} x {msg.width}) must have no data, '
-                             f'got {len(msg.data)} bytes')
         return np.zeros((0, 3))
-    if msg.height != 1:
-        raise ValueError(f'height must be 1, got {msg.height}')
-    if msg.row_step != msg.point_step * msg.width:
-        raise ValueError(f'row_step must be point_step * width = '
-                         f'{msg.point_step * msg.width}, got {msg.row_step}')
-    if len(msg.data) != msg.row_step:
-        raise ValueError(f'data must have row_step = {msg.row_step} bytes, got '
-                         f'{len(msg.data)}')
     dtype = np.dtype({'names': list(DETECTION_FIELDS), 'formats': formats,
                       'offsets': [fields[k].offset for k in DETECTION_FIELDS],
                       'itemsize': msg.point_step})
