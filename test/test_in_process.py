@@ -89,3 +89,27 @@ def test_an_interrupted_sim_resumes_from_its_state_files(tmp_path):
     # Afresh (no --resume): the state files are removed first; the uninterrupted run again.
     again = run_sim(mission_path, policy_path, out, **common)
     assert again['path'] == full['path'] and again['steps'] == full['steps']
+
+
+@pytest.mark.ros
+def test_sim_with_a_camera_is_the_direct_loops_mission(tmp_path):
+    """`activeloc sim --detections all --clutter 1`: the direct loop's mission, counted alike."""
+    from activeloc_ros.direct_loop import run_mission
+    from activeloc_ros.in_process import run_sim
+    from activeloc_ros.mission.config import load_mission
+    from activeloc_ros.planners.registry import make_planner
+    from activeloc_ros.solver.policy_file import load_policy
+    mission_path = h.write_mission(tmp_path, seed=3)
+    policy_path = h.write_policy(mission_path)
+    summary = run_sim(mission_path, policy_path, str(tmp_path / 'out'), seed=3,
+                      noise='gaussian', time_scale=50.0, progress=False, detections='all',
+                      clutter_rate=1.0)
+    mission = load_mission(mission_path)
+    direct = run_mission(mission, make_planner('dp', mission, load_policy(policy_path)),
+                         seed=3, noise='gaussian', estimator='world', detections='all',
+                         clutter_rate=1.0)
+    assert summary['completed'] and summary['steps'] == direct.steps
+    assert direct.detections.clutter > 0
+    for got, want in zip(summary['targets'], direct.targets):
+        assert got['measurements'] == want.measurements  # every picture that measured it
+        assert got['final_estimate'] == pytest.approx(want.final_estimate, abs=1e-7)
