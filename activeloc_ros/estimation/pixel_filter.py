@@ -48,7 +48,7 @@ from activeloc_ros.estimation.kalman import (
     check_cov, check_vector, FilterInputError, MAX_CONSECUTIVE_REJECTIONS, state_cov,
     StaticTargetKF, UpdateResult,
 )
-from activeloc_ros.estimation.rig_pose import check_pose_cov, pixel_pose_covariance
+from activeloc_ros.estimation.rig_pose import filter_pose_cov, pixel_pose_covariance
 from activeloc_ros.estimation.stereo import rotation, StereoModel, world_to_camera
 from activeloc_ros.mission.model import SensorConfig
 from activeloc_ros.persistence import StateError, StateReader, to_json
@@ -200,11 +200,8 @@ class PixelStereoFilter:
         if not world_to_camera(y, centre, heading)[1] > MIN_DEPTH_M:
             raise FilterInputError('measurement is behind the camera of its rig pose')
         R = None
-        if pose_cov is not None:
-            try:
-                S = check_pose_cov(pose_cov)
-            except ValueError as exc:
-                raise FilterInputError(str(exc)) from None
+        S = filter_pose_cov(pose_cov)
+        if S is not None:
             # R = sigma^2 I + J_u S J_u^T, J_u at the prior estimate (at y if it is behind
             # the camera): J_u's position part scales with 1 / depth, and a far y's depth
             # can be off by half

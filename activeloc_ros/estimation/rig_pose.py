@@ -28,8 +28,9 @@ the same way, so added as white noise it is averaged away as if independent (REA
 """
 
 import math
-from typing import Tuple
+from typing import Optional, Tuple
 
+from activeloc_ros.estimation.kalman import FilterInputError
 from activeloc_ros.estimation.stereo import rotation, world_to_camera
 import numpy as np
 
@@ -93,6 +94,16 @@ def pose_measurement_covariance(y, centre, S_rig) -> np.ndarray:
     J = measurement_pose_jacobian(y, centre)
     out = J @ np.asarray(S_rig, dtype=float) @ J.T  # J S J^T
     return 0.5 * (out + out.T)
+
+
+def filter_pose_cov(S) -> Optional[np.ndarray]:
+    """Return :func:`check_pose_cov` of S, None for None; FilterInputError if S is bad."""
+    if S is None:
+        return None
+    try:
+        return check_pose_cov(S)
+    except ValueError as exc:
+        raise FilterInputError(str(exc)) from None
 
 
 def check_pose_cov(S) -> np.ndarray:

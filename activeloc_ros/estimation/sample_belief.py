@@ -63,7 +63,7 @@ from activeloc_ros.estimation.kalman import (
 )
 from activeloc_ros.estimation.pixel_filter import MIN_DEPTH_M, pixels_from_point
 from activeloc_ros.estimation.rig_pose import (
-    check_pose_cov, pixel_pose_covariance, pose_measurement_covariance,
+    filter_pose_cov, pixel_pose_covariance, pose_measurement_covariance,
 )
 from activeloc_ros.estimation.stereo import rotation, StereoModel, world_to_camera
 from activeloc_ros.persistence import restore_rng, rng_state, StateError, StateReader, to_json
@@ -386,7 +386,7 @@ class SampleBelief:
         y = check_vector('measurement', y).copy()  # kept in the history: no aliasing
         Q = check_cov('measurement covariance', Q).copy()
         centre, heading = _check_pose(centre, heading)
-        pose_cov = _checked_pose_cov(pose_cov)
+        pose_cov = filter_pose_cov(pose_cov)
         detection, log_pdf, means, covs, _ = self._kernels(y, Q, centre, heading, pose_cov)
         with np.errstate(divide='ignore'):
             log_post = np.log(self._w) + log_pdf  # log w_i N(y; mu_i, S_i)
@@ -439,7 +439,7 @@ class SampleBelief:
         y = check_vector('measurement', y)
         Q = check_cov('measurement covariance', Q)
         centre, heading = _check_pose(centre, heading)
-        pose_cov = _checked_pose_cov(pose_cov)
+        pose_cov = filter_pose_cov(pose_cov)
         cam = world_to_camera(y, centre, heading)
         if not cam[1] > MIN_DEPTH_M:
             return -math.inf, math.inf
@@ -477,7 +477,7 @@ class SampleBelief:
             probability under the belief relative to the branches' (0 when exact).
         """
         centre, heading = _check_pose(centre, heading)
-        pose_cov = _checked_pose_cov(pose_cov)
+        pose_cov = filter_pose_cov(pose_cov)
         beta_miss = _number('beta_miss', beta_miss)
         checked = []
         for y, Q, beta in detections:
@@ -715,16 +715,6 @@ def _detection_tree(d: Detection) -> dict:
     """Return a Detection of the history as a JSON tree (read back by _read_detection)."""
     return {'meas': d[0].tolist(), 'Q': None if d[1] is None else d[1].tolist(),
             'centre': d[2].tolist(), 'heading': d[3], 'R': None if d[4] is None else d[4].tolist()}
-
-
-def _checked_pose_cov(pose_cov) -> Optional[np.ndarray]:
-    """Return a checked rig pose covariance (3, 3), or None; FilterInputError if it is bad."""
-    if pose_cov is None:
-        return None
-    try:
-        return check_pose_cov(pose_cov)
-    except ValueError as exc:
-        raise FilterInputError(str(exc)) from None
 
 
 def _check_pose(centre, heading):
