@@ -45,7 +45,7 @@ from activeloc_ros.estimation.pixel_filter import (
     make_target_filter, MIN_DEPTH_M, pixels_from_point, PixelStereoFilter,
 )
 from activeloc_ros.estimation.rig_pose import (
-    check_pose_cov, pixel_pose_covariance, pose_measurement_covariance,
+    filter_pose_cov, pixel_pose_covariance, pose_measurement_covariance,
 )
 from activeloc_ros.estimation.sample_belief import (
     BRANCH_MIN, DEFAULT_N_SAMPLES, SampleBelief, TIGHT_TRACE_M2,
@@ -260,9 +260,7 @@ class TargetBelief:
         heading = float(check_vector('heading', [heading], 1)[0])
         if self.samples is not None:
             return float(self.samples.detectable_mass(centre[None], np.array([heading]))[0])
-        pts = self.filter.x + _NODES @ np.linalg.cholesky(self.filter.P).T  # x + L u
-        return float(_NODE_WEIGHTS @ detection_probability(
-            self.stereo, pts, centre, heading, self.mode, self.dropout))
+        return float(_NODE_WEIGHTS @ self._node_detection(centre, heading)[1])
 
     def predictive(self, y, Q, centre, heading, pose_cov=None) -> Tuple[float, float]:
         """
@@ -280,11 +278,7 @@ class TargetBelief:
         Q = check_cov('measurement covariance', Q)
         centre = check_vector('rig centre', centre)
         heading = float(check_vector('heading', [heading], 1)[0])
-        if pose_cov is not None:
-            try:
-                pose_cov = check_pose_cov(pose_cov)
-            except ValueError as exc:
-                raise FilterInputError(str(exc)) from None
+        pose_cov = filter_pose_cov(pose_cov)
         if self.samples is not None:
             return self.samples.predictive(y, Q, centre, heading, pose_cov)
         x, P = self.filter.x, self.filter.P
@@ -337,10 +331,8 @@ class TargetBelief:
         self.unexplained += 1
         if self.max_rejections is None or self.unexplained < self.max_rejections:
             return None
-        x, P = self.filter.x, self.filter.P
         self.unexplained = 0
-        self.n_reopened += 1
-        self._new_samples(x, REINIT_INFLATION * P + REOPEN_SIGMA_M ** 2 * np.eye(2))
+        self._reopen_around_filter()
         return BeliefUpdate(NEGATIVE, f'missed {self.max_rejections} pictures in a row beside '
                             f'clutter: search re-opened', reinitialised=True)
 
@@ -381,14 +373,7 @@ class TargetBelief:
         result = NEGATIVE if best == 0 else FUSED
         if best == 0:
             self.n_negative += 1
-        if not self.samples.is_tight():
-            return BeliefUpdate(result)
-        try:
-            check_cov('samples covariance', self.samples.cov)
-        except FilterInputError:
-            return BeliefUpdate(result)  # too degenerate for a filter yet: keep the samples
-        self._new_filter(self.samples.mean, self.samples.cov)
-        return BeliefUpdate(result, handed_over=True)
+        return self._hand_over_if_tight(result)
 
     # --- updates ---------------------------------------------------------------------
     def detect(self, y, Q, centre, heading, pose_cov=None) -> BeliefUpdate:
@@ -405,11 +390,8 @@ class TargetBelief:
         Q = check_cov('measurement covariance', Q)
         centre = check_vector('rig centre', centre)
         Q_pose = Q  # R = Q + J S J^T: what the world KF fuses
+        pose_cov = filter_pose_cov(pose_cov)
         if pose_cov is not None:
-            try:
-                pose_cov = check_pose_cov(pose_cov)
-            except ValueError as exc:
-                raise FilterInputError(str(exc)) from None
             # J at the filter's estimate once there is one: a far measurement's depth can be
             # off by half (pixel noise), and the yaw term J S J^T grows with the depth.
             at = y if self.filter is None else self.filter.x
@@ -421,10 +403,7 @@ class TargetBelief:
                 raise
             except ValueError as err:
                 return self._restart_from(y, Q_pose, str(err))
-            if not self.samples.is_tight():
-                return BeliefUpdate(FUSED)
-            self._new_filter(self.samples.mean, self.samples.cov)
-            return BeliefUpdate(FUSED, handed_over=True)
+            return self._hand_over_if_tight(FUSED)
         if isinstance(self.filter, StaticTargetKF):
             result = self.filter.update(y, Q_pose)
         else:
@@ -471,11 +450,32 @@ class TargetBelief:
             return BeliefUpdate(NEGATIVE)
         return self._filter_miss(centre, heading)
 
-    def _filter_miss(self, centre, heading) -> BeliefUpdate:
+    def _node_detection(self, centre, heading):
+        """Return the filter's Gauss-Hermite nodes (n, 2) and their p_d (n,) of a picture."""
+        pts = self.filter.x + _NODES @ np.linalg.cholesky(self.filter.P).T  # x + L u
+        return pts, detection_probability(self.stereo, pts, centre, heading, self.mode,
+                                          self.dropout)
+
+    def _reopen_around_filter(self) -> None:
+        """Re-open the search at N(x, REINIT_INFLATION P + REOPEN_SIGMA_M^2 I) of the filter."""
         x, P = self.filter.x, self.filter.P
-        pts = x + _NODES @ np.linalg.cholesky(P).T  # x + L u
-        w = _NODE_WEIGHTS * (1.0 - detection_probability(
-            self.stereo, pts, centre, heading, self.mode, self.dropout))  # w (1 - p_d)
+        self.n_reopened += 1
+        self._new_samples(x, REINIT_INFLATION * P + REOPEN_SIGMA_M ** 2 * np.eye(2))
+
+    def _hand_over_if_tight(self, result: str) -> BeliefUpdate:
+        """Hand the samples over to the filter if they are tight; the update of `result`."""
+        if not self.samples.is_tight():
+            return BeliefUpdate(result)
+        try:
+            check_cov('samples covariance', self.samples.cov)
+        except FilterInputError:
+            return BeliefUpdate(result)  # too degenerate for a filter yet: keep the samples
+        self._new_filter(self.samples.mean, self.samples.cov)
+        return BeliefUpdate(result, handed_over=True)
+
+    def _filter_miss(self, centre, heading) -> BeliefUpdate:
+        pts, p_d = self._node_detection(centre, heading)
+        w = _NODE_WEIGHTS * (1.0 - p_d)  # w (1 - p_d)
         total = float(w.sum())
         if total >= MISS_CONTRADICTION:
             w = w / total
@@ -491,8 +491,7 @@ class TargetBelief:
                 if float(np.trace(P_new)) < self._tight_trace:
                     self._set_filter(x_new, P_new)
                     return BeliefUpdate(NEGATIVE)
-        self.n_reopened += 1
-        self._new_samples(x, REINIT_INFLATION * P + REOPEN_SIGMA_M ** 2 * np.eye(2))
+        self._reopen_around_filter()
         self.samples.miss(centre, heading)
         return BeliefUpdate(NEGATIVE, f'miss of probability {total:.3g} under the filter: '
                             f'search re-opened', reinitialised=True)
