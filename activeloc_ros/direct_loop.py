@@ -162,29 +162,75 @@ class DetectionCounts:
     """
 
     pictures: int = 0
-    targets: int = 0
-    clutter: int = 0
-    swapped: int = 0
-    lost: int = 0
-    false: int = 0
-    tight_targets: int = 0
-    tight_clutter: int = 0
-    tight_wrong: int = 0
     fallbacks: int = 0
     calibration_n: List[int] = field(default_factory=lambda: [0] * CALIBRATION_BINS)
     calibration_hits: List[int] = field(default_factory=lambda: [0] * CALIBRATION_BINS)
     records: List[Tuple[int, int, bool]] = field(default_factory=list)
-    """Every detection as (true label, front end label, hard decision): for re-scoring."""
+    """Every detection as (true label, front end label, hard decision): the counts below."""
+
+    def _columns(self):
+        """Return (truth, label, hard, truth is a target, label is wrong) arrays (N,)."""
+        rec = np.array(self.records, dtype=int).reshape(-1, 3)
+        truth, got, hard = rec[:, 0], rec[:, 1], rec[:, 2].astype(bool)
+        true_det = truth >= 0
+        wrong = np.where(true_det, got != truth, got >= 0)
+        return truth, got, hard, true_det, wrong
+
+    @property
+    def targets(self) -> int:
+        """Return the number of true detections."""
+        return int(np.sum(self._columns()[3]))
+
+    @property
+    def clutter(self) -> int:
+        """Return the number of false detections."""
+        return len(self.records) - self.targets
+
+    @property
+    def swapped(self) -> int:
+        """Return the true detections labelled as another target's."""
+        truth, got, _, true_det, _ = self._columns()
+        return int(np.sum(true_det & (got >= 0) & (got != truth)))
+
+    @property
+    def lost(self) -> int:
+        """Return the true detections labelled clutter (or invalid)."""
+        _, got, _, true_det, _ = self._columns()
+        return int(np.sum(true_det & (got < 0)))
+
+    @property
+    def false(self) -> int:
+        """Return the false detections labelled as a target's."""
+        _, got, _, true_det, _ = self._columns()
+        return int(np.sum(~true_det & (got >= 0)))
+
+    @property
+    def tight_targets(self) -> int:
+        """Return the true detections decided on by a tight belief."""
+        _, _, hard, true_det, _ = self._columns()
+        return int(np.sum(hard & true_det))
+
+    @property
+    def tight_clutter(self) -> int:
+        """Return the false detections a tight belief took."""
+        _, _, hard, true_det, _ = self._columns()
+        return int(np.sum(hard & ~true_det))
+
+    @property
+    def tight_wrong(self) -> int:
+        """Return the hard decisions that were wrong."""
+        _, _, hard, _, wrong = self._columns()
+        return int(np.sum(hard & wrong))
 
     @property
     def total(self) -> int:
         """Return the number of detections."""
-        return self.targets + self.clutter
+        return len(self.records)
 
     @property
     def mis_associated(self) -> int:
         """Return swapped + lost + false."""
-        return self.swapped + self.lost + self.false
+        return int(np.sum(self._columns()[4]))
 
     def add(self, truth_labels, report, tight) -> None:
         """
@@ -193,20 +239,10 @@ class DetectionCounts:
         :param tight: per target, whether its belief was tight before the picture.
         """
         truth, got = np.asarray(truth_labels), np.asarray(report.labels)
-        true_det = truth >= 0
         self.pictures += 1
-        self.targets += int(np.sum(true_det))
-        self.clutter += int(np.sum(~true_det))
-        wrong = (true_det & (got != truth)) | (~true_det & (got >= 0))
-        self.swapped += int(np.sum(true_det & (got >= 0) & (got != truth)))
-        self.lost += int(np.sum(true_det & (got < 0)))
-        self.false += int(np.sum(~true_det & (got >= 0)))
-        committed = np.array([bool(tight[t]) if t >= 0 else (g >= 0 and bool(tight[g]))
-                              for t, g in zip(truth, got)], dtype=bool)
-        self.tight_targets += int(np.sum(committed & true_det))
-        self.tight_clutter += int(np.sum(committed & ~true_det))
-        self.tight_wrong += int(np.sum(committed & wrong))
-        self.records += [(int(t), int(g), bool(c)) for t, g, c in zip(truth, got, committed)]
+        # a hard decision: the true target's belief was tight; clutter: the labelled one's
+        self.records += [(int(t), int(g), bool(tight[t]) if t >= 0 else
+                          (g >= 0 and bool(tight[g]))) for t, g in zip(truth, got)]
         self.fallbacks += int(report.fallbacks)
         for outcome in report.targets:
             for j, beta in outcome.betas.items():

@@ -37,7 +37,7 @@ import sys
 import time
 from typing import List, Sequence
 
-from activeloc_ros.direct_loop import draw_truths, run_mission
+from activeloc_ros.direct_loop import DetectionCounts, draw_truths, run_mission
 from activeloc_ros.mission.config import load_mission
 from activeloc_ros.mission.layouts import close_layout_mission, parse_layout
 from activeloc_ros.offline import cached_policy
@@ -101,15 +101,12 @@ def relabelling(result, truths) -> List[int]:
 def rescored(records, sigma) -> dict:
     """Return the detection counts with true labels mapped to the targets sigma says hold them."""
     holder = {truth: i for i, truth in enumerate(sigma)}
-    out = {'targets': 0, 'clutter': 0, 'wrong': 0, 'tight': 0, 'tight_wrong': 0}
-    for truth, got, tight in records:
-        want = holder[truth] if truth >= 0 else -1
-        wrong = (got != want) if truth >= 0 else got >= 0
-        out['targets' if truth >= 0 else 'clutter'] += 1
-        out['wrong'] += int(wrong)
-        out['tight'] += int(tight)
-        out['tight_wrong'] += int(tight and wrong)
-    return out
+    mapped = DetectionCounts(records=[(holder[t] if t >= 0 else t, g, hard)
+                                      for t, g, hard in records])
+    return {'targets': mapped.targets, 'clutter': mapped.clutter,
+            'wrong': mapped.mis_associated,
+            'tight': mapped.tight_targets + mapped.tight_clutter,
+            'tight_wrong': mapped.tight_wrong}
 
 
 def configurations(clutter: Sequence[float], associations: Sequence[str]):
