@@ -504,11 +504,7 @@ class StereoSensorNode(Node):
                 self._hits[name] += 1
             else:
                 self._misses[name] += 1
-        p, q = base.pose.pose.position, base.pose.pose.orientation
-        numbers = [p.x, p.y, q.x, q.y, q.z, q.w,
-                   *(base.pose.covariance[6 * r + c] for r in POSE_COV_INDICES
-                     for c in POSE_COV_INDICES)]
-        self._pictures.append((stamp_to_nanoseconds(stamp), [float(v) for v in numbers],
+        self._pictures.append((stamp_to_nanoseconds(stamp), _pose_numbers(base),
                                picture.detections.tolist()))
         self._save()
         return picture, visible, by_dropout, mode
@@ -551,12 +547,8 @@ class StereoSensorNode(Node):
     def _record(self, name: str, kind: str, stamp, msg, base=None) -> None:
         """Keep a picture just published, then write the state file (its own log)."""
         if kind == 'hit':
-            p, q = base.pose.pose.position, base.pose.pose.orientation
             numbers = [msg.pose.pose.position.x, msg.pose.pose.position.y,
-                       *(msg.pose.covariance[i] for i in COV_XY_INDICES),
-                       p.x, p.y, q.x, q.y, q.z, q.w,
-                       *(base.pose.covariance[6 * r + c] for r in POSE_COV_INDICES
-                         for c in POSE_COV_INDICES)]
+                       *(msg.pose.covariance[i] for i in COV_XY_INDICES), *_pose_numbers(base)]
         else:
             q = msg.pose.orientation
             numbers = [msg.pose.position.x, msg.pose.position.y, q.x, q.y, q.z, q.w]
@@ -693,6 +685,13 @@ class StereoSensorNode(Node):
         self.get_logger().warning(f'{topic} rejected: {reason}', throttle_duration_sec=5.0)
         self._status.publish(StatusName.STEREO_SENSOR_INPUT, DiagnosticStatus.WARN,
                              f'{topic} rejected', [(StatusKey.REASON, reason)])
+
+
+def _pose_numbers(base: PoseWithCovarianceStamped) -> list:
+    """Return [x, y, qx, qy, qz, qw, the (x, y, yaw) covariance 3x3] of a picture_pose."""
+    p, q = base.pose.pose.position, base.pose.pose.orientation
+    return [float(v) for v in (p.x, p.y, q.x, q.y, q.z, q.w, *(
+        base.pose.covariance[6 * r + c] for r in POSE_COV_INDICES for c in POSE_COV_INDICES))]
 
 
 def _pose_of(numbers) -> Pose:
