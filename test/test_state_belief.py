@@ -207,13 +207,18 @@ def test_a_bad_filter_state_is_refused_and_changes_nothing(change, words):
     change(state)
     target = _tight()
     target.detect(np.array([0.2, 0.1]), 0.01 * np.eye(2), np.array([-4.0, 1.0]), 0.0)
+    _assert_refused(target, state, words)
+    assert _fingerprint(belief) == before
+
+
+def _assert_refused(target, state, words):
+    """Restoring `state` into target raises StateError naming `words`; target is unchanged."""
     kept = _fingerprint(target)
     with pytest.raises(StateError) as info:
         target.restore(state)
     for word in words:
         assert word in str(info.value), str(info.value)
     assert _fingerprint(target) == kept
-    assert _fingerprint(belief) == before
 
 
 def _searching():
@@ -257,12 +262,7 @@ def test_a_bad_sample_state_is_refused_and_changes_nothing(change, words):
     change(state)
     target = _searching()
     target.miss(np.array([0.0, -30.0]), math.pi / 2)
-    kept = _fingerprint(target)
-    with pytest.raises(StateError) as info:
-        target.restore(state)
-    for word in words:
-        assert word in str(info.value), str(info.value)
-    assert _fingerprint(target) == kept
+    _assert_refused(target, state, words)
 
 
 def _nan_array():
