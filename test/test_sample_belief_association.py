@@ -66,7 +66,7 @@ def test_predictive_changes_nothing():
 def test_associate_gives_the_branch_mixture(mode):
     betas = (0.2, 0.5, 0.3)
     means, covs = [], []
-    for seed in range(6):
+    for seed in range(10):
         belief = SampleBelief(X0, P0, SENSOR, mode, n_samples=2000, seed=seed)
         belief.associate(C, H, betas[0], [(Y1, STEREO.world_cov(Y1, C, H), betas[1]),
                                           (Y2, STEREO.world_cov(Y2, C, H), betas[2])])
@@ -80,6 +80,56 @@ def test_associate_gives_the_branch_mixture(mode):
     cov = ((PTS - m) * post[:, None]).T @ (PTS - m)
     np.testing.assert_allclose(np.mean(means, axis=0), m, atol=0.15)
     np.testing.assert_allclose(np.diag(np.mean(covs, axis=0)), np.diag(cov), rtol=0.08)
+
+
+def grid_picture_likelihood(picture):
+    """Return L(x) on the grid of a picture kept by associate(): its branches' a (gaussian)."""
+    centre, heading, log_a0, detections = picture
+    visible = detection_probability(STEREO, PTS, centre, heading, 'gaussian') > 0.0
+    out = np.zeros(len(PTS)) if log_a0 is None else math.exp(log_a0) * (1.0 - visible)
+    for (y, Q, _, _, _), log_a in detections:
+        r = PTS - y
+        out = out + math.exp(log_a) * visible * np.exp(
+            -0.5 * np.einsum('ni,ij,nj->n', r, np.linalg.inv(Q), r)) / \
+            (2.0 * math.pi * math.sqrt(np.linalg.det(Q)))
+    return out
+
+
+def test_samples_drawn_away_from_a_target_find_it_again():
+    # Picture 1 (from below the prior): detection T or a miss, half and half. Then the
+    # samples are drawn away to F, as a run of clutter does (set by hand: the state a long
+    # mission reached), and picture 2 (T out of view, F on the edge of the view) holds a
+    # detection beside F (beta 0.5). The exact posterior, prior x L1 x L2 on the grid with the
+    # pictures' own coefficients, keeps about half its mass at T; a proposal of the
+    # samples' kernels only never goes back there.
+    T, F = np.array([11.0, 1.5]), np.array([6.0, -1.0])
+    c1, c2 = np.array([11.0, -6.0]), np.array([4.0, -8.0])
+    h2 = math.atan2(F[1] - c2[1], F[0] - c2[0]) + STEREO.half_fov  # F on the right edge
+    inside = h2 - STEREO.half_fov + 0.05
+    y2 = c2 + 7.28 * np.array([math.cos(inside), math.sin(inside)])  # 0.36 m inside the edge
+    near_T = np.linalg.norm(PTS - T, axis=1) < 2.0
+    masses, means, exact = [], [], []
+    for seed in range(4):
+        belief = SampleBelief(X0, P0, SENSOR, 'gaussian', n_samples=1000, seed=seed)
+        belief.associate(c1, math.pi / 2.0, 0.5, [(T, 0.3 * np.eye(2), 0.5)])
+        rng = np.random.default_rng(seed)
+        belief._x = F + 0.3 * rng.standard_normal((belief.n, 2))
+        belief._w = np.full(belief.n, 1.0 / belief.n)
+        belief.associate(c2, h2, 0.5, [(y2, 0.3 * np.eye(2), 0.5)])
+        post = prior_density()
+        for picture in belief._pictures:
+            post = post * grid_picture_likelihood(picture)
+        post /= post.sum()
+        assert 0.2 < float(post[near_T].sum()) < 0.8  # the case this test is about
+        masses.append(float(belief.weights[np.linalg.norm(belief.samples - T, axis=1) <
+                                           2.0].sum()))
+        means.append(belief.mean)
+        exact.append((float(post[near_T].sum()), post @ PTS))
+    # a few dozen proposals at T carry its mass: each run is noisy, their mean is not
+    assert min(masses) > 0.3
+    assert np.mean(masses) == pytest.approx(np.mean([m for m, _ in exact]), abs=0.1)
+    np.testing.assert_allclose(np.mean(means, axis=0), np.mean([x for _, x in exact], axis=0),
+                               atol=0.5)
 
 
 def test_one_branch_is_a_plain_miss_or_detection_bit_for_bit():

@@ -65,7 +65,9 @@ from activeloc_ros.estimation.pixel_filter import MIN_DEPTH_M, pixels_from_point
 from activeloc_ros.estimation.rig_pose import (
     filter_pose_cov, pixel_pose_covariance, pose_measurement_covariance,
 )
-from activeloc_ros.estimation.stereo import rotation, StereoModel, world_to_camera
+from activeloc_ros.estimation.stereo import (
+    camera_to_world, rotation, StereoModel, world_to_camera,
+)
 from activeloc_ros.persistence import restore_rng, rng_state, StateError, StateReader, to_json
 import numpy as np
 
@@ -114,6 +116,12 @@ BRANCH_MIN = 1e-6
 
 KERNEL_WEIGHT_MIN = 1e-6
 """predictive(): kernels below this fraction of the largest weight do not open the gate."""
+
+DEFENSIVE = 0.1
+"""associate(): share of the proposal drawn from the prior and every detection of the history."""
+
+DEFENSIVE_INFLATION = 4.0
+"""associate(): a past detection's proposal component is N(y, DEFENSIVE_INFLATION Q)."""
 
 
 class SampleBelief:
@@ -532,9 +540,13 @@ class SampleBelief:
             comp_logw.append(log_beta + log_post - log_p)
         if not branches:
             raise ValueError('no branch of the association is possible under the belief')
-        means, covs = np.concatenate(comp_means), np.concatenate(comp_covs)
         log_q_w = np.concatenate(comp_logw)
         log_q_w -= logsumexp(log_q_w)
+        d_means, d_covs = self._defensive_components(checked, centre, heading)
+        log_q_w = np.concatenate([log_q_w + math.log1p(-DEFENSIVE), np.full(
+            len(d_means), math.log(DEFENSIVE / len(d_means)))])
+        means = np.concatenate(comp_means + [d_means])
+        covs = np.concatenate(comp_covs + [d_covs])
         state = self._rng.bit_generator.state
         idx = systematic_resample(np.exp(log_q_w), self.n, self._rng)
         eps = self._rng.standard_normal((self.n, 2))
@@ -561,6 +573,39 @@ class SampleBelief:
         self.component_ess = 1.0 / float(q @ q)
         self._resample_move()
         return log_lik
+
+    def _defensive_components(self, checked, centre, heading):
+        """
+        Return the defensive part of associate()'s proposal: means (K, 2), covariances (K, 2, 2).
+
+        The prior N(x0, P0) and N(y, DEFENSIVE_INFLATION Q) of every detection of the
+        history's pictures and of this one. The branches' kernels sit where the samples
+        are; when a run of clutter has drawn the samples away from the target, the
+        posterior (which keeps every picture) still peaks where its own detections were,
+        and no kernel proposes there again (seen on hex10 at one false detection per
+        picture: log pi 27 higher at the truth than at the samples' mean, and 181 misses
+        until the mission gave up on the target). These components propose there; the
+        importance weights pi L / q keep the result exact.
+        """
+        points = [(y, Q) for y, Q, _ in checked]
+        for _, _, _, dets in self._pictures:
+            points += [self._detection_point(d) for d, _ in dets]
+        means, covs = [self._x0], [self._P0]
+        for y, Q in points:
+            if Q is not None:
+                means.append(y)
+                covs.append(DEFENSIVE_INFLATION * Q)
+        return np.array(means), np.array(covs)
+
+    def _detection_point(self, d: Detection):
+        """Return (y (2,), Q (2, 2), or None if it cannot be triangulated) of a kept detection."""
+        meas, Q, centre, heading, _ = d
+        if Q is not None:
+            return meas, Q
+        if not meas[0] - meas[1] > 0.0:
+            return meas, None
+        y = camera_to_world(self.stereo.triangulate(meas), centre, heading)
+        return y, self.stereo.world_cov(y, centre, heading)
 
     @staticmethod
     def _picture_terms(branches):
