@@ -29,6 +29,7 @@ setup(
         'scipy',
         'pyyaml',
         'matplotlib',
+        'pillow',
         'tqdm',
         'setuptools',
     ],

@@ -1,12 +1,12 @@
 """
 Which layer may import which: an AST check of every module of the package.
 
-Layers, bottom to top (README, "How it works"): mission (and persistence, which imports
-nothing of the package) -> estimation -> solver -> planners -> direct_loop / offline /
-plotting -> nodes -> in_process / bench -> cli. A module may
-import its own layer and the layers below it, never above. Nothing outside ``nodes/`` and
-``in_process`` imports rclpy or a ROS message package, and the import graph of the package
-(lazy imports inside functions included) has no circle.
+Layers, bottom to top (README, "How it works"): mission, world (occupancy maps and grid
+paths) and persistence, which import nothing of the package above them -> estimation ->
+solver -> planners -> direct_loop / offline / plotting -> nodes -> in_process / bench -> cli.
+A module may import its own layer and the layers below it, never above. Nothing outside
+``nodes/`` and ``in_process`` imports rclpy or a ROS message package, and the import graph
+of the package (lazy imports inside functions included) has no circle.
 """
 
 import ast
@@ -19,8 +19,8 @@ PACKAGE = pathlib.Path(__file__).resolve().parents[1] / 'activeloc_ros'
 
 # First component of the module path under activeloc_ros -> rank; higher ranks sit on top.
 RANKS = {
-    '__init__': 9, 'persistence': 0, 'mission': 0, 'estimation': 1, 'perception': 2, 'solver': 2,
-    'planners': 3,
+    '__init__': 9, 'persistence': 0, 'mission': 0, 'world': 0, 'estimation': 1, 'perception': 2,
+    'solver': 2, 'planners': 3,
     'direct_loop': 4, 'offline': 4, 'plotting': 4, 'nodes': 5, 'in_process': 6, 'bench': 6,
     'cli': 7,
 }
