@@ -14,7 +14,7 @@ several seeds at the default N (plus a small allowance for bias, stated where us
 import math
 
 from activeloc_ros.estimation.kalman import FilterInputError, kf_update
-from activeloc_ros.estimation.sample_belief import DEFAULT_N_SAMPLES, SampleBelief
+from activeloc_ros.estimation.sample_belief import DEFAULT_N_SAMPLES, REFINE_ESS, SampleBelief
 from activeloc_ros.estimation.stereo import camera_to_world, StereoModel, world_to_camera
 from activeloc_ros.mission.model import SensorConfig
 import numpy as np
@@ -374,6 +374,30 @@ def test_is_tight():
     belief._x = np.concatenate([near[:500] - [0.8, 0.0], near[500:] + [0.8, 0.0],
                                 rng.normal(0.0, 0.3, (30, 2))])
     assert belief.is_tight()
+    # ... but not a set collapsed onto a few points: its covariance is of those points only
+    belief._x = np.repeat(rng.normal(0.0, 0.3, (99, 2)), [11] * 10 + [10] * 89, axis=0)
+    assert np.trace(belief.cov) < 4.0 and not belief.is_tight()
+    belief._x[0] += 1e-3  # 100 distinct samples: TIGHT_DISTINCT of N
+    assert belief.is_tight()
+
+
+def test_refine_spreads_a_weight_one_sample_over_the_peak_it_found():
+    # pi L is N(P, 0.01 I) (the prior; the picture looks away: L = 1 - p_d = 1). One
+    # sample at P carries all the weight, as after a defensive proposal hit a narrow peak
+    # the kernels missed; its component had covariance I.
+    peak = np.array([3.0, -2.0])
+    belief = SampleBelief(peak, 0.01 * np.eye(2), SENSOR, n_samples=1000, seed=2)
+    rng = np.random.default_rng(1)
+    x = np.concatenate([[peak], peak + 20.0 + rng.normal(size=(999, 2))])
+    iw = np.concatenate([[1.0], np.zeros(999)])
+    picture = (np.array([0.0, 30.0]), math.pi / 2.0, 0.0, [])  # looking away
+    x, iw, _ = belief._refine(x, iw, 0.0, np.broadcast_to(np.eye(2), (1000, 2, 2)), picture)
+    w = iw / iw.sum()
+    assert 1.0 / float(w @ w) >= REFINE_ESS * belief.n  # the ESS it refines to
+    mean = w @ x
+    cov = ((x - mean) * w[:, None]).T @ (x - mean)
+    np.testing.assert_allclose(mean, peak, atol=0.03)
+    np.testing.assert_allclose(cov, 0.01 * np.eye(2), atol=0.003)
 
 
 @pytest.mark.parametrize('mode', ['gaussian', 'pixel'])

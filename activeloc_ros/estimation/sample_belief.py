@@ -96,6 +96,8 @@ TIGHT_PROBABILITY = 0.999
 """is_tight: the chi-square ellipse (2 dof) of the moments that must hold ..."""
 TIGHT_INSIDE = 0.99
 """... at least this much of the weight (a Gaussian would put 0.999 inside)."""
+TIGHT_DISTINCT = 0.1
+"""... and the weight must sit on at least this share of N distinct samples."""
 
 IEKF_ITERATIONS = 8
 """Gauss-Newton steps of each kernel's pixel update (the importance weights correct the rest)."""
@@ -119,6 +121,13 @@ KERNEL_WEIGHT_MIN = 1e-6
 
 DEFENSIVE = 0.1
 """associate(): share of the proposal drawn from the prior and every detection of the history."""
+
+REFINE_ESS = 0.05
+"""associate(): below this share of N effective samples, population Monte Carlo passes ..."""
+REFINE_SHRINK = 0.25
+"""... each spreading its samples by this times their components' covariances ..."""
+REFINE_PASSES = 3
+"""... at most this many."""
 
 DEFENSIVE_INFLATION = 4.0
 """associate(): a past detection's proposal component is N(y, DEFENSIVE_INFLATION Q)."""
@@ -221,10 +230,16 @@ class SampleBelief:
         inside the TIGHT_PROBABILITY (99.9 %) chi-square ellipse of (mean, cov). The ellipse
         test rejects a distant minor mode, which a Gaussian of these moments would be
         over-confident about (and a filter's gate would then reject). A balanced two-lobe
-        belief passes: its moments cover both lobes, so handing it over is honest.
+        belief passes: its moments cover both lobes, so handing it over is honest. The
+        weight must also sit on at least TIGHT_DISTINCT N distinct samples: a set that has
+        collapsed onto a few points (one importance weight took nearly all, and the
+        Metropolis moves were all refused) has a covariance of nothing but those points
+        (seen on a close layout: an eigenvalue of 1e-20 m^2 handed over, NEES 1e22).
         """
         m, C = weighted_moments(self._x, self._w)
         if not float(np.trace(C)) < self.tight_trace:
+            return False
+        if len(np.unique(self._x[self._w > 0.0], axis=0)) < TIGHT_DISTINCT * self.n:
             return False
         try:
             d = np.linalg.solve(np.linalg.cholesky(C), (self._x - m).T)  # L^-1 (x - m)
@@ -564,6 +579,7 @@ class SampleBelief:
             raise ValueError('the picture is impossible under the belief (the posterior is 0 '
                              'at every proposed sample)')
         iw = np.exp(log_iw - top)
+        x_new, iw, top = self._refine(x_new, iw, top, covs[idx], picture)
         log_z = top + math.log(float(np.mean(iw)))  # integral of pi L = E_q[pi L / q]
         log_lik = log_z - self._log_z
         self._x, self._w = x_new, iw / float(np.sum(iw))
@@ -573,6 +589,38 @@ class SampleBelief:
         self.component_ess = 1.0 / float(q @ q)
         self._resample_move()
         return log_lik
+
+    def _refine(self, x, iw, top, spread, picture):
+        """
+        Return (x, iw, top) of associate() after population Monte Carlo passes, if needed.
+
+        While a few samples carry nearly all the weight (ESS below REFINE_ESS N: a
+        defensive proposal found a narrow peak of pi L that the kernels had missed), N new
+        samples are drawn around the weighted ones, each spread by REFINE_SHRINK times the
+        covariance of the component it came from, and weighted by pi L / q' (q' that
+        mixture): the peak then holds many samples. Without it the resample-move copied
+        the one sample, refused every Metropolis step, and the belief handed a
+        covariance of 1e-20 m^2 to its filter (seen on a close layout).
+        """
+        for _ in range(REFINE_PASSES):
+            w = iw / float(np.sum(iw))
+            if 1.0 / float(w @ w) >= REFINE_ESS * self.n:
+                break
+            spread = REFINE_SHRINK * spread
+            src = w > 0.0
+            idx = systematic_resample(w, self.n, self._rng)
+            eps = self._rng.standard_normal((self.n, 2))
+            x_next = x[idx] + np.einsum('nij,nj->ni', chol2(spread[idx]), eps)
+            log_q = mixture_logpdf(x_next, x[src], spread[src], np.log(w[src]))
+            with np.errstate(invalid='ignore'):
+                log_iw = self.log_target(x_next) + self._log_picture(x_next, *picture) - \
+                    log_q
+            log_iw[np.isnan(log_iw)] = -math.inf
+            top_next = float(np.max(log_iw))
+            if not math.isfinite(top_next):
+                break
+            x, iw, top, spread = x_next, np.exp(log_iw - top_next), top_next, spread[idx]
+        return x, iw, top
 
     def _defensive_components(self, checked, centre, heading):
         """
