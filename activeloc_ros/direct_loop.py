@@ -153,9 +153,10 @@ class DetectionCounts:
     as another target's; lost: a target's detection labelled clutter (or invalid); false:
     clutter labelled as a target's. Mis-associated = swapped + lost + false. The ``tight_``
     counts are those of the detections the front end fused as hard decisions: of a target
-    whose belief was tight (a filter) before the picture (true detections: the true
-    target's; clutter: the target it was labelled with, if tight). A searching belief takes
-    the association's probabilities instead (a mixture), so its labels commit nothing.
+    whose belief was tight (a filter) before the picture and took one branch of it (true
+    detections: the true target's; clutter: the target it was labelled with). A searching
+    belief takes the association's probabilities instead (a mixture), and so does a tight
+    one when no branch reaches PDA_COMMIT: their labels commit nothing.
     calibration_n / calibration_hits (CALIBRATION_BINS,): the association probabilities
     beta_ij of every (target in view, detection) pair by tenth, and how often the detection
     was that target's.
@@ -167,6 +168,9 @@ class DetectionCounts:
     calibration_hits: List[int] = field(default_factory=lambda: [0] * CALIBRATION_BINS)
     records: List[Tuple[int, int, bool]] = field(default_factory=list)
     """Every detection as (true label, front end label, hard decision): the counts below."""
+    final: List[int] = field(default_factory=list)
+    """Every detection's label under the mission's final beliefs (StereoFrontEnd.labels), in
+    the order of records: the association a smoother gives it with all the evidence."""
 
     def _columns(self):
         """Return (truth, label, hard, truth is a target, label is wrong) arrays (N,)."""
@@ -232,6 +236,15 @@ class DetectionCounts:
         """Return swapped + lost + false."""
         return int(np.sum(self._columns()[4]))
 
+    @property
+    def final_wrong(self) -> int:
+        """Return the detections whose label under the final beliefs is wrong."""
+        truth = self._columns()[0]
+        final = np.asarray(self.final, dtype=int)
+        if len(final) != len(truth):
+            raise ValueError(f'{len(final)} final labels for {len(truth)} detections')
+        return int(np.sum(np.where(truth >= 0, final != truth, final >= 0)))
+
     def add(self, truth_labels, report, tight) -> None:
         """
         Count one picture: its true labels (N,) against the front end's PictureReport.
@@ -240,9 +253,14 @@ class DetectionCounts:
         """
         truth, got = np.asarray(truth_labels), np.asarray(report.labels)
         self.pictures += 1
-        # a hard decision: the true target's belief was tight; clutter: the labelled one's
-        self.records += [(int(t), int(g), bool(tight[t]) if t >= 0 else
-                          (g >= 0 and bool(tight[g]))) for t, g in zip(truth, got)]
+
+        def hard(i):  # target i's belief was tight and took one branch, not a mixture
+            outcome = report.outcome(i)
+            return bool(tight[i]) and (outcome is None or not outcome.mixture)
+
+        # a hard decision: the true target's belief decided; clutter: the labelled one's
+        self.records += [(int(t), int(g), hard(t) if t >= 0 else (g >= 0 and hard(g)))
+                         for t, g in zip(truth, got)]
         self.fallbacks += int(report.fallbacks)
         for outcome in report.targets:
             for j, beta in outcome.betas.items():
@@ -363,6 +381,7 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
                                   else gate_probability)
         camera = (frontend, clutter_stream(seed), DetectionCounts(),
                   np.zeros(mission.n_targets, dtype=int))
+    shown = []  # every picture as (detections, centre, heading, pose_cov)
     position = np.array(mission.robot.start, dtype=float)
     path = [position.copy()]
     distance, steps, latencies, searches = 0.0, 0, [], []
@@ -398,6 +417,7 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
             report = frontend.process(filters, picture.detections, centre, heading,
                                       pose_cov, requested=i)
             counts.add(picture.labels, report, tight)
+            shown.append((picture.detections, centre, heading, pose_cov))
             for outcome in report.targets:
                 measured[outcome.index] += outcome.measured
             planner.report(report.outcome(i).measured)
@@ -426,6 +446,8 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
     result.search_decisions = searches
     if camera is not None:
         result.detections = camera[2]
+        for picture in shown:
+            result.detections.final += camera[0].labels(filters, *picture).tolist()
     return result
 
 

@@ -24,8 +24,14 @@ def test_relabelling_finds_the_object_each_estimate_holds():
     # Target 0 took truth 1's detections, target 1 truth 0's; clutter went to target 2.
     records = [(1, 0, True), (0, 1, True), (2, 2, False), (-1, 2, True), (-1, -1, False),
                (2, -1, False)]
-    assert frontend.rescored(records, sigma) == {'targets': 4, 'clutter': 2, 'wrong': 2,
-                                                 'tight': 3, 'tight_wrong': 1}
+    # Under the final beliefs: truth 0's detection went to target 0 (wrong: target 1 holds
+    # truth 0), and the first clutter to target 2 (wrong); the rest right.
+    final = [0, 0, 2, -1, 2, 2]
+    assert frontend.rescored(records, final, sigma) == {
+        'targets': 4, 'clutter': 2, 'wrong': 2, 'tight': 3, 'tight_wrong': 1,
+        'final_wrong': 2}
+    with pytest.raises(ValueError, match='5 final labels for 6 detections'):
+        frontend.rescored(records, final[:5], sigma)
 
 
 def test_ambiguous_targets_are_those_the_priors_would_name_otherwise():

@@ -3,7 +3,9 @@
 import math
 
 from activeloc_ros.estimation.stereo import camera_to_world, StereoModel, world_to_camera
-from activeloc_ros.estimation.target_belief import FILTER, NEGATIVE, SEARCH, TargetBelief
+from activeloc_ros.estimation.target_belief import (
+    FILTER, NEGATIVE, PDA_COMMIT, SEARCH, TargetBelief,
+)
 from activeloc_ros.mission.model import SensorConfig
 from activeloc_ros.perception.frontend import (
     check_association, check_clutter_rate, StereoFrontEnd,
@@ -42,7 +44,7 @@ def test_triangulation_recovers_the_points_and_marks_the_invalid():
 def test_a_tight_target_takes_its_detection_as_a_kalman_step():
     x, P = np.array([10.0, 0.5]), 0.5 * np.eye(2)
     y = np.array([10.3, 0.2])
-    far_clutter = camera_to_world([-5.0, 30.0], C, H)  # 30 m deep, 5 m to the left
+    far_clutter = camera_to_world([-15.0, 30.0], C, H)  # 30 m deep, 15 m to the left
     beliefs = [tight(x, P)]
     report = StereoFrontEnd(SENSOR, clutter_rate=1.0).process(
         beliefs, image([y, far_clutter]), C, H)
@@ -52,6 +54,29 @@ def test_a_tight_target_takes_its_detection_as_a_kalman_step():
     K = P @ np.linalg.inv(P + Q)  # x+ = x + K (y - x), P+ = (I - K) P
     np.testing.assert_allclose(beliefs[0].x, x + K @ (y - x), atol=1e-9)
     np.testing.assert_allclose(beliefs[0].P, (np.eye(2) - K) @ P, atol=1e-9)
+
+
+def test_an_ambiguous_picture_moves_a_tight_target_to_its_branches_moments():
+    # Clutter 30 m deep: its depth is so uncertain that the target 10 m deep could have
+    # made it (beta about 3 %), below PDA_COMMIT: the filter takes the branches' moments.
+    x, P = np.array([10.0, 0.5]), 0.5 * np.eye(2)
+    ys = [np.array([10.3, 0.2]), camera_to_world([-5.0, 30.0], C, H)]
+    beliefs = [tight(x, P)]
+    report = StereoFrontEnd(SENSOR, clutter_rate=1.0).process(beliefs, image(ys), C, H)
+    outcome = report.targets[0]
+    assert outcome.betas[1] > 0.01 and max(outcome.betas.values()) < PDA_COMMIT
+    assert outcome.mixture
+    assert report.labels.tolist() == [0, CLUTTER] and outcome.measured
+    branches = []
+    for j, y in enumerate(ys):
+        Q = STEREO.world_cov(y, C, H)
+        K = P @ np.linalg.inv(P + Q)  # x_j = x + K (y_j - x), P_j = (I - K) P
+        branches.append((outcome.betas[j], x + K @ (y - x), (np.eye(2) - K) @ P))
+    total = sum(b for b, _, _ in branches)  # the miss (beta ~1e-16) is left out
+    mean = sum(b * xj for b, xj, _ in branches) / total
+    cov = sum(b * (Pj + np.outer(xj - mean, xj - mean)) for b, xj, Pj in branches) / total
+    np.testing.assert_allclose(beliefs[0].x, mean, atol=1e-9)
+    np.testing.assert_allclose(beliefs[0].P, cov, atol=1e-9)
 
 
 def test_an_empty_picture_is_a_miss_of_the_targets_in_view_only():
@@ -79,6 +104,20 @@ def test_two_targets_side_by_side_are_told_apart_in_any_order(association):
         assert report.labels.tolist() == order
         for i in range(2):
             assert np.linalg.norm(beliefs[i].x - ys[i]) < np.linalg.norm(xs[i] - ys[i])
+
+
+def test_labels_name_the_detections_under_the_beliefs_as_they_are_and_change_nothing():
+    xs = np.array([[12.0, 2.0], [12.0, -2.0]])
+    ys = xs + np.array([[0.2, -0.1], [-0.1, 0.15]])
+    far_clutter = camera_to_world([-5.0, 30.0], C, H)
+    det = np.vstack([image([far_clutter, ys[1], ys[0]]), [[600.0, 10.0, 599.9]]])
+    beliefs = [tight(x) for x in xs]
+    before = [b.state() for b in beliefs]
+    front = StereoFrontEnd(SENSOR, clutter_rate=1.0)
+    assert front.labels(beliefs, det, C, H).tolist() == [CLUTTER, 1, 0, INVALID]
+    assert [b.state() for b in beliefs] == before
+    # the labels the picture gets when it is fused, from the same beliefs
+    assert front.process(beliefs, det, C, H).labels.tolist() == [CLUTTER, 1, 0, INVALID]
 
 
 def test_a_detection_outside_every_gate_is_clutter_whatever_the_clutter_rate():

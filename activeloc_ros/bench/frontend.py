@@ -98,15 +98,19 @@ def relabelling(result, truths) -> List[int]:
     return sigma
 
 
-def rescored(records, sigma) -> dict:
-    """Return the detection counts with true labels mapped to the targets sigma says hold them."""
+def rescored(records, final, sigma) -> dict:
+    """
+    Return the detection counts with true labels mapped to the targets sigma says hold them.
+
+    :param final: every detection's label under the mission's final beliefs.
+    """
     holder = {truth: i for i, truth in enumerate(sigma)}
     mapped = DetectionCounts(records=[(holder[t] if t >= 0 else t, g, hard)
-                                      for t, g, hard in records])
+                                      for t, g, hard in records], final=final)
     return {'targets': mapped.targets, 'clutter': mapped.clutter,
             'wrong': mapped.mis_associated,
             'tight': mapped.tight_targets + mapped.tight_clutter,
-            'tight_wrong': mapped.tight_wrong}
+            'tight_wrong': mapped.tight_wrong, 'final_wrong': mapped.final_wrong}
 
 
 def configurations(clutter: Sequence[float], associations: Sequence[str]):
@@ -154,7 +158,8 @@ def summarize(rows: List[dict], counts: List[dict]) -> dict:
         n = np.sum([c['detections']['calibration_n'] for c in counts], axis=0)
         hits = np.sum([c['detections']['calibration_hits'] for c in counts], axis=0)
         sets = {k: sum(c['detections']['set'][k] for c in counts if c['detections'])
-                for k in ('targets', 'clutter', 'wrong', 'tight', 'tight_wrong')}
+                for k in ('targets', 'clutter', 'wrong', 'tight', 'tight_wrong',
+                          'final_wrong')}
         searching = sets['targets'] + sets['clutter'] - sets['tight']
         out.update({
             'detections_set': sets,
@@ -163,6 +168,8 @@ def summarize(rows: List[dict], counts: List[dict]) -> dict:
             else math.nan,
             'mis_associated_set_search': (sets['wrong'] - sets['tight_wrong']) / searching
             if searching else math.nan,
+            'mis_associated_set_final': sets['final_wrong'] / total if total else math.nan,
+            'mis_decided_set': sets['tight_wrong'] / total if total else math.nan,
             'detections': det, 'mis_associated': wrong / total if total else math.nan,
             'mis_associated_tight': det['tight_wrong'] / tight if tight else math.nan,
             'mis_associated_search': (wrong - det['tight_wrong']) / (total - tight)
@@ -216,7 +223,7 @@ def run(mission_arg: str, seeds: int, layouts: Sequence[str] = DEFAULT_LAYOUTS,
                                        'fallbacks')},
                                    'calibration_n': list(d.calibration_n),
                                    'calibration_hits': list(d.calibration_hits),
-                                   'set': rescored(d.records, sigma)}})
+                                   'set': rescored(d.records, d.final, sigma)}})
                 if bar is not None:
                     bar.update(1)
             entry['results'].append({'config': label, 'summary': summarize(rows, counts),
@@ -235,11 +242,13 @@ COLUMNS = (
     ('localized_set', 'localized (objects)'), ('beyond_999_set', '> 99.9 % (objects)'),
     ('renamed', 'renamed (ambiguous)'), ('H_mean', 'H'), ('pictures_mean', 'pictures'),
     ('mis_associated_set_tight', 'mis-assoc. hard'),
+    ('mis_decided_set', 'hard wrong / all'),
     ('mis_associated_set_search', 'labels searching'),
+    ('mis_associated_set_final', 'final labels wrong'),
 )
 PERCENT = ('beyond_999', 'beyond_999_set', 'mis_associated', 'mis_associated_tight',
            'mis_associated_search', 'mis_associated_set', 'mis_associated_set_tight',
-           'mis_associated_set_search')
+           'mis_associated_set_search', 'mis_associated_set_final', 'mis_decided_set')
 
 
 def _cell(summary: dict, key: str) -> str:

@@ -72,8 +72,8 @@ class TargetOutcome:
     What one picture did to one target in view.
 
     index: the target; p_detect: P_D,i; beta_miss and betas {detection: beta}: the
-    association's probabilities; detection: the detection fused as its most probable
-    branch (None: the picture counted as a miss); update: the belief's BeliefUpdate.
+    association's probabilities; detection: the most probable branch's detection (None:
+    the picture counted as a miss); update: the belief's BeliefUpdate.
     """
 
     index: int
@@ -82,6 +82,8 @@ class TargetOutcome:
     betas: dict
     detection: Optional[int]
     update: BeliefUpdate
+    mixture: bool = False
+    """The belief fused the picture's mixture of branches (searching, or PDA), not one."""
 
     @property
     def measured(self) -> bool:
@@ -210,25 +212,8 @@ class StereoFrontEnd:
         points, covs, invalid = self.triangulate(detections, centre, heading)
         n_det = len(points)
         valid = [j for j in range(n_det) if j not in invalid]
-        in_view, p_detect = [], []
-        for i, belief in enumerate(beliefs):
-            p = belief.detection_probability(centre, heading)
-            if p >= P_D_MIN or i == requested:
-                in_view.append(i)
-                p_detect.append(p)
-        log_kappa = self.log_clutter_density
-        log_ratio = np.full((len(in_view), n_det), -math.inf)
-        log_drop = math.log1p(-self.dropout) if self.dropout < 1.0 else -math.inf
-        for row, i in enumerate(in_view):
-            if p_detect[row] <= 0.0:
-                continue
-            for j in valid:
-                log_p, m2 = beliefs[i].predictive(points[j], covs[j], centre, heading,
-                                                  pose_cov)
-                if m2 <= self.gate and math.isfinite(log_p):
-                    log_ratio[row, j] = log_drop + log_p - log_kappa  # log e_ij / kappa_j
-        with np.errstate(divide='ignore'):
-            log_miss = np.log1p(-np.minimum(np.array(p_detect), 1.0))  # log (1 - P_D)
+        in_view, p_detect, log_ratio, log_miss = self._scores(
+            beliefs, points, covs, valid, centre, heading, pose_cov, requested)
         event = gnn(log_ratio, log_miss)  # the most probable association: the labels
         beta, fallbacks = (event, 0) if self.association == 'gnn' else \
             jpda(log_ratio, log_miss)
@@ -247,7 +232,7 @@ class StereoFrontEnd:
             if detection is not None:
                 labels[detection] = i
             outcomes.append(TargetOutcome(i, float(p_detect[row]), float(beta[row, 0]),
-                                          dict(dets), detection, update))
+                                          dict(dets), detection, update, update.mixture))
         clutter_seen = bool(np.any(labels == CLUTTER))
         for outcome in outcomes:
             belief = beliefs[outcome.index]
@@ -260,6 +245,58 @@ class StereoFrontEnd:
             if lost is not None:
                 outcome.update = lost
         return PictureReport(outcomes, labels, points, invalid, fallbacks)
+
+    def labels(self, beliefs: Sequence, detections, centre, heading,
+               pose_cov=None) -> np.ndarray:
+        """
+        Return what the beliefs now name each detection of a picture (N,); no update.
+
+        The most probable association event under the beliefs as they are (a target index,
+        CLUTTER or INVALID): with the beliefs at the end of a mission, the labels of the
+        whole mission's evidence (a smoother's), where :meth:`process` gave each picture
+        the labels of the evidence before it.
+        """
+        centre = np.asarray(centre, dtype=float)
+        heading = float(heading)
+        points, covs, invalid = self.triangulate(detections, centre, heading)
+        valid = [j for j in range(len(points)) if j not in invalid]
+        in_view, _, log_ratio, log_miss = self._scores(beliefs, points, covs, valid, centre,
+                                                       heading, pose_cov, None)
+        event = gnn(log_ratio, log_miss)
+        labels = np.full(len(points), CLUTTER, dtype=int)
+        labels[list(invalid)] = INVALID
+        for row, i in enumerate(in_view):
+            choice = int(np.argmax(event[row]))
+            if choice > 0:
+                labels[choice - 1] = i
+        return labels
+
+    def _scores(self, beliefs, points, covs, valid, centre, heading, pose_cov, requested):
+        """
+        Return (in_view, P_D per target in view, log e_ij / kappa (T, N), log (1 - P_D) (T,)).
+
+        Steps 2 and 3 of the module docstring; -inf where a pair is outside the gate.
+        """
+        in_view, p_detect = [], []
+        for i, belief in enumerate(beliefs):
+            p = belief.detection_probability(centre, heading)
+            if p >= P_D_MIN or i == requested:
+                in_view.append(i)
+                p_detect.append(p)
+        log_kappa = self.log_clutter_density
+        log_ratio = np.full((len(in_view), len(points)), -math.inf)
+        log_drop = math.log1p(-self.dropout) if self.dropout < 1.0 else -math.inf
+        for row, i in enumerate(in_view):
+            if p_detect[row] <= 0.0:
+                continue
+            for j in valid:
+                log_p, m2 = beliefs[i].predictive(points[j], covs[j], centre, heading,
+                                                  pose_cov)
+                if m2 <= self.gate and math.isfinite(log_p):
+                    log_ratio[row, j] = log_drop + log_p - log_kappa  # log e_ij / kappa_j
+        with np.errstate(divide='ignore'):
+            log_miss = np.log1p(-np.minimum(np.array(p_detect), 1.0))  # log (1 - P_D)
+        return in_view, p_detect, log_ratio, log_miss
 
     def _duplicate_of(self, beliefs, i: int, in_view) -> Optional[int]:
         """
