@@ -65,7 +65,8 @@ def _number(name, value) -> float:
     return number
 
 
-def _positive(name, value) -> float:
+def positive_number(name, value) -> float:
+    """Return value as a float > 0, or raise ValueError naming the field."""
     number = _number(name, value)
     if number <= 0.0:
         raise ValueError(f'{name} must be > 0, got {number!r}')
@@ -275,7 +276,7 @@ def _map_file(path: pathlib.Path, doc: dict) -> MapFile:
     image = doc['image']
     if not isinstance(image, str) or not image:
         raise ValueError(f'image must be a file name, got {image!r}')
-    resolution = _positive('resolution', _yaml_number('resolution', doc['resolution']))
+    resolution = positive_number('resolution', _yaml_number('resolution', doc['resolution']))
     origin = doc['origin']
     if not isinstance(origin, list) or len(origin) != 3:
         raise ValueError(f'origin must be [x, y, yaw], got {origin!r}')
@@ -422,7 +423,7 @@ class OccupancyMap:
             if not np.all((grid == 0) | (grid == 1)):
                 raise ValueError('obstacles must be bool or 0/1')
             grid = grid.astype(bool)
-        self.resolution = _positive('resolution', resolution)
+        self.resolution = positive_number('resolution', resolution)
         self.origin = _origin(origin)
         self.robot_radius_m = _non_negative('robot_radius_m', robot_radius_m)
         self.obstacles = np.array(grid, dtype=bool)
