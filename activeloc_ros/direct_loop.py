@@ -153,10 +153,9 @@ class DetectionCounts:
     as another target's; lost: a target's detection labelled clutter (or invalid); false:
     clutter labelled as a target's. Mis-associated = swapped + lost + false. The ``tight_``
     counts are those of the detections the front end fused as hard decisions: of a target
-    whose belief was tight (a filter) before the picture and took one branch of it (true
-    detections: the true target's; clutter: the target it was labelled with). A searching
-    belief takes the association's probabilities instead (a mixture), and so does a tight
-    one when no branch reaches PDA_COMMIT: their labels commit nothing.
+    whose belief was tight (a filter) before the picture (true detections: the true
+    target's; clutter: the target it was labelled with, if tight). A searching belief takes
+    the association's probabilities instead (a mixture), so its labels commit nothing.
     calibration_n / calibration_hits (CALIBRATION_BINS,): the association probabilities
     beta_ij of every (target in view, detection) pair by tenth, and how often the detection
     was that target's.
@@ -253,14 +252,9 @@ class DetectionCounts:
         """
         truth, got = np.asarray(truth_labels), np.asarray(report.labels)
         self.pictures += 1
-
-        def hard(i):  # target i's belief was tight and took one branch, not a mixture
-            outcome = report.outcome(i)
-            return bool(tight[i]) and (outcome is None or not outcome.mixture)
-
-        # a hard decision: the true target's belief decided; clutter: the labelled one's
-        self.records += [(int(t), int(g), hard(t) if t >= 0 else (g >= 0 and hard(g)))
-                         for t, g in zip(truth, got)]
+        # a hard decision: the true target's belief was tight; clutter: the labelled one's
+        self.records += [(int(t), int(g), bool(tight[t]) if t >= 0 else
+                          (g >= 0 and bool(tight[g]))) for t, g in zip(truth, got)]
         self.fallbacks += int(report.fallbacks)
         for outcome in report.targets:
             for j, beta in outcome.betas.items():

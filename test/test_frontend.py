@@ -3,9 +3,7 @@
 import math
 
 from activeloc_ros.estimation.stereo import camera_to_world, StereoModel, world_to_camera
-from activeloc_ros.estimation.target_belief import (
-    FILTER, NEGATIVE, PDA_COMMIT, SEARCH, TargetBelief,
-)
+from activeloc_ros.estimation.target_belief import FILTER, NEGATIVE, SEARCH, TargetBelief
 from activeloc_ros.mission.model import SensorConfig
 from activeloc_ros.perception.frontend import (
     check_association, check_clutter_rate, StereoFrontEnd,
@@ -54,29 +52,6 @@ def test_a_tight_target_takes_its_detection_as_a_kalman_step():
     K = P @ np.linalg.inv(P + Q)  # x+ = x + K (y - x), P+ = (I - K) P
     np.testing.assert_allclose(beliefs[0].x, x + K @ (y - x), atol=1e-9)
     np.testing.assert_allclose(beliefs[0].P, (np.eye(2) - K) @ P, atol=1e-9)
-
-
-def test_an_ambiguous_picture_moves_a_tight_target_to_its_branches_moments():
-    # Clutter 30 m deep: its depth is so uncertain that the target 10 m deep could have
-    # made it (beta about 3 %), below PDA_COMMIT: the filter takes the branches' moments.
-    x, P = np.array([10.0, 0.5]), 0.5 * np.eye(2)
-    ys = [np.array([10.3, 0.2]), camera_to_world([-5.0, 30.0], C, H)]
-    beliefs = [tight(x, P)]
-    report = StereoFrontEnd(SENSOR, clutter_rate=1.0).process(beliefs, image(ys), C, H)
-    outcome = report.targets[0]
-    assert outcome.betas[1] > 0.01 and max(outcome.betas.values()) < PDA_COMMIT
-    assert outcome.mixture
-    assert report.labels.tolist() == [0, CLUTTER] and outcome.measured
-    branches = []
-    for j, y in enumerate(ys):
-        Q = STEREO.world_cov(y, C, H)
-        K = P @ np.linalg.inv(P + Q)  # x_j = x + K (y_j - x), P_j = (I - K) P
-        branches.append((outcome.betas[j], x + K @ (y - x), (np.eye(2) - K) @ P))
-    total = sum(b for b, _, _ in branches)  # the miss (beta ~1e-16) is left out
-    mean = sum(b * xj for b, xj, _ in branches) / total
-    cov = sum(b * (Pj + np.outer(xj - mean, xj - mean)) for b, xj, Pj in branches) / total
-    np.testing.assert_allclose(beliefs[0].x, mean, atol=1e-9)
-    np.testing.assert_allclose(beliefs[0].P, cov, atol=1e-9)
 
 
 def test_an_empty_picture_is_a_miss_of_the_targets_in_view_only():

@@ -32,7 +32,6 @@ The kf node and the direct loop both hold one of these per target, so that a mis
 one process and over DDS stay identical.
 """
 
-import copy
 from dataclasses import dataclass
 import math
 from typing import Optional, Tuple
@@ -64,10 +63,6 @@ GH_POINTS = 12
 MISS_CONTRADICTION = 1e-3
 """A miss less likely than this under the filter's Gaussian re-opens the search."""
 
-PDA_COMMIT = 0.99
-"""A tight belief takes the one branch of a picture that has at least this probability;
-otherwise it fuses the moment-matched mixture of the branches (PDA)."""
-
 REOPEN_SIGMA_M = 5.0
 """Least spread (m) of a re-opened search: a contradicted filter is wrong by more than its P
 (the innermost view ring of the presets is 3.6 m from the estimate)."""
@@ -80,8 +75,7 @@ class BeliefUpdate:
 
     result: FUSED (a detection was fused), REJECTED (it was not: gate, posterior, or
     impossible under the belief) or NEGATIVE (a miss was fused); handed_over: the samples
-    became tight and the filter took over; reinitialised: a recovery reset the state. For a
-    mixture, result is that of its most probable branch.
+    became tight and the filter took over; reinitialised: a recovery reset the state.
     """
 
     result: str
@@ -89,8 +83,6 @@ class BeliefUpdate:
     mahalanobis2: float = math.nan
     handed_over: bool = False
     reinitialised: bool = False
-    mixture: bool = False
-    """The belief fused a picture's mixture of branches, not one branch (associate)."""
 
     @property
     def accepted(self) -> bool:
@@ -363,8 +355,6 @@ class TargetBelief:
         best = int(np.argmax(weights)) if choice is None else int(choice)
         if not 0 <= best <= len(detections):
             raise ValueError(f'choice must be in [0, {len(detections)}], got {choice!r}')
-        if self.samples is None and max(weights) < PDA_COMMIT:
-            return self._fuse_branches(centre, heading, weights, detections, pose_cov, best)
         if self.samples is None or len(detections) == 0 or max(weights) >= 1.0 - BRANCH_MIN:
             if best == 0:
                 return self.miss(centre, heading)
@@ -383,48 +373,7 @@ class TargetBelief:
         result = NEGATIVE if best == 0 else FUSED
         if best == 0:
             self.n_negative += 1
-        update = self._hand_over_if_tight(result)
-        update.mixture = True
-        return update
-
-    def _fuse_branches(self, centre, heading, weights, detections, pose_cov,
-                       best: int) -> BeliefUpdate:
-        """
-        Fuse an ambiguous picture into the filter as the PDA does: the branches' moments.
-
-        Each branch k (0: the miss, j: detection j) of probability beta_k >= BRANCH_MIN is
-        fused into a copy of the belief (x_k, P_k); the filter becomes N(x, P) with
-        x = sum beta_k x_k, P = sum beta_k (P_k + (x_k - x)(x_k - x)^T). Committing to the
-        most probable branch instead let one false detection beside a far, noisy one of the
-        target's drag a filter off (seen on hex10 at one false detection per picture, beta
-        0.79 against 0.21), and the filter then called its own detections clutter. If the
-        mixture is no longer tight, the search re-opens from N(x, P).
-        """
-        moments = []
-        for k, beta in enumerate(weights):
-            if beta < BRANCH_MIN:
-                continue
-            trial = copy.deepcopy(self)
-            if k == 0:
-                trial.miss(centre, heading)
-            else:
-                y, Q, _ = detections[k - 1]
-                trial.detect(y, Q, centre, heading, pose_cov)
-            moments.append((beta, trial.x, trial.P))
-        total = sum(b for b, _, _ in moments)
-        x = sum(b * xk for b, xk, _ in moments) / total  # x = sum beta_k x_k
-        P = sum(b * (Pk + np.outer(xk - x, xk - x)) for b, xk, Pk in moments) / total
-        P = 0.5 * (P + P.T)
-        result = NEGATIVE if best == 0 else FUSED
-        if best == 0:
-            self.n_negative += 1
-        if float(np.trace(P)) >= self._tight_trace:
-            self.n_reopened += 1
-            self._new_samples(x, P)
-            return BeliefUpdate(result, "the picture's branches are no longer tight: search "
-                                're-opened', reinitialised=True, mixture=True)
-        self._set_filter(x, P)
-        return BeliefUpdate(result, mixture=True)
+        return self._hand_over_if_tight(result)
 
     # --- updates ---------------------------------------------------------------------
     def detect(self, y, Q, centre, heading, pose_cov=None) -> BeliefUpdate:

@@ -82,8 +82,6 @@ class TargetOutcome:
     betas: dict
     detection: Optional[int]
     update: BeliefUpdate
-    mixture: bool = False
-    """The belief fused the picture's mixture of branches (searching, or PDA), not one."""
 
     @property
     def measured(self) -> bool:
@@ -232,7 +230,7 @@ class StereoFrontEnd:
             if detection is not None:
                 labels[detection] = i
             outcomes.append(TargetOutcome(i, float(p_detect[row]), float(beta[row, 0]),
-                                          dict(dets), detection, update, update.mixture))
+                                          dict(dets), detection, update))
         clutter_seen = bool(np.any(labels == CLUTTER))
         for outcome in outcomes:
             belief = beliefs[outcome.index]
