@@ -26,8 +26,10 @@ one layout per seed). Reported per configuration, over every target of every see
 * over every detection, scored against the objects (a detection is right if it went to the
   target whose final estimate holds its truth, clutter if it was clutter): mis-associated
   hard decisions (the target's belief was tight, a filter, and took the detection, or
-  clutter) and the labels of searching beliefs (those fuse the association's mixture: a
-  label commits nothing), and the calibration of the association probabilities beta.
+  clutter), over those decisions and over all detections; the labels of searching beliefs
+  (those fuse the association's mixture: a label commits nothing); the labels under the
+  mission's final beliefs (``StereoFrontEnd.labels``); and the calibration of the
+  association probabilities beta.
 """
 
 import json
