@@ -43,9 +43,10 @@ covariance does not enter p_d (a pose error shifts the view's edges by far less 
 spread of a belief that is not yet tight).
 
 Every random draw comes from the belief's own Generator in a fixed order (construction: N x 2
-normals; a detection: one uniform, N x 2 normals; a resample-move: one uniform, then per step
-N x 2 normals and N uniforms), so the same seed and inputs give bit-identical beliefs in the
-kf node and in the direct loop.
+normals; a detection or a picture: one uniform, N x 2 normals, and for each population Monte
+Carlo pass of a picture one uniform, N x 2 normals; a resample-move: one uniform, then per
+step N x 2 normals and N uniforms), so the same seed and inputs give bit-identical beliefs
+in the kf node and in the direct loop.
 """
 
 import math
@@ -121,6 +122,8 @@ KERNEL_WEIGHT_MIN = 1e-6
 
 DEFENSIVE = 0.1
 """associate(): share of the proposal drawn from the prior and every detection of the history."""
+DEFENSIVE_INFLATION = 4.0
+"""associate(): a past detection's proposal component is N(y, DEFENSIVE_INFLATION Q)."""
 
 REFINE_ESS = 0.05
 """associate(): below this share of N effective samples, population Monte Carlo passes ..."""
@@ -128,9 +131,6 @@ REFINE_SHRINK = 0.25
 """... each spreading its samples by this times their components' covariances ..."""
 REFINE_PASSES = 3
 """... at most this many."""
-
-DEFENSIVE_INFLATION = 4.0
-"""associate(): a past detection's proposal component is N(y, DEFENSIVE_INFLATION Q)."""
 
 
 class SampleBelief:
@@ -557,7 +557,7 @@ class SampleBelief:
             raise ValueError('no branch of the association is possible under the belief')
         log_q_w = np.concatenate(comp_logw)
         log_q_w -= logsumexp(log_q_w)
-        d_means, d_covs = self._defensive_components(checked, centre, heading)
+        d_means, d_covs = self._defensive_components(checked)
         log_q_w = np.concatenate([log_q_w + math.log1p(-DEFENSIVE), np.full(
             len(d_means), math.log(DEFENSIVE / len(d_means)))])
         means = np.concatenate(comp_means + [d_means])
@@ -622,7 +622,7 @@ class SampleBelief:
             x, iw, top, spread = x_next, np.exp(log_iw - top_next), top_next, spread[idx]
         return x, iw, top
 
-    def _defensive_components(self, checked, centre, heading):
+    def _defensive_components(self, checked):
         """
         Return the defensive part of associate()'s proposal: means (K, 2), covariances (K, 2, 2).
 
