@@ -366,14 +366,24 @@ def lifecycle_label(node):
     return node._state_machine.current_state[1]
 
 
-def _lifecycle_call(executor, node, service, srv_type, request, timeout):
+def _lifecycle_call(executor, node, service, srv_type, request, timeout, attempts=1):
+    """
+    Call `service` and return its answer; ask up to `attempts` times (idempotent calls only).
+
+    A client can see the service ready before the server has matched the client's reply
+    reader, and the answer is then lost (seen once in CI, with four planners starting at
+    once): an idempotent request may simply be sent again.
+    """
     client = node.create_client(srv_type, service)
     try:
         assert wait_until(executor, node, client.service_is_ready, timeout=timeout), service
-        future = client.call_async(request)
-        executor.spin_until_future_complete(future, timeout_sec=timeout)
-        assert future.done(), f'{service}: no answer within {timeout} s'
-        return future.result()
+        for _ in range(attempts):
+            future = client.call_async(request)
+            executor.spin_until_future_complete(future, timeout_sec=timeout)
+            if future.done():
+                return future.result()
+            client.remove_pending_request(future)
+        raise AssertionError(f'{service}: no answer within {timeout} s, {attempts} times')
     finally:
         node.destroy_client(client)
 
@@ -382,7 +392,7 @@ def lifecycle_get(executor, node, target, timeout=TIMEOUT):
     """Return the state label of lifecycle node `target` (e.g. '/planner') from get_state."""
     from lifecycle_msgs.srv import GetState
     return _lifecycle_call(executor, node, f'{target}/get_state', GetState,
-                           GetState.Request(), timeout).current_state.label
+                           GetState.Request(), timeout, attempts=3).current_state.label
 
 
 def lifecycle_change(executor, node, target, transition, timeout=TIMEOUT):
