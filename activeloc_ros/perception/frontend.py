@@ -43,7 +43,7 @@ code, so a mission over DDS and in one process agree.
 
 from dataclasses import dataclass, field
 import math
-from typing import List, Optional, Sequence
+from typing import List, NamedTuple, Optional, Sequence
 
 from activeloc_ros.estimation.detection import measurable_area
 from activeloc_ros.estimation.kalman import chi2_gate
@@ -118,6 +118,28 @@ class PictureReport:
     def outcome(self, index: int) -> Optional[TargetOutcome]:
         """Return the outcome of target `index`, or None if it was not in view."""
         return next((t for t in self.targets if t.index == index), None)
+
+
+class _Scores(NamedTuple):
+    """
+    A picture scored against the beliefs (StereoFrontEnd._score).
+
+    points (N, 2), covs (N, 2, 2), invalid {detection: reason}: the triangulation; valid:
+    the other detections; in_view: the targets in view, p_detect their P_D; log_ratio
+    (T, N): log e_ij / kappa (-inf outside the gate); log_miss (T,): log (1 - P_D); event
+    (T, 1 + N): gnn's most probable association; labels (N,): the detections' labels in it.
+    """
+
+    points: np.ndarray
+    covs: np.ndarray
+    invalid: dict
+    valid: List[int]
+    in_view: List[int]
+    p_detect: List[float]
+    log_ratio: np.ndarray
+    log_miss: np.ndarray
+    event: np.ndarray
+    labels: np.ndarray
 
 
 def check_association(value) -> str:
@@ -207,17 +229,10 @@ class StereoFrontEnd:
         """
         centre = np.asarray(centre, dtype=float)
         heading = float(heading)
-        points, covs, invalid = self.triangulate(detections, centre, heading)
-        n_det = len(points)
-        valid = [j for j in range(n_det) if j not in invalid]
-        in_view, p_detect, log_ratio, log_miss = self._scores(
-            beliefs, points, covs, valid, centre, heading, pose_cov, requested)
-        event = gnn(log_ratio, log_miss)  # the most probable association: the labels
+        points, covs, invalid, valid, in_view, p_detect, log_ratio, log_miss, event, labels = \
+            self._score(beliefs, detections, centre, heading, pose_cov, requested)
         beta, fallbacks = (event, 0) if self.association == 'gnn' else \
             jpda(log_ratio, log_miss)
-        labels = np.full(n_det, CLUTTER, dtype=int)
-        for j in invalid:
-            labels[j] = INVALID
         outcomes = []
         for row, i in enumerate(in_view):
             dets = [(j, beta[row, 1 + j]) for j in valid if beta[row, 1 + j] > 0.0]
@@ -227,8 +242,6 @@ class StereoFrontEnd:
                 [(points[j], covs[j], b) for j, b in dets], pose_cov,
                 choice=0 if choice == 0 else 1 + [j for j, _ in dets].index(choice - 1))
             detection = None if choice == 0 else choice - 1
-            if detection is not None:
-                labels[detection] = i
             outcomes.append(TargetOutcome(i, float(p_detect[row]), float(beta[row, 0]),
                                           dict(dets), detection, update))
         clutter_seen = bool(np.any(labels == CLUTTER))
@@ -254,27 +267,14 @@ class StereoFrontEnd:
         whole mission's evidence (a smoother's), where :meth:`process` gave each picture
         the labels of the evidence before it.
         """
-        centre = np.asarray(centre, dtype=float)
-        heading = float(heading)
+        return self._score(beliefs, detections, np.asarray(centre, dtype=float),
+                           float(heading), pose_cov, None).labels
+
+    def _score(self, beliefs, detections, centre, heading, pose_cov,
+               requested) -> '_Scores':
+        """Return steps 1-3 of the module docstring and the most probable event's labels."""
         points, covs, invalid = self.triangulate(detections, centre, heading)
         valid = [j for j in range(len(points)) if j not in invalid]
-        in_view, _, log_ratio, log_miss = self._scores(beliefs, points, covs, valid, centre,
-                                                       heading, pose_cov, None)
-        event = gnn(log_ratio, log_miss)
-        labels = np.full(len(points), CLUTTER, dtype=int)
-        labels[list(invalid)] = INVALID
-        for row, i in enumerate(in_view):
-            choice = int(np.argmax(event[row]))
-            if choice > 0:
-                labels[choice - 1] = i
-        return labels
-
-    def _scores(self, beliefs, points, covs, valid, centre, heading, pose_cov, requested):
-        """
-        Return (in_view, P_D per target in view, log e_ij / kappa (T, N), log (1 - P_D) (T,)).
-
-        Steps 2 and 3 of the module docstring; -inf where a pair is outside the gate.
-        """
         in_view, p_detect = [], []
         for i, belief in enumerate(beliefs):
             p = belief.detection_probability(centre, heading)
@@ -294,7 +294,15 @@ class StereoFrontEnd:
                     log_ratio[row, j] = log_drop + log_p - log_kappa  # log e_ij / kappa_j
         with np.errstate(divide='ignore'):
             log_miss = np.log1p(-np.minimum(np.array(p_detect), 1.0))  # log (1 - P_D)
-        return in_view, p_detect, log_ratio, log_miss
+        event = gnn(log_ratio, log_miss)  # the most probable association: the labels
+        labels = np.full(len(points), CLUTTER, dtype=int)
+        labels[list(invalid)] = INVALID
+        for row, i in enumerate(in_view):
+            choice = int(np.argmax(event[row]))  # 0: missed, 1 + j: detection j
+            if choice > 0:
+                labels[choice - 1] = i
+        return _Scores(points, covs, invalid, valid, in_view, p_detect, log_ratio, log_miss,
+                       event, labels)
 
     def _duplicate_of(self, beliefs, i: int, in_view) -> Optional[int]:
         """
