@@ -22,6 +22,8 @@ setup(
         ('share/' + package_name + '/config',
          sorted(glob('config/*.yaml')) + ['config/activeloc.rviz']),
         ('share/' + package_name + '/config/params', sorted(glob('config/params/*.yaml'))),
+        # The presets' maps (map_server YAML + image), relative to the presets.
+        ('share/' + package_name + '/config/maps', sorted(glob('config/maps/*'))),
     ],
     python_requires='>=3.10',
     install_requires=[

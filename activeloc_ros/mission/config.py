@@ -23,13 +23,14 @@ from typing import Any, Dict, Optional, Union
 from activeloc_ros.mission import schema
 from activeloc_ros.mission.errors import FieldError, MissionError
 from activeloc_ros.mission.fields import type_name
-from activeloc_ros.mission.model import MAX_TARGETS, Mission, TARGET_NAME_RE
+from activeloc_ros.mission.model import MapConfig, MAX_TARGETS, Mission, TARGET_NAME_RE
 from activeloc_ros.mission.presets import (
     DEFAULT_PRESET, is_preset_name, list_presets, PACKAGE_NAME, preset_dirs, preset_path,
     ros_parameter_file_reason,
 )
 from activeloc_ros.mission.units import fov_rad_to_deg
 from activeloc_ros.mission.yaml_io import dump_yaml, parse_yaml, read_yaml_file
+from activeloc_ros.world.occupancy import OccupancyMap, read_map_file
 
 __all__ = [
     'DEFAULT_PRESET', 'MAX_TARGETS', 'MissionError', 'PACKAGE_NAME', 'TARGET_NAME_RE',
@@ -60,17 +61,29 @@ def load_mission(name_or_path: Optional[Union[str, os.PathLike]] = None) -> Miss
     return mission_from_dict(read_yaml_file(pathlib.Path(source), source), source)
 
 
-def load_mission_text(text: str, source: str = '<string>') -> Mission:
-    """Parse and validate mission YAML given as text; `source` names it in errors."""
-    return mission_from_dict(parse_yaml(text, source), source)
+def load_mission_text(text: str, source: str = '<string>',
+                      base_dir: Optional[str] = None) -> Mission:
+    """
+    Parse and validate mission YAML given as text; `source` names it in errors.
+
+    :param base_dir: the folder a map file is relative to (mission_from_dict).
+    """
+    return mission_from_dict(parse_yaml(text, source), source, base_dir)
 
 
-def mission_from_dict(data: dict, source: str) -> Mission:
+def mission_from_dict(data: dict, source: str, base_dir: Optional[str] = None) -> Mission:
     """
     Validate a parsed mission mapping and build the Mission.
 
+    A ``map`` is read from ``map.file`` relative to `base_dir` (default: the folder of
+    `source` when that is a file, else the working directory) and pinned by its sha256. A
+    written ``map.sha256`` must match the files; when the files are not there (a mission
+    embedded in a policy file, read elsewhere), a written sha256 is kept and the map has no
+    path.
+
     :param data: the mapping, as read from YAML (see docs/config_schema.md for the schema).
     :param source: names the origin in error messages and becomes ``Mission.source``.
+    :param base_dir: the folder map files are relative to.
     :return: a Mission with ``canonical_yaml`` and ``sha256`` filled in.
     :raises MissionError: on the first invalid field.
     """
@@ -86,7 +99,32 @@ def mission_from_dict(data: dict, source: str) -> Mission:
         mission = schema.build(Mission, data)
     except FieldError as exc:
         raise MissionError(source, exc.path, exc.reason) from None
+    if mission.map is not None:
+        mission = dataclasses.replace(mission, map=_pinned_map(mission.map, source, base_dir))
     return _sealed(mission, source)
+
+
+def _pinned_map(config: MapConfig, source: str, base_dir: Optional[str]) -> MapConfig:
+    """Return the map section with its base_dir and sha256, the files read and checked."""
+    if base_dir is None:
+        src = pathlib.Path(source)
+        base_dir = str(src.parent) if src.is_file() else os.getcwd()
+    base_dir = os.path.abspath(base_dir)
+    path = os.path.join(base_dir, config.file)
+    if not os.path.exists(path) and config.sha256 is not None:
+        return dataclasses.replace(config, base_dir='')  # pinned, files elsewhere
+    try:
+        map_file = read_map_file(path)
+        OccupancyMap.from_values(map_file.values, map_file.resolution, map_file.origin,
+                                 occupied_thresh=map_file.occupied_thresh,
+                                 allow_unknown=config.allow_unknown,
+                                 robot_radius_m=config.robot_radius_m)
+    except ValueError as exc:
+        raise MissionError(source, 'map.file', str(exc)) from None
+    if config.sha256 is not None and config.sha256 != map_file.sha256:
+        raise MissionError(source, 'map.sha256', f'the map files ({path}) have sha256 '
+                           f'{map_file.sha256}, the mission pins {config.sha256}')
+    return dataclasses.replace(config, base_dir=base_dir, sha256=map_file.sha256)
 
 
 def seal_mission(mission: Mission, source: Optional[str] = None) -> Mission:
@@ -108,7 +146,8 @@ def seal_mission(mission: Mission, source: Optional[str] = None) -> Mission:
         raise MissionError(name, exc.path, exc.reason) from None
     except (TypeError, ValueError) as exc:
         raise MissionError(name, '', str(exc)) from None
-    return mission_from_dict(parse_yaml(text, name), source)
+    base_dir = mission.map.base_dir or None if mission.map is not None else None
+    return mission_from_dict(parse_yaml(text, name), source, base_dir)
 
 
 def _sealed(mission: Mission, source: str) -> Mission:

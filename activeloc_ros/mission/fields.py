@@ -212,6 +212,27 @@ class Text(Spec):
 
 
 @dataclasses.dataclass(frozen=True)
+class Flag(Spec):
+    """A YAML boolean: true or false (not 1, 0 or 'yes' as a string)."""
+
+    type_text = 'boolean'
+
+    def check(self, value, path, ctx=None):
+        """Check the boolean."""
+        if not isinstance(value, bool):
+            raise FieldError(path, f'must be true or false, got {type_name(value)}')
+        return value
+
+    def dump(self, value, path, ctx=None):
+        """Write the boolean."""
+        return bool(value)
+
+    def rule_text(self):
+        """State the values."""
+        return '`true` or `false`'
+
+
+@dataclasses.dataclass(frozen=True)
 class NumberList(Spec):
     """A list of numbers, each checked by `item`; stored as a tuple."""
 
@@ -306,6 +327,11 @@ def integer(default=MISSING, **options) -> dataclasses.Field:
 def text(default=MISSING, **options) -> dataclasses.Field:
     """Declare a :class:`Text` field."""
     return attach(Text(**options), default)
+
+
+def flag(default=MISSING, **options) -> dataclasses.Field:
+    """Declare a :class:`Flag` field."""
+    return attach(Flag(**options), default)
 
 
 def number_list(default=(), item: Optional[Number] = None, **options) -> dataclasses.Field:

@@ -12,6 +12,7 @@ its only source of parameters.
 
 from dataclasses import dataclass
 import math
+import os
 import re
 from typing import Optional, Tuple
 
@@ -140,6 +141,34 @@ class TargetConfig:
 
 
 @dataclass(frozen=True)
+class MapConfig:
+    """
+    The obstacles of the site: a map_server map file (YAML + image), and how to read it.
+
+    `base_dir` is not part of the YAML: the folder `file` is relative to, set when the mission
+    is loaded (the mission file's folder). A mission read without one (e.g. embedded in a
+    policy file) keeps `sha256` and has no `path`.
+    """
+
+    file: str = fields.text(doc="map_server map YAML file (it names the PGM/PNG image), "
+                            "relative to the mission file")
+    robot_radius_m: float = fields.number(0.3, low=0, doc='obstacles are inflated by this '
+                                          'radius (m) for where the robot may stand and drive')
+    allow_unknown: bool = fields.flag(False, doc='unknown cells are free (otherwise they are '
+                                      'obstacles)')
+    sha256: Optional[str] = fields.text(
+        None, optional=True, pattern=re.compile(r'^[0-9a-f]{64}$'),
+        why='64 lowercase hex digits', default_doc='computed from the files',
+        doc='sha256 of the map YAML text and its image; given: the files must match it')
+    base_dir: str = ''
+
+    @property
+    def path(self) -> Optional[str]:
+        """Return the map YAML's path (base_dir / file), or None without a base_dir."""
+        return os.path.join(self.base_dir, self.file) if self.base_dir else None
+
+
+@dataclass(frozen=True)
 class Mission:
     """A whole mission; `canonical_yaml` is the exact text its sha256 is taken over."""
 
@@ -153,6 +182,9 @@ class Mission:
     targets: Tuple[TargetConfig, ...] = schema.sections(
         TargetConfig, noun='target', min_items=1, max_items=MAX_TARGETS, unique='name',
         doc='static point targets')
+    map: Optional[MapConfig] = schema.section(
+        MapConfig, default=None, optional=True, default_doc='null',
+        doc='obstacles (README, "Obstacles"); null: free space, as in the paper')
     canonical_yaml: str = ''
     sha256: str = ''
     source: str = ''

@@ -56,7 +56,7 @@ def join(prefix: str, key: str) -> str:
 def is_required(field: dataclasses.Field, spec: Spec) -> bool:
     """Return True if `field` must be given: it has no default and is not a section."""
     return (field.default is MISSING and field.default_factory is MISSING
-            and not isinstance(spec, Section))
+            and not isinstance(spec, Section) and not spec.optional)
 
 
 def build(cls, data: dict, ctx: Optional[Context] = None, path: str = '',
@@ -123,6 +123,12 @@ def to_dict(obj, ctx: Optional[Context] = None, path: str = '') -> Dict[str, Any
         key = yaml_key(f, s)
         where = join(path, key)
         value = getattr(obj, f.name)
+        if value is None and isinstance(s, Section):
+            # An absent optional section is left out, so that adding one to the schema
+            # leaves the canonical text (and sha256) of every mission without it unchanged.
+            if not s.optional:
+                raise FieldError(where, 'is None; build missions with mission_from_dict')
+            continue
         if value is None:
             if not s.optional:
                 raise FieldError(where, 'is None; build missions with mission_from_dict')
@@ -135,7 +141,7 @@ def to_dict(obj, ctx: Optional[Context] = None, path: str = '') -> Dict[str, Any
 def _absent(field, spec, where, ctx):
     if spec.derive is not None:
         return spec.derive(ctx.root)
-    if isinstance(spec, Section):
+    if isinstance(spec, Section) and not spec.optional:
         return spec.check({}, where, ctx)
     if field.default is None:
         return None
@@ -167,7 +173,11 @@ def _dependency_order(entries):
 
 @dataclasses.dataclass(frozen=True)
 class Section(Spec):
-    """A nested mapping of the fields of dataclass `cls`; omitted: all its defaults."""
+    """
+    A nested mapping of the fields of dataclass `cls`; omitted: all its defaults.
+
+    An optional section (``optional=True``) is None when omitted or null instead.
+    """
 
     cls: type = None
 

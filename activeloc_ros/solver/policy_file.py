@@ -144,7 +144,9 @@ def load_policy(path, expected: Mission = None) -> Policy:
             f'{expected.name!r} ({expected.source}) has sha256 {expected.sha256[:12]}...; '
             're-run activeloc precompute')
     try:
-        mission = load_mission_text(text, source=f'{path} (embedded mission)')
+        # A map is pinned by its sha256 in the text; its files need not be beside the policy.
+        mission = load_mission_text(text, source=f'{path} (embedded mission)',
+                                    base_dir=str(path.parent))
     except ValueError as exc:
         raise PolicyFileError(f'{path}: embedded mission is invalid: {exc}') from None
     validate_arrays(arrays, mission, str(path))

@@ -24,6 +24,7 @@ OccupancyGrid map_server publishes for it.
 """
 
 import dataclasses
+import hashlib
 import math
 import pathlib
 from typing import Tuple
@@ -160,7 +161,8 @@ class MapFile:
     Attributes: values (H, W) int8, the OccupancyGrid values map_server publishes (-1 unknown,
     0..100), row 0 at the origin (the image's bottom row); resolution in m per cell; origin
     (x, y, yaw) of the outer corner of the bottom-left pixel; occupied_thresh and free_thresh;
-    negate; mode (one of MODES); image, the image's path.
+    negate; mode (one of MODES); image, the image's path; sha256, of the YAML file's bytes
+    and the image's (what a mission pins its map by).
     """
 
     values: np.ndarray
@@ -171,6 +173,7 @@ class MapFile:
     negate: bool
     mode: str
     image: pathlib.Path
+    sha256: str = ''
 
 
 def _yaml_number(name, value) -> float:
@@ -256,7 +259,8 @@ def read_map_file(path) -> MapFile:
     """
     path = pathlib.Path(path)
     try:
-        doc = yaml.safe_load(path.read_text(encoding='utf-8'))
+        raw = path.read_bytes()
+        doc = yaml.safe_load(raw.decode('utf-8'))
     except FileNotFoundError:
         raise ValueError(f'map file {str(path)!r} does not exist') from None
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
@@ -264,9 +268,17 @@ def read_map_file(path) -> MapFile:
     if not isinstance(doc, dict):
         raise ValueError(f'map file {str(path)!r} must hold a mapping, got {doc!r}')
     try:
-        return _map_file(path, doc)
+        map_file = _map_file(path, doc)
     except ValueError as exc:
         raise ValueError(f'map file {str(path)!r}: {exc}') from None
+    try:
+        image = map_file.image.read_bytes()
+    except OSError as exc:  # read a moment ago: removed since
+        raise ValueError(f'image {str(map_file.image)!r} cannot be read: {exc}') from None
+    digest = hashlib.sha256(raw)
+    digest.update(b'\0')
+    digest.update(image)
+    return dataclasses.replace(map_file, sha256=digest.hexdigest())
 
 
 def _map_file(path: pathlib.Path, doc: dict) -> MapFile:
@@ -314,8 +326,12 @@ def _batches(counts):
         start = stop
 
 
-def _strips_blocked(blocked, steep, u0, v0, u1, v1):
-    """Return, per segment (u0 <= u1, |v1 - v0| <= u1 - u0), whether a touched cell is blocked."""
+def _strips_blocked(blocked, steep, u0, v0, u1, v1, spared=None):
+    """
+    Return, per segment (u0 <= u1, |v1 - v0| <= u1 - u0), whether a touched cell is blocked.
+
+    spared: (N, 2) (row, column) per segment of a cell that does not block it, or None.
+    """
     first = np.ceil(u0).astype(np.intp) - 1  # the strip ending at u0 touches it too (closed)
     count = np.floor(u1).astype(np.intp) - first + 1
     offsets = np.cumsum(count) - count
@@ -344,11 +360,14 @@ def _strips_blocked(blocked, steep, u0, v0, u1, v1):
         across = np.minimum(low + step, high)
         rows = np.where(s_steep, strip, across)
         cols = np.where(s_steep, across, strip)
-        hit |= blocked[rows, cols]
+        cell_hit = blocked[rows, cols]
+        if spared is not None:
+            cell_hit &= (rows != spared[seg, 0]) | (cols != spared[seg, 1])
+        hit |= cell_hit
     return np.logical_or.reduceat(hit, offsets)
 
 
-def segments_blocked(blocked, start, end) -> np.ndarray:
+def segments_blocked(blocked, start, end, spared=None) -> np.ndarray:
     """
     Return whether each closed segment touches a blocked cell or the outside of the grid.
 
@@ -360,6 +379,8 @@ def segments_blocked(blocked, start, end) -> np.ndarray:
     :param blocked: (H, W) bool grid, True where blocked, [row, column].
     :param start: (N, 2) grid coordinates (x along columns, y along rows) of one end.
     :param end: (N, 2) grid coordinates of the other end; start == end tests a point.
+    :param spared: (N, 2) int (row, column): per segment, one cell of the grid that does not
+        block it (a target's own cell: a target on a shelf is seen from the aisle), or None.
     :return: (N,) bool, True where the segment is blocked.
     """
     blocked = np.asarray(blocked, dtype=bool)
@@ -382,9 +403,12 @@ def segments_blocked(blocked, start, end) -> np.ndarray:
     u0, u1 = np.where(flip, u1, u0), np.where(flip, u0, u1)
     v0, v1 = np.where(flip, v1, v0), np.where(flip, v0, v1)
     counts = np.floor(u1) - np.ceil(u0) + 2
+    if spared is not None:
+        spared = np.asarray(spared, dtype=np.intp).reshape(-1, 2)[index]
     for part in _batches(counts):
         out[index[part]] = _strips_blocked(blocked, steep[part], u0[part], v0[part],
-                                           u1[part], v1[part])
+                                           u1[part], v1[part],
+                                           None if spared is None else spared[part])
     return out
 
 
@@ -571,6 +595,32 @@ class OccupancyMap:
         :return: bool array of the broadcast shape without the last axis.
         """
         return self._clear(self.obstacles, a, b)
+
+    def sees(self, camera, points) -> np.ndarray:
+        """
+        Return whether a camera at each `camera` point sees each point: exact, own cell spared.
+
+        line_of_sight, except that the point's own cell does not block: a target on a shelf
+        (an occupied cell) is seen when the way to its cell is clear. A neighbour of that cell
+        still blocks when the segment touches it, and a camera inside an obstacle sees nothing.
+
+        :param camera: (..., 2) world points (one (2,) broadcasts against many points).
+        :param points: (..., 2) world points.
+        :return: bool array of the broadcast shape without the last axis.
+        """
+        ga, gb = np.broadcast_arrays(self.world_to_grid(as_points('camera', camera)),
+                                     self.world_to_grid(as_points('points', points)))
+        cells = np.floor(gb).astype(np.intp)[..., ::-1]
+        blocked = segments_blocked(self.obstacles, ga, gb, spared=cells)
+        # The camera's own cell is never spared (unless it is the point's): a camera in an
+        # obstacle sees nothing.
+        height, width = self.shape
+        cam = np.floor(ga).astype(np.intp)[..., ::-1].reshape(-1, 2)
+        on_map = ((cam[:, 0] >= 0) & (cam[:, 0] < height) & (cam[:, 1] >= 0)
+                  & (cam[:, 1] < width))
+        inside = np.zeros(len(cam), dtype=bool)
+        inside[on_map] = self.obstacles[cam[on_map, 0], cam[on_map, 1]]
+        return ~(blocked | inside).reshape(ga.shape[:-1])
 
     def segment_free(self, a, b) -> np.ndarray:
         """
