@@ -18,6 +18,8 @@ import numpy as np
 Estimate = Tuple[np.ndarray, np.ndarray]  # (x (2,), P (2, 2))
 
 OPEN, CLOSED, FAILED = 'open', 'closed', 'failed'
+UNREACHABLE_RADIUS_M = 1.0
+"""A view this close to one whose goal was not reached is not asked again (m)."""
 
 
 @dataclass
@@ -62,6 +64,13 @@ class Planner:
     (``beliefs[i]`` not None) and its last picture missed, the next view is the search
     planner's (``search``: detection mass against travel), and a target whose belief is
     searched out fails. Otherwise `_decide` acts on the estimates (the belief's moments).
+
+    Obstacles (``world``, an :class:`~activeloc_ros.world.world.World` or None for free
+    space) are the same for every planner too: a planner takes only the views
+    :meth:`allowed_views` allows (standable, in sight of the estimate, not found unreachable
+    for that target) and prices travel with :meth:`travel` (grid path lengths). When a goal
+    is not reached (the robot gave up, or no path), call :meth:`report_unreachable` instead
+    of `report`: that view is never asked again for that target.
     """
 
     name = 'planner'
@@ -76,7 +85,10 @@ class Planner:
         self.done = False
         self.done_reason = ''
         self.search = None  # a planners.search.SearchPlanner, set by whoever runs the mission
+        self.world = None  # a world.world.World, set by whoever runs the mission; None: free
         self.beliefs: List[Belief] = [None] * n_targets
+        # Per target, the views (world positions) a goal did not reach.
+        self.unreachable: List[List[np.ndarray]] = [[] for _ in range(n_targets)]
 
     def next_action(self, robot_position, estimates: Sequence[Estimate],
                     beliefs: Optional[Sequence[Belief]] = None) -> Optional[Action]:
@@ -120,6 +132,37 @@ class Planner:
         return Action(target=i, position=view.position, heading=view.heading,
                       note=f'search (detection mass {view.mass:.2f})', search=True)
 
+    # --- obstacles ------------------------------------------------------------------------
+    def allowed_views(self, target: int, centre, positions) -> np.ndarray:
+        """
+        Return which of target's views (V, 2) around `centre` (2,) may be taken: (V,) bool.
+
+        Free space: every view. With a world: standable and seeing `centre`; and never a
+        view within UNREACHABLE_RADIUS_M of one whose goal was not reached for this target.
+        """
+        p = np.asarray(positions, dtype=float)
+        ok = np.ones(len(p), dtype=bool) if self.world is None else \
+            self.world.allowed(centre, p)
+        for bad in self.unreachable[target]:
+            ok &= np.sum((p - bad) ** 2, axis=1) > UNREACHABLE_RADIUS_M ** 2
+        return ok
+
+    def travel(self, position, goals) -> np.ndarray:
+        """Return the travel lengths (...,) from position (2,) to goals (..., 2), in m."""
+        goals = np.asarray(goals, dtype=float)
+        if self.world is None:
+            return np.linalg.norm(goals - np.asarray(position, dtype=float), axis=-1)
+        return self.world.travel(position, goals)
+
+    def report_unreachable(self) -> None:
+        """Record that the last action's goal was not reached; no picture was taken."""
+        if self.last is None:
+            raise RuntimeError('report_unreachable() called before any action')
+        self.unreachable[self.last.target].append(
+            np.array(self.last.position, dtype=float))
+        # Not a miss: nothing was observed. The next decision starts from the same state.
+        self.last_measured = False
+
     def fail(self, target: int, reason: str) -> None:
         """Give target up, saying why."""
         log = self.targets[target]
@@ -159,7 +202,8 @@ class Planner:
         Return the planner's mission progress as a JSON tree (restore() continues it).
 
         ``{"type": name, "n_targets", "max_misses", "targets": [TargetLog fields], "last":
-        Action fields | null, "last_measured", "done", "done_reason", "own": {...}}``;
+        Action fields | null, "last_measured", "done", "done_reason", "unreachable":
+        [{"views": [[x, y], ...]} per target], "own": {...}}``;
         `own` holds what a subclass keeps (:meth:`_own_state`). The search planner keeps
         nothing between decisions, and the beliefs are the kf's.
         """
@@ -173,7 +217,10 @@ class Planner:
                 'radius': None if math.isnan(last.radius) else last.radius,
                 'note': last.note, 'search': last.search},
             'last_measured': self.last_measured, 'done': self.done,
-            'done_reason': self.done_reason, 'own': self._own_state(),
+            'done_reason': self.done_reason,
+            'unreachable': [{'views': [p.tolist() for p in views]}
+                            for views in self.unreachable],
+            'own': self._own_state(),
         }, 'planner')
 
     def restore(self, state, where: str = 'planner') -> None:
@@ -207,9 +254,12 @@ class Planner:
                           search=a.flag('search'))
         last_measured, done, done_reason = r.flag('last_measured'), r.flag('done'), \
             r.text('done_reason')
+        unreachable = [list(u.numbers('views', (len(u.items('views')), 2)))
+                       for u in r.readers('unreachable', m)]
         apply_own = self._restore_own(r.sub('own'))
         self.targets, self.last, self.last_measured = targets, last, last_measured
         self.done, self.done_reason = done, done_reason
+        self.unreachable = unreachable
         apply_own()
 
     def _own_state(self) -> dict:
