@@ -150,8 +150,8 @@ class MapConfig:
     policy file) keeps `sha256` and has no `path`.
     """
 
-    file: str = fields.text(doc="map_server map YAML file (it names the PGM/PNG image), "
-                            "relative to the mission file")
+    file: str = fields.text(doc='map_server map YAML file (it names the PGM/PNG image), '
+                            'relative to the mission file')
     robot_radius_m: float = fields.number(0.3, low=0, doc='obstacles are inflated by this '
                                           'radius (m) for where the robot may stand and drive')
     allow_unknown: bool = fields.flag(False, doc='unknown cells are free (otherwise they are '
@@ -164,7 +164,7 @@ class MapConfig:
 
     @property
     def path(self) -> Optional[str]:
-        """Return the map YAML's path (base_dir / file), or None without a base_dir."""
+        """Return where the map YAML is (base_dir joined with file); None without base_dir."""
         return os.path.join(self.base_dir, self.file) if self.base_dir else None
 
 
@@ -182,7 +182,7 @@ class Mission:
     targets: Tuple[TargetConfig, ...] = schema.sections(
         TargetConfig, noun='target', min_items=1, max_items=MAX_TARGETS, unique='name',
         doc='static point targets')
-    map: Optional[MapConfig] = schema.section(
+    map: Optional[MapConfig] = schema.section(  # noqa: A003 (the YAML key and its name)
         MapConfig, default=None, optional=True, default_doc='null',
         doc='obstacles (README, "Obstacles"); null: free space, as in the paper')
     canonical_yaml: str = ''

@@ -16,9 +16,11 @@ Baseline planners behind the same interface as the DP planner.
 * ``random``: targets in random order, a fixed number of uniformly random views each.
 
 All three use the same view grids as the DP planner (centred on the live estimate, facing
-it) and the same search phase (:class:`~activeloc_ros.planners.base.Planner`): after a miss
-of a target whose belief is still a sample set, the search planner picks the view; a
-target fails when it is searched out, or after `max_misses` misses in a row.
+it), the same obstacle rules (only the views that Planner.allowed_views allows, travel
+priced by path length) and the same search phase
+(:class:`~activeloc_ros.planners.base.Planner`): after a miss of a target whose belief is
+still a sample set, the search planner picks the view; a target fails when it is searched
+out, or after `max_misses` misses in a row.
 """
 
 import math
@@ -88,6 +90,10 @@ class _GridPlanner(Planner):
         """Return the world positions (V, 2) of target's views around `centre`."""
         return np.asarray(centre) + self.grids[target].offsets
 
+    def allowed(self, i: int, x) -> np.ndarray:
+        """Return which views (V,) of target i's grid around x may be taken (shared rules)."""
+        return self.allowed_views(i, x, np.asarray(x) + self.grids[i].offsets)
+
     def action(self, i: int, view: int, estimates, note: str = '') -> Action:
         """Return the action that observes target i from `view` of its live grid."""
         x = np.asarray(estimates[i][0])
@@ -111,15 +117,20 @@ class GreedyPlanner(_GridPlanner):
             x, P = estimates[i]
             fused = fuse_cov(np.asarray(P)[None], self.view_cov[i])  # (P^-1 + Q^-1)^-1
             seen = self.visibility(i, x, P)
+            ok = self.allowed(i, x)
+            if not ok.any():
+                continue
             # Views that see the whole 2-sigma ellipse, when there are any: a myopic step
             # towards a partly visible target mostly buys a miss.
-            allowed = seen >= 1.0 if np.any(seen >= 1.0) else np.ones(seen.shape, bool)
+            whole = ok & (seen >= 1.0)
+            allowed = whole if np.any(whole) else ok
             gain = seen * self.projected_gain(i, P, fused)
-            dist = np.linalg.norm(np.asarray(x) + self.grids[i].offsets - position, axis=1)
+            dist = np.full(len(ok), np.inf)
+            dist[ok] = self.travel(position, np.asarray(x) + self.grids[i].offsets[ok])
             value = (1.0 - self.rho) * gain - self.rho * dist
             value = np.where(allowed, value, -np.inf)
             a = int(np.argmax(value))
-            if value[a] > best[0]:
+            if np.isfinite(value[a]) and value[a] > best[0]:
                 best = (float(value[a]), i, a)
         if best[1] is None:
             self.done_reason = 'no view has a positive greedy value'
@@ -149,8 +160,12 @@ class NearestFirstPlanner(_GridPlanner):
         step = max(1, n_phi // self.n_views)
         best = (math.inf, [])
         seen = self.visibility(i, x, P)
+        ok = self.allowed(i, x)
         for k in range(n_r):
             views = [k * n_phi + (entry_bearing + s * step) % n_phi for s in range(self.n_views)]
+            views = [v for v in views if ok[v]]  # among obstacles, the ring's allowed views
+            if not views:
+                continue
             if seen[views[0]] < 1.0 and k < n_r - 1:
                 continue  # the 2-sigma ellipse does not fit in view: expect misses
             cov = np.asarray(P, dtype=float)
@@ -169,7 +184,20 @@ class NearestFirstPlanner(_GridPlanner):
         if not candidates:
             self.done_reason = 'every target visited'
             return None
-        dist = [np.linalg.norm(np.asarray(estimates[i][0]) - position) for i in candidates]
+        if self.world is None:
+            dist = [np.linalg.norm(np.asarray(estimates[i][0]) - position) for i in candidates]
+        else:  # the path to the target's nearest allowed view; inf: none reachable
+            dist = []
+            for i in candidates:
+                x = np.asarray(estimates[i][0])
+                ok = self.allowed(i, x)
+                dist.append(float(np.min(self.travel(position, x + self.grids[i].offsets[ok])))
+                            if ok.any() else math.inf)
+            if not np.isfinite(dist).any():
+                for i in candidates:
+                    self.fail(i, 'no allowed view is reachable')
+                self.done_reason = 'no open target has a reachable allowed view'
+                return None
         i = candidates[int(np.argmin(dist))]
         x = np.asarray(estimates[i][0])
         bearing = math.atan2(position[1] - x[1], position[0] - x[0])
@@ -181,7 +209,15 @@ class NearestFirstPlanner(_GridPlanner):
         return self._next_view(position, estimates)
 
     def _next_view(self, position, estimates) -> Optional[Action]:
-        return self.action(self.current, self.queue[0], estimates, 'nearest-first ring view')
+        # Among obstacles the live grid moves with the estimate: a planned view that is no
+        # longer allowed is dropped (None once none is left: the target is done).
+        i = self.current
+        ok = self.allowed(i, estimates[i][0])
+        while self.queue and not ok[self.queue[0]]:
+            self.queue.pop(0)
+        if not self.queue:
+            return None
+        return self.action(i, self.queue[0], estimates, 'nearest-first ring view')
 
     def report(self, measured: bool) -> None:
         """Advance along the ring plan after a measurement."""
@@ -191,14 +227,28 @@ class NearestFirstPlanner(_GridPlanner):
             self.taken += 1
 
     def _decide(self, position, estimates) -> Optional[Action]:
+        # Among obstacles a target's planned views can all be blocked: it is closed and the
+        # next one started, at most once per target.
+        for _ in range(len(self.targets) + 1):
+            i = self.current
+            if i is not None and (self.targets[i].status == FAILED or not self.queue):
+                self._close_current()
+            if self.current is None:
+                action = self._start_target(position, estimates)
+                if self.current is None:
+                    return action  # no target left
+            else:
+                action = self._next_view(position, estimates)
+            if action is not None:
+                return action
+            self._close_current()
+        return None
+
+    def _close_current(self) -> None:
         i = self.current
-        if i is not None and (self.targets[i].status == FAILED or not self.queue):
-            if self.targets[i].status == OPEN:
-                self.targets[i].status = CLOSED
-            i = self.current = None
-        if i is None:
-            return self._start_target(position, estimates)
-        return self._next_view(position, estimates)
+        if i is not None and self.targets[i].status == OPEN:
+            self.targets[i].status = CLOSED
+        self.current = None
 
     def _own_state(self) -> dict:
         """Return the current target, its remaining ring views and the views taken."""
@@ -236,8 +286,13 @@ class RandomPlanner(NearestFirstPlanner):
             return None
         i = int(self.rng.choice(candidates))
         self.current = i
-        self.queue = [int(v) for v in self.rng.integers(0, self.grids[i].n_views,
-                                                        self.n_views)]
+        if self.world is None and not self.unreachable[i]:
+            self.queue = [int(v) for v in self.rng.integers(0, self.grids[i].n_views,
+                                                            self.n_views)]
+        else:  # uniformly among the allowed views
+            ok = np.flatnonzero(self.allowed(i, estimates[i][0]))
+            self.queue = [int(v) for v in ok[self.rng.integers(0, len(ok), self.n_views)]] \
+                if ok.size else []
         return self._next_view(position, estimates)
 
     def _own_state(self) -> dict:

@@ -50,6 +50,19 @@ class _Local:
     covariances: np.ndarray
     policy: np.ndarray
     covset: CovarianceSet
+    value: np.ndarray  # (V, C)
+    next_cov: np.ndarray  # (C, V)
+
+    def action_values(self, c: int, rho: float, gamma: float) -> np.ndarray:
+        """
+        Return G(c, a) (V,): an action's value before its travel cost (local_dp, eq. 2-4).
+
+        Q(p, c, a) = G(c, a) - rho D(p, a), G(c, a) = R_cov(c, a) + gamma V(a, next(c, a)).
+        """
+        nxt = self.next_cov[c]
+        tr = self.covset.traces
+        reward = (1.0 - rho) * np.sqrt(np.maximum(0.0, tr[c] - tr[nxt]))  # eq. 3
+        return reward + gamma * self.value[np.arange(len(nxt)), nxt]
 
 
 class DPPlanner(Planner):
@@ -69,7 +82,9 @@ class DPPlanner(Planner):
             self.locals.append(_Local(
                 views=views, radii=np.linalg.norm(views, axis=1),
                 covariances=a['covariances'][g], policy=a['local_policy'][g],
-                covset=CovarianceSet(mission.cov_space, float(a['local_beta'][g]))))
+                covset=CovarianceSet(mission.cov_space, float(a['local_beta'][g])),
+                value=a['local_value'][g], next_cov=a['local_next_cov'][g]))
+        self.gamma_local = mission.planner.gamma_local
         self.target_local = a['target_local']
         self.entry_views = a['entry_views']
         self.traj_view = a['trajectory_view']
@@ -87,9 +102,23 @@ class DPPlanner(Planner):
     def _entry_choice(self, target: int, centre, position) -> Tuple[int, float]:
         loc = self.locals[self.target_local[target]]
         pts = np.asarray(centre) + loc.views[self.entry_views]
-        d = np.linalg.norm(pts - position, axis=1)
-        j = int(np.argmin(d))  # eq. 15, first index on ties
-        return j, float(d[j])
+        if self.world is None and not self.unreachable[target]:
+            d = np.linalg.norm(pts - position, axis=1)
+            j = int(np.argmin(d))  # eq. 15, first index on ties
+            return j, float(d[j])
+        # Among obstacles: the nearest allowed entry by path length. When no entry is
+        # allowed, the entry nearest in a straight line names the global state, and the
+        # travel is to the nearest allowed view of the grid (the local action goes there).
+        ok = self.allowed_views(target, centre, pts)
+        d = np.where(ok, self.travel(position, pts), np.inf)
+        if np.isfinite(d).any():
+            j = int(np.argmin(d))
+            return j, float(d[j])
+        j = int(np.argmin(np.linalg.norm(pts - position, axis=1)))
+        views = np.asarray(centre) + loc.views
+        ok = self.allowed_views(target, centre, views)
+        d = np.where(ok, self.travel(position, views), np.inf)
+        return j, float(np.min(d))
 
     def _best_switch(self, v_after: int, position, estimates, exclude: int):
         """Best target to go to next: argmax_i' -rho d + gamma V(v', i', j*, 0)."""
@@ -98,6 +127,8 @@ class DPPlanner(Planner):
             if i2 == exclude:
                 continue
             j2, d = self._entry_choice(i2, estimates[i2][0], position)
+            if not np.isfinite(d):
+                continue  # no allowed view of i2 can be reached from here
             q = -self.rho * d + self.gamma_global * self.global_value[v_after, i2, j2, 0]
             if q > best[0]:
                 best = (q, i2, j2)
@@ -119,14 +150,42 @@ class DPPlanner(Planner):
             return int(np.argmax(members == 0))
         return nearest_covariance(loc.covariances[members], cov)
 
-    def _local_action(self, target: int, view: int, estimates) -> Action:
+    def _local_action(self, target: int, view: int, estimates,
+                      position=None) -> Optional[Action]:
+        """
+        Return the local policy's action at (view, Pi(P)); None if no view is allowed.
+
+        In free space with no view found unreachable, the policy table's action. Otherwise
+        the best allowed action by its Q-value, travel priced by the path length from the
+        robot: argmax over allowed a of G(c, a) - rho L(position, a).
+        """
         loc = self.locals[self.target_local[target]]
         x, cov = estimates[target]
         c = int(loc.covset.project(np.asarray(cov, dtype=float)))
-        a = int(loc.policy[view, c])
+        if self.world is None and not self.unreachable[target]:
+            a = int(loc.policy[view, c])
+            note = 'policy'
+        else:
+            a = self._allowed_action(target, loc, c, np.asarray(x, dtype=float), position)
+            if a is None:
+                return None
+            note = 'policy (allowed views)'
         goal = np.asarray(x) + loc.views[a]
         return Action(target=target, position=goal, heading=facing(goal, x), view=a,
-                      radius=float(loc.radii[a]), note='policy')
+                      radius=float(loc.radii[a]), note=note)
+
+    def _allowed_action(self, target: int, loc: _Local, c: int, x, position) -> Optional[int]:
+        goals = x + loc.views
+        ok = self.allowed_views(target, x, goals)
+        if not ok.any():
+            return None
+        q = np.full(len(goals), -np.inf)
+        # One path tree from the robot's cell (cached) prices every allowed view.
+        q[ok] = loc.action_values(c, self.rho, self.gamma_local)[ok] \
+            - self.rho * self.travel(position, goals[ok])  # Q = G - rho L
+        if not np.isfinite(q).any():
+            return None  # allowed, but none reachable from here
+        return int(np.argmax(q))  # first index on ties, as the policy table
 
     def grid_positions(self, target: int, centre) -> np.ndarray:
         """Return the world positions (V, 2) of target's views around `centre`."""
@@ -138,7 +197,8 @@ class DPPlanner(Planner):
         d = np.sum((np.asarray(centre) + loc.views - position) ** 2, axis=1)
         return int(np.argmin(d))
 
-    def _switch_to(self, target: int, position, estimates, clear: Optional[int]) -> Action:
+    def _switch_to(self, target: int, position, estimates,
+                   clear: Optional[int]) -> Optional[Action]:
         if clear is not None:
             self.v &= ~(1 << clear)
             if self.targets[clear].status == OPEN:
@@ -149,10 +209,32 @@ class DPPlanner(Planner):
         self.stuck = 0
         # From the entry state, go straight to the local policy's first view: the entry
         # is only a waypoint, and skipping it never lengthens the path.
-        return self._local_action(target, int(self.entry_views[j]), estimates)
+        return self._local_action(target, int(self.entry_views[j]), estimates, position)
 
     # --- decision ----------------------------------------------------------------
     def _decide(self, position, estimates) -> Optional[Action]:
+        # Among obstacles a chosen target may have no allowed, reachable view: it fails
+        # and the decision is taken again (at most once per target).
+        for _ in range(len(self.targets) + 1):
+            action = self._decide_once(position, estimates)
+            if action is not self._BLOCKED:
+                return action
+        raise RuntimeError('DP planner: no decision after failing every target '
+                           '(internal error)')
+
+    _BLOCKED = object()
+
+    def _decide_once(self, position, estimates):
+        action = self._decide_unchecked(position, estimates)
+        if action is None and self.current is not None and not self.done_reason:
+            i = self.current[0]
+            if self.targets[i].status == OPEN:
+                self.fail(i, 'no allowed view: every view is blocked, out of sight of the '
+                             'estimate or unreachable')
+                return self._BLOCKED
+        return action
+
+    def _decide_unchecked(self, position, estimates) -> Optional[Action]:
         if self.current is None:
             q, i2, _ = self._best_switch(self.v, position, estimates, exclude=-1)
             if i2 is None or q <= 0.0:
@@ -180,7 +262,7 @@ class DPPlanner(Planner):
             return None
         if u == i + 1:
             view = self.nearest_view(i, estimates[i][0], position)
-            return self._local_action(i, view, estimates)
+            return self._local_action(i, view, estimates, position)
         return self._switch_to(u - 1, position, estimates, clear=i)
 
     def _match_step(self, i: int, j: int, cov) -> None:
