@@ -27,7 +27,10 @@ class GlobalInputs:
     What the global DP needs from the local solutions.
 
     positions (M, E, K + 1, 2): world position of the robot along each local trajectory;
-    traces (M, E, K + 1): tr Sigma along it; entry_positions (M, E, 2); rho, gamma.
+    traces (M, E, K + 1): tr Sigma along it; entry_positions (M, E, 2); rho, gamma;
+    switch_lengths (M, E, K + 1, M, E): the travel from each position to each entry, or None
+    for the straight line (free space; solver.switch_costs among obstacles); start_lengths
+    (M, E): the same from the robot's start, or None.
     """
 
     positions: np.ndarray
@@ -35,6 +38,8 @@ class GlobalInputs:
     entry_positions: np.ndarray
     rho: float
     gamma: float
+    switch_lengths: Optional[np.ndarray] = None
+    start_lengths: Optional[np.ndarray] = None
 
     @property
     def shape(self):
@@ -71,9 +76,12 @@ def transition_tables(inp: GlobalInputs):
     gain[..., :-1] = np.sqrt(np.maximum(0.0, tr[..., :-1] - tr[..., 1:]))
     reward_open = (1.0 - rho) * gain - rho * step  # eq. 17, target still open
     reward_closed = -rho * step  # eq. 17, target already closed
-    # d[i, j, k, i', j'] = |p_ijk - entry_i'j'|
-    diff = pos[:, :, :, None, None, :] - inp.entry_positions[None, None, None]
-    d = np.sqrt(np.sum(diff ** 2, -1))
+    if inp.switch_lengths is None:
+        # d[i, j, k, i', j'] = |p_ijk - entry_i'j'|
+        diff = pos[:, :, :, None, None, :] - inp.entry_positions[None, None, None]
+        d = np.sqrt(np.sum(diff ** 2, -1))
+    else:
+        d = inp.switch_lengths  # path lengths, inf for an entry that is not allowed
     switch_entry = np.argmin(d, axis=-1)  # eq. 15, first index on ties
     switch_dist = np.take_along_axis(d, switch_entry[..., None], -1)[..., 0]
     return reward_open, reward_closed, switch_entry, switch_dist
@@ -192,7 +200,8 @@ def start_decision(inp: GlobalInputs, value: np.ndarray, start) -> tuple:
     :return: (value_at_start, target i', entry j*).
     """
     m = inp.shape[0]
-    d = np.linalg.norm(inp.entry_positions - np.asarray(start, dtype=float), axis=-1)
+    d = np.linalg.norm(inp.entry_positions - np.asarray(start, dtype=float), axis=-1) \
+        if inp.start_lengths is None else inp.start_lengths
     j = np.argmin(d, axis=-1)  # (M,)
     dist = d[np.arange(m), j]
     q = -inp.rho * dist + inp.gamma * value[(1 << m) - 1, np.arange(m), j, 0]

@@ -7,6 +7,7 @@ there are several.
 """
 
 from concurrent.futures import ProcessPoolExecutor
+import dataclasses
 import os
 import time
 from typing import Callable, List, Optional
@@ -15,7 +16,9 @@ from activeloc_ros.mission.model import GridConfig, Mission
 from activeloc_ros.solver.global_dp import GlobalInputs, solve_global, start_decision
 from activeloc_ros.solver.local_dp import LocalProblem, LocalSolution, solve_local
 from activeloc_ros.solver.policy import Policy
+from activeloc_ros.solver.switch_costs import switch_lengths
 from activeloc_ros.solver.trajectories import entry_trajectories
+from activeloc_ros.world.world import World
 import numpy as np
 
 
@@ -94,6 +97,7 @@ def precompute(mission: Mission, progress: Optional[Callable[[str, float], None]
         traces=traces[target_local[:, None, None], traj_cov],
         entry_positions=centres[:, None, :] + views[target_local][:, entry_views],
         rho=mission.planner.rho, gamma=mission.planner.gamma_global)
+    inputs = _among_obstacles(inputs, mission, centres, views[target_local])
     t1 = time.perf_counter()
     n_global = (1 << m) * m * n_e * (horizon + 1)
     report('global', 0.0)
@@ -144,6 +148,19 @@ def precompute(mission: Mission, progress: Optional[Callable[[str, float], None]
     return Policy(mission=mission, arrays=arrays, stats=stats)
 
 
+def _among_obstacles(inputs: GlobalInputs, mission: Mission, centres, grid_views):
+    """Return inputs with the switch and start lengths of the mission's map (if any)."""
+    world = World.from_mission(mission)
+    if world is None:
+        return inputs
+    sources = np.concatenate([inputs.positions.reshape(-1, 2), mission.robot.start[None]])
+    lengths, _ = switch_lengths(world, sources, inputs.entry_positions, centres,
+                                centres[:, None, :] + grid_views)
+    m, n_e, n_k = inputs.shape
+    return dataclasses.replace(inputs, switch_lengths=lengths[:-1].reshape(m, n_e, n_k, m, n_e),
+                               start_lengths=lengths[-1])
+
+
 def global_inputs(policy: Policy) -> GlobalInputs:
     """Rebuild the global DP inputs from a policy's arrays (for checks and the planner)."""
     a = policy.arrays
@@ -152,8 +169,9 @@ def global_inputs(policy: Policy) -> GlobalInputs:
     views = a['views']
     covs = a['covariances']
     traces = np.trace(covs, axis1=-2, axis2=-1)
-    return GlobalInputs(
+    inputs = GlobalInputs(
         positions=centres[:, None, None, :] + views[tl[:, None, None], a['trajectory_view']],
         traces=traces[tl[:, None, None], a['trajectory_cov']],
         entry_positions=centres[:, None, :] + views[tl][:, a['entry_views']],
         rho=policy.mission.planner.rho, gamma=policy.mission.planner.gamma_global)
+    return _among_obstacles(inputs, policy.mission, centres, views[tl])

@@ -82,7 +82,9 @@ class GridPaths:
         self._node = np.full(free.shape, -1, dtype=np.intp)
         self._node[free] = np.arange(int(free.sum()))
         self._cells = np.argwhere(free)  # (row, column) of each node
-        self._graph = _grid_graph(free, self._node, occupancy.resolution)
+        graph = _grid_graph(free, self._node, occupancy.resolution)
+        # Both directions stored once: csgraph would symmetrize an undirected graph per run.
+        self._graph = (graph + graph.T).tocsr()
         self._trees = collections.OrderedDict()
 
     def _ends(self, points):
@@ -99,7 +101,7 @@ class GridPaths:
         """Return (lengths (N,), predecessors (N,)) from a node, from the cache or one run."""
         tree = self._trees.get(node)
         if tree is None:
-            tree = csgraph.dijkstra(self._graph, directed=False, indices=node,
+            tree = csgraph.dijkstra(self._graph, directed=True, indices=node,
                                     return_predecessors=True)
             self._trees[node] = tree
             if len(self._trees) > self.cache_size:
@@ -136,6 +138,32 @@ class GridPaths:
         out[same] = np.linalg.norm(tgt[same] - src, axis=-1)
         return out.reshape(shape)
 
+    def nearest_lengths(self, sources, targets) -> np.ndarray:
+        """
+        Return, per target, the path length in m from the nearest of many sources (inf: none).
+
+        One multi-source Dijkstra (outside the cache). The lengths run from the sources' cell
+        centres: each is at most sqrt(2) / 2 cell shorter than from the source itself.
+
+        :param sources: (S, 2) world points (those not free are left out).
+        :param targets: (..., 2) world points.
+        :return: (...,) lengths.
+        """
+        src = as_points('sources', sources).reshape(-1, 2)
+        tgt = as_points('targets', targets)
+        shape = tgt.shape[:-1]
+        tgt = tgt.reshape(-1, 2)
+        out = np.full(len(tgt), np.inf)
+        nodes, _ = self._ends(src)
+        nodes = np.unique(nodes[nodes >= 0])
+        if nodes.size == 0:
+            return out.reshape(shape)
+        dist = csgraph.dijkstra(self._graph, directed=True, indices=nodes, min_only=True)
+        node, offset = self._ends(tgt)
+        ok = node >= 0
+        out[ok] = dist[node[ok]] + offset[ok]
+        return out.reshape(shape)
+
     def length(self, a, b) -> float:
         """
         Return the path length in m from a to b (inf where unreachable).
@@ -169,7 +197,7 @@ class GridPaths:
         batch = max(1, _MATRIX_BATCH_FLOATS // max(1, self._graph.shape[0]))
         for start in range(0, len(sources), batch):
             chunk = sources[start:start + batch]
-            dist = csgraph.dijkstra(self._graph, directed=False, indices=chunk)
+            dist = csgraph.dijkstra(self._graph, directed=True, indices=chunk)
             rows = ok[np.isin(node[ok], chunk)]
             tree = np.searchsorted(chunk, node[rows])
             out[np.ix_(rows, ok)] = (offset[rows, None] + dist[tree][:, node[ok]]
