@@ -18,16 +18,41 @@ direct loop): a target whose TRUE disparity is below d_min is never measured, an
 noise then rejects a measured disparity below d_min. So p_d jumps from 0 to 1/2 at
 d(x) = d_min in pixel mode.
 
+Obstacles (README, "Obstacles"). With a world (:class:`~activeloc_ros.world.world.World`),
+the camera measures a target only along a free line of sight, as the simulated sensor
+(:func:`~activeloc_ros.perception.camera_sim.in_sight`) decides:
+
+    p_d(x | c, h, world) = p_d(x | c, h) 1[line of sight from c to x]
+
+with the line of sight World.sees (the exact segment test, the target's own cell spared).
+A miss then says nothing about the samples behind a wall. The segment test costs far more
+than the rest of p_d, so it is made only where p_d > 0, and a pair whose bounding box
+(grown by _SLACK_CELLS) holds no obstacle cell and stays inside the map is accepted without
+it: every cell the segment touches lies in that box, so World.sees would say the same.
+Without a world (None, free space) p_d is the one above, bit for bit.
+
 Vectorised for the search planner, which scores C candidate views against N samples of a
 belief: points (..., N, 2) or (N, 2), centres (..., 2), headings (...,) -> (..., N).
 """
 
 import math
+import weakref
 
 from activeloc_ros.estimation.stereo import StereoModel
+from activeloc_ros.world.occupancy import OccupancyMap
 import numpy as np
 
 MODES = ('gaussian', 'pixel')
+
+# Margin (cells) of the bounding-box shortcut of line_of_sight: the grid coordinates computed
+# here and inside World.sees may differ by a rounding step, so a box that only just misses
+# an obstacle or the map's border goes to the exact test.
+_SLACK_CELLS = 1e-6
+# Per obstacle grid (read-only), its summed-area table: obstacle cells in a box in O(1).
+_SUMMED_OBSTACLES = weakref.WeakKeyDictionary()
+# Halvings of a segment by the shortcut of line_of_sight: pieces of 1/64 of the segment
+# (under a cell for the 37 m range of the presets at 1 m cells).
+SIGHT_LEVELS = 6
 
 
 def check_mode(mode) -> str:
@@ -48,8 +73,130 @@ def check_dropout(dropout) -> float:
     return value
 
 
+def _summed_obstacles(occupancy: OccupancyMap) -> np.ndarray:
+    """Return the summed-area table (H + 1, W + 1) of a map's obstacle cells (cached)."""
+    table = _SUMMED_OBSTACLES.get(occupancy)
+    if table is None:
+        height, width = occupancy.shape
+        table = np.zeros((height + 1, width + 1), dtype=np.int64)
+        # S[r, c] = number of obstacle cells in rows < r and columns < c
+        table[1:, 1:] = np.cumsum(np.cumsum(occupancy.obstacles, axis=0), axis=1)
+        _SUMMED_OBSTACLES[occupancy] = table
+    return table
+
+
+def _clear_boxes(occupancy: OccupancyMap, x0, y0, x1, y1) -> np.ndarray:
+    """
+    Return (K,) True where no obstacle cell meets the boxes [x0, x1] x [y0, y1] (grid).
+
+    A cell meets a box when its closed square does: columns ceil(x0) - 1 .. floor(x1), rows
+    likewise. The boxes must lie inside the map (the caller checks).
+    """
+    c0 = np.ceil(x0).astype(np.intp) - 1
+    c1 = np.floor(x1).astype(np.intp) + 1
+    r0 = np.ceil(y0).astype(np.intp) - 1
+    r1 = np.floor(y1).astype(np.intp) + 1
+    s = _summed_obstacles(occupancy)
+    return s[r1, c1] - s[r0, c1] - s[r1, c0] + s[r0, c0] == 0
+
+
+def _sight_shortcut(occupancy: OccupancyMap, centres, points) -> np.ndarray:
+    """
+    Return (K,) 1 where segment centre-point (K, 2) is surely seen, 0 surely not, -1 unsure.
+
+    Pieces of the segment (halved SIGHT_LEVELS times) are cleared when their bounding box,
+    grown by _SLACK_CELLS, holds no obstacle cell (every cell a piece touches is in it); a
+    pair whose pieces are all cleared, inside the map, is seen: World.sees would touch no
+    obstacle and the camera is not in one. A pair is surely hidden when the middle of a
+    piece lies deeper than _SLACK_CELLS inside an obstacle cell at least two cells from the
+    point's own (so not the spared one, whatever the rounding). The rest is unsure.
+    """
+    ga, gb = occupancy.world_to_grid(centres), occupancy.world_to_grid(points)
+    height, width = occupancy.shape
+    low, high = np.minimum(ga, gb), np.maximum(ga, gb)
+    state = np.full(len(ga), -1, dtype=np.int8)
+    # The outside blocks in World.sees: pairs near the border are left to it.
+    inside = (low[:, 0] > _SLACK_CELLS) & (low[:, 1] > _SLACK_CELLS) & \
+        (high[:, 0] < width - _SLACK_CELLS) & (high[:, 1] < height - _SLACK_CELLS)
+    pair = np.flatnonzero(inside)
+    ax, ay = ga[:, 0], ga[:, 1]
+    dx, dy = gb[:, 0] - ax, gb[:, 1] - ay
+    own_c, own_r = np.floor(gb[:, 0]), np.floor(gb[:, 1])  # the point's own cell
+    obstacles = occupancy.obstacles
+    t0, t1 = np.zeros(pair.size), np.ones(pair.size)
+    settled = ~inside  # blocked, or left to World.sees
+    blocked = np.zeros(len(ga), dtype=bool)
+    for level in range(SIGHT_LEVELS + 1):
+        pax, pay, pdx, pdy = ax[pair], ay[pair], dx[pair], dy[pair]
+        x0, x1 = pax + t0 * pdx, pax + t1 * pdx  # q = a + t (b - a)
+        y0, y1 = pay + t0 * pdy, pay + t1 * pdy
+        clear = _clear_boxes(occupancy, np.minimum(x0, x1) - _SLACK_CELLS,
+                             np.minimum(y0, y1) - _SLACK_CELLS,
+                             np.maximum(x0, x1) + _SLACK_CELLS,
+                             np.maximum(y0, y1) + _SLACK_CELLS)
+        keep = ~clear
+        pair, t0, t1 = pair[keep], t0[keep], t1[keep]
+        tm = 0.5 * (t0 + t1)
+        mx, my = ax[pair] + tm * dx[pair], ay[pair] + tm * dy[pair]
+        cx, cy = np.floor(mx), np.floor(my)
+        depth = np.minimum(np.minimum(mx - cx, cx + 1.0 - mx), np.minimum(my - cy, cy + 1.0 - my))
+        far = np.maximum(np.abs(cx - own_c[pair]), np.abs(cy - own_r[pair])) >= 2.0
+        hit = obstacles[cy.astype(np.intp), cx.astype(np.intp)] & (depth > _SLACK_CELLS) & far
+        blocked[pair[hit]] = True
+        keep = ~blocked[pair]
+        pair, t0, t1, tm = pair[keep], t0[keep], t1[keep], tm[keep]
+        if level == SIGHT_LEVELS or pair.size == 0:
+            break
+        # Halve the pieces that are neither cleared nor proved blocking.
+        pair = np.repeat(pair, 2)
+        t0, t1 = np.stack([t0, tm], 1).ravel(), np.stack([tm, t1], 1).ravel()
+    settled[pair] = True  # pieces left: unsure
+    state[~settled & ~blocked] = 1
+    state[blocked] = 0
+    return state
+
+
+def line_of_sight(world, centres, points) -> np.ndarray:
+    """
+    Return World.sees for pairs of camera centres and points: 1[line of sight].
+
+    Equal to ``world.sees(centres, points)``: the pairs that _sight_shortcut settles skip
+    the segment test (module docstring). A world that is not backed by an OccupancyMap
+    (``world.map``) is asked for every pair.
+
+    :param world: a World (or any object with ``sees(camera, points)``).
+    :param centres: (..., 2) camera centres, broadcast against the points.
+    :param points: (..., 2) world points.
+    :return: bool array of the broadcast shape without the last axis.
+    """
+    a, b = np.broadcast_arrays(np.asarray(centres, dtype=float),
+                               np.asarray(points, dtype=float))
+    shape = a.shape[:-1]
+    a, b = a.reshape(-1, 2), b.reshape(-1, 2)
+    occupancy = getattr(world, 'map', None)
+    if not isinstance(occupancy, OccupancyMap) or not np.all(np.isfinite(a)) or \
+            not np.all(np.isfinite(b)):
+        # World.sees names what is wrong with non-finite input.
+        return np.asarray(world.sees(a, b), dtype=bool).reshape(shape)
+    state = _sight_shortcut(occupancy, a, b)
+    seen = state == 1
+    rest = np.flatnonzero(state < 0)
+    if rest.size:
+        seen[rest] = world.sees(a[rest], b[rest])
+    return seen.reshape(shape)
+
+
+def _occlude(prob, world, centres, points, where) -> None:
+    """Set prob to 0 in place where `where` and the pair centre-point has no line of sight."""
+    pairs = np.nonzero(where)
+    if pairs[0].size == 0:
+        return
+    hidden = ~line_of_sight(world, centres[pairs], points[pairs])
+    prob[tuple(axis[hidden] for axis in pairs)] = 0.0
+
+
 def detection_probability(stereo: StereoModel, points, centre, heading, mode: str,
-                          dropout: float = 0.0) -> np.ndarray:
+                          dropout: float = 0.0, world=None) -> np.ndarray:
     """
     Return p_d(x | c, h), the probability that targets at `points` are measured.
 
@@ -59,6 +206,8 @@ def detection_probability(stereo: StereoModel, points, centre, heading, mode: st
     :param heading: rig headings (...,) in rad.
     :param mode: 'gaussian' or 'pixel' (see the module docstring).
     :param dropout: probability in [0, 1] that a measurable target yields nothing.
+    :param world: the World whose obstacles hide targets (p_d times 1[line of sight]), or
+        None for free space.
     :return: (..., N) probabilities; gaussian mode gives exactly (1 - dropout) or 0.
     """
     check_mode(mode)
@@ -86,13 +235,18 @@ def detection_probability(stereo: StereoModel, points, centre, heading, mode: st
         scale = math.sqrt(2.0) * stereo.sigma
         # g = Phi((d - d_min) / (sqrt(2) sigma))
         prob[visible] = ndtr((disparity[visible] - stereo.d_min) / scale)
+    if world is not None:
+        # p_d 1[line of sight], the segment test only where p_d > 0
+        shape = prob.shape + (2,)
+        _occlude(prob, world, np.broadcast_to(c, shape), np.broadcast_to(p, shape),
+                 prob > 0.0)
     if dropout:
         prob *= 1.0 - dropout
     return prob
 
 
 def fan_detection_probability(stereo: StereoModel, points, positions, headings, mode: str,
-                              dropout: float = 0.0) -> np.ndarray:
+                              dropout: float = 0.0, world=None) -> np.ndarray:
     """
     Return p_d for a fan of headings at each of several positions: (P, H, N).
 
@@ -101,9 +255,12 @@ def fan_detection_probability(stereo: StereoModel, points, positions, headings, 
     h is Z = d . (cos h, sin h), and the point is inside the field of view when
     Z >= r cos(FOV/2) (FOV < 180 deg), in front when Z > 0, and within the disparity limit
     when f b >= d_min Z. Equal to :func:`detection_probability` up to rounding exactly on a
-    boundary, and several times faster.
+    boundary, and several times faster. With a world the line of sight, which does not
+    depend on the heading, is tested once per position and point that some heading of the
+    fan may detect.
 
     :param points: (N, 2) world points; positions: (P, 2); headings: (P, H) in rad.
+    :param world: the World whose obstacles hide targets, or None for free space.
     """
     check_mode(mode)
     dropout = check_dropout(dropout)
@@ -124,6 +281,13 @@ def fan_detection_probability(stereo: StereoModel, points, positions, headings, 
         prob = np.zeros(visible.shape)
         # g = Phi((d - d_min) / (sqrt(2) sigma)), d = f b / Z
         prob[visible] = ndtr((fb / Z[visible] - stereo.d_min) / (math.sqrt(2.0) * stereo.sigma))
+    if world is not None:
+        # p_d 1[line of sight]; one segment test per (position, point) any heading detects
+        shape = (c.shape[0], p.shape[0], 2)
+        seen = np.ones(shape[:2])
+        _occlude(seen, world, np.broadcast_to(c[:, None, :], shape),
+                 np.broadcast_to(p[None, :, :], shape), np.any(visible, axis=1))
+        prob *= seen[:, None, :]
     if dropout:
         prob *= 1.0 - dropout
     return prob
