@@ -9,6 +9,10 @@ normalised weights w_i (N,) of the exact posterior
 
 with p_d from :func:`~activeloc_ros.estimation.detection.detection_probability` and l the
 measurement density (gaussian: N(y; x, Q); pixel: N(z; h(x), sigma^2 I), z the pixels of y).
+With obstacles (``world``, a :class:`~activeloc_ros.world.world.World`; None: free space)
+p_d and the indicator include the line of sight, 1[visible(x)] 1[sees(c, x)]: a miss does
+not lower the samples behind a wall, and no detection comes from behind one. The world is
+not part of the persisted state: it comes from the mission (or the map topic).
 The belief keeps its observations, so pi can be evaluated at any point (``log_target``, in
 O(N) per observation).
 
@@ -146,11 +150,13 @@ class SampleBelief:
     :param dropout: probability in [0, 1] that a measurable target yields nothing.
     :param tight_trace: is_tight's bound on tr(cov) (m^2).
     :param bandwidth: factor on Silverman's bandwidth N^(-1/6); h must stay below 1.
+    :param world: the World whose obstacles hide the target (every p_d takes the line of
+        sight), or None for free space; a plain attribute, set when a map arrives.
     """
 
     def __init__(self, x0, P0, sensor, mode: str = 'gaussian',
                  n_samples: int = DEFAULT_N_SAMPLES, seed: int = 0, dropout: float = 0.0,
-                 tight_trace: float = TIGHT_TRACE_M2, bandwidth: float = 1.0):
+                 tight_trace: float = TIGHT_TRACE_M2, bandwidth: float = 1.0, world=None):
         self._x0 = check_vector('prior mean', x0)
         self._P0 = check_cov('prior covariance', P0)
         self.stereo = sensor if isinstance(sensor, StereoModel) else StereoModel(sensor)
@@ -169,6 +175,7 @@ class SampleBelief:
             raise ValueError(f'bandwidth must give 0 < h = bandwidth N^(-1/6) < 1, got '
                              f'bandwidth {bandwidth!r} (h = {self.h!r})')
         self.tight_trace = float(tight_trace)
+        self.world = world
         self._rng = np.random.default_rng(seed)
         L0 = np.linalg.cholesky(self._P0)
         self._x = self._x0 + self._rng.standard_normal((self.n, 2)) @ L0.T  # x ~ N(x0, P0)
@@ -262,7 +269,8 @@ class SampleBelief:
         out = np.empty(len(centres))
         for i in range(0, len(centres), VIEW_CHUNK):
             p_d = detection_probability(self.stereo, self._x, centres[i:i + VIEW_CHUNK],
-                                        headings[i:i + VIEW_CHUNK], self.mode, self.dropout)
+                                        headings[i:i + VIEW_CHUNK], self.mode, self.dropout,
+                                        world=self.world)
             out[i:i + VIEW_CHUNK] = p_d @ self._w  # sum_i w_i p_d(x_i)
         return out
 
@@ -273,7 +281,8 @@ class SampleBelief:
         with np.errstate(divide='ignore'):
             for centre, heading in self._misses:
                 out = out + np.log1p(-detection_probability(
-                    self.stereo, x, centre, heading, self.mode, self.dropout))  # 1 - p_d
+                    self.stereo, x, centre, heading, self.mode, self.dropout,
+                    world=self.world))  # 1 - p_d
         for detection in self._detections:
             out = out + self._log_likelihood(x, *detection)
         for picture in self._pictures:
@@ -375,7 +384,7 @@ class SampleBelief:
         """
         centre, heading = _check_pose(centre, heading)
         p_d = detection_probability(self.stereo, self._x, centre, heading, self.mode,
-                                    self.dropout)
+                                    self.dropout, world=self.world)
         w = self._w * (1.0 - p_d)  # w (1 - p_d)
         total = float(np.sum(w))
         if not total > 0.0:
@@ -513,7 +522,7 @@ class SampleBelief:
                                    f'all zero, got {betas.tolist()}')
         betas = betas / betas.sum()
         p_d = detection_probability(self.stereo, self._x, centre, heading, self.mode,
-                                    self.dropout)
+                                    self.dropout, world=self.world)
         miss_w = self._w * (1.0 - p_d)  # w (1 - p_d)
         p_miss = float(np.sum(miss_w))
         use_miss = betas[0] >= BRANCH_MIN and p_miss > 0.0
@@ -667,7 +676,8 @@ class SampleBelief:
         if log_a0 is not None:
             with np.errstate(divide='ignore'):
                 terms.append(log_a0 + np.log1p(-detection_probability(
-                    self.stereo, x, centre, heading, self.mode, self.dropout)))  # 1 - p_d
+                    self.stereo, x, centre, heading, self.mode, self.dropout,
+                    world=self.world)))  # 1 - p_d
         for detection, log_a in detections:
             terms.append(log_a + self._log_likelihood(x, *detection))
         return np.logaddexp.reduce(np.stack(terms), axis=0)
@@ -712,7 +722,8 @@ class SampleBelief:
 
         Pixel mode: l = N(z; h(x), R), R = sigma^2 I if None.
         """
-        visible = detection_probability(self.stereo, x, centre, heading, 'gaussian') > 0.0
+        visible = detection_probability(self.stereo, x, centre, heading, 'gaussian',
+                                        world=self.world) > 0.0
         if Q is not None:
             out = gaussian_logpdf(x, meas, Q)  # N(y; x, Q)
         else:

@@ -28,6 +28,11 @@ y, 0/80 at x). A miss is fused at the pose as given: the
 pose covariance is not used for the detection probability. None (the default) is an exact
 pose, the updates as before bit for bit.
 
+Obstacles: ``world`` (a :class:`~activeloc_ros.world.world.World`, or None for free space)
+is the belief's one source of the line of sight: the sample set and the filter's miss take
+it into p_d (p_d 1[line of sight]), and setting the attribute (when a map arrives) hands it
+to the sample set too. It is not part of the persisted state.
+
 The kf node and the direct loop both hold one of these per target, so that a mission in
 one process and over DDS stay identical.
 """
@@ -124,12 +129,13 @@ class TargetBelief:
     :param seed: seed of the sample belief's own Generator.
     :param dropout: probability in [0, 1] that a visible target yields nothing.
     :param max_rejections: the filter's lock-out recovery bound (None: never restart).
+    :param world: the World whose obstacles hide the target, or None (free space).
     """
 
     def __init__(self, x0, P0, sensor, mode: str, estimator: str = 'world',
                  gate: Optional[float] = None, seed=0, n_samples: int = DEFAULT_N_SAMPLES,
                  dropout: float = 0.0, tight_trace: float = TIGHT_TRACE_M2,
-                 max_rejections: Optional[int] = MAX_CONSECUTIVE_REJECTIONS):
+                 max_rejections: Optional[int] = MAX_CONSECUTIVE_REJECTIONS, world=None):
         x0 = check_vector('prior mean', x0)
         P0 = check_cov('prior covariance', P0)
         self.prior = (x0.copy(), P0.copy())
@@ -146,6 +152,7 @@ class TargetBelief:
         self._seed = seed
         self._n_samples = n_samples
         self._tight_trace = tight_trace
+        self._world = world
         self.samples: Optional[SampleBelief] = None
         self.filter = self._new_filter(x0, P0)  # also refuses a bad estimator name
         if not float(np.trace(P0)) < tight_trace:
@@ -164,8 +171,20 @@ class TargetBelief:
             [*np.atleast_1d(self._seed).tolist(), self.n_reopened]
         self.samples = SampleBelief(x, P, self.sensor, self.mode, n_samples=self._n_samples,
                                     seed=seed, dropout=self.dropout,
-                                    tight_trace=self._tight_trace)
+                                    tight_trace=self._tight_trace, world=self._world)
         self.filter = None
+
+    @property
+    def world(self):
+        """Return the World whose obstacles hide the target (None: free space)."""
+        return self._world
+
+    @world.setter
+    def world(self, world) -> None:
+        # One source of truth: the sample set asks the same world.
+        self._world = world
+        if self.samples is not None:
+            self.samples.world = world
 
     # --- state -----------------------------------------------------------------------
     @property
@@ -238,7 +257,7 @@ class TargetBelief:
         if phase == SEARCH:
             samples = SampleBelief(np.zeros(2), np.eye(2), self.sensor, self.mode,
                                    n_samples=self._n_samples, seed=0, dropout=self.dropout,
-                                   tight_trace=self._tight_trace)
+                                   tight_trace=self._tight_trace, world=self._world)
             samples.restore(r.raw('samples'), r.path('samples'))
         else:
             target_filter = make_target_filter(self.estimator, np.zeros(2), np.eye(2),
@@ -454,7 +473,7 @@ class TargetBelief:
         """Return the filter's Gauss-Hermite nodes (n, 2) and their p_d (n,) of a picture."""
         pts = self.filter.x + _NODES @ np.linalg.cholesky(self.filter.P).T  # x + L u
         return pts, detection_probability(self.stereo, pts, centre, heading, self.mode,
-                                          self.dropout)
+                                          self.dropout, world=self._world)
 
     def _reopen_around_filter(self) -> None:
         """Re-open the search at N(x, REINIT_INFLATION P + REOPEN_SIGMA_M^2 I) of the filter."""
