@@ -2,7 +2,7 @@
 A simulated stereo camera that reports every target in view, clutter and pixel noise.
 
 What a real camera and detector deliver (README, "Detections"): one picture gives a
-detection of each visible target (with probability 1 - dropout), in no particular order and
+detection of each target in sight (with probability 1 - dropout), in no particular order and
 without its name, plus false detections, a Poisson number of mean ``clutter_rate`` per
 picture, uniform over the region the picture can measure (the triangle of
 :func:`~activeloc_ros.estimation.detection.measurable_area`). A target's detection is the
@@ -11,8 +11,13 @@ model's: :meth:`~activeloc_ros.estimation.stereo.StereoModel.simulate` from the 
 same whatever pose the robot believes it had). Rows: c_y for a target (the planar model has
 no height), uniform over the image for clutter.
 
+Obstacles (``world``, a :class:`~activeloc_ros.world.world.World`, or None for free space):
+a target is in sight (:func:`in_sight`) when it is visible and the true camera centre sees
+it (World.sees: the exact segment, the target's own cell spared); one hidden behind a wall
+yields nothing and draws nothing. Clutter does not depend on the world.
+
 Random draws, in this order per picture: for each target of the mission in order, if it is
-visible, one uniform of the dropout stream and, if not dropped, the target's noise as
+in sight, one uniform of the dropout stream and, if not dropped, the target's noise as
 ``simulate`` draws it from the target's stream; then from the clutter stream the count, 3
 uniforms per false detection (depth, lateral, row) and, if the picture has any detection,
 one permutation of them (the count is not drawn when clutter_rate is 0).
@@ -40,7 +45,7 @@ class SimulatedPicture:
     One simulated picture: image detections (N, 3) (u_L, v, u_R) and their truth.
 
     labels (N,): the index of the target each detection is of, or CLUTTER. detected: the
-    indices of the targets detected; dropped: visible but dropped (dropout) or lost to
+    indices of the targets detected; dropped: in sight but dropped (dropout) or lost to
     pixel noise below d_min.
     """
 
@@ -50,11 +55,25 @@ class SimulatedPicture:
     dropped: list
 
 
+def in_sight(stereo: StereoModel, truth, centre, heading, world=None) -> bool:
+    """
+    Return whether a camera at the TRUE pose (centre (2,), heading) can measure truth (2,).
+
+    Visible (StereoModel.visible: in front, in the field of view, disparity >= d_min) and,
+    with a world, in line of sight (World.sees(centre, truth)); dropout and pixel noise come
+    after. The simulated picture, the direct loop and the stereo sensor node all ask this.
+    """
+    if not bool(stereo.visible(truth, centre, heading)):
+        return False
+    # the segment test only for a visible target: it costs far more than visible
+    return world is None or bool(world.sees(centre, truth))
+
+
 def simulate_picture(stereo: StereoModel, intrinsics: StereoIntrinsics, truths,
                      true_rig, noise_rngs: Sequence[np.random.Generator],
                      dropout_rng: np.random.Generator, clutter_rng: np.random.Generator,
                      mode: str = 'pixel', dropout: float = 0.0, clutter_rate: float = 0.0,
-                     believed_rig: Optional[tuple] = None) -> SimulatedPicture:
+                     believed_rig: Optional[tuple] = None, world=None) -> SimulatedPicture:
     """
     Return the detections of one picture of targets at `truths` (M, 2) (module docstring).
 
@@ -62,6 +81,7 @@ def simulate_picture(stereo: StereoModel, intrinsics: StereoIntrinsics, truths,
     :param believed_rig: the pose the robot believes it had, or None (the true one); it
         changes nothing the camera sees, only how simulate expresses the point.
     :param clutter_rate: mean number of false detections per picture (>= 0).
+    :param world: the World whose obstacles hide targets, or None for free space.
     """
     if not (math.isfinite(clutter_rate) and clutter_rate >= 0.0):
         raise ValueError(f'clutter_rate must be a finite number >= 0, got {clutter_rate!r}')
@@ -70,7 +90,7 @@ def simulate_picture(stereo: StereoModel, intrinsics: StereoIntrinsics, truths,
         (np.asarray(believed_rig[0], dtype=float), float(believed_rig[1]))
     columns, labels, detected, dropped = [], [], [], []
     for i, truth in enumerate(np.asarray(truths, dtype=float)):
-        if not bool(stereo.visible(truth, centre, heading)):
+        if not in_sight(stereo, truth, centre, heading, world):
             continue
         if dropout_rng.random() < dropout:
             dropped.append(i)
