@@ -172,6 +172,11 @@ class StereoFrontEnd:
     :param association: 'jpda' or 'gnn' (module docstring).
     :param gate_probability: chi-square (2 dof) probability of the gate.
     :param dropout: probability that a visible target yields nothing (as the beliefs').
+
+    Obstacles: the front end computes no p_d of its own; P_D, the miss branch and the
+    detections' visibility are the beliefs' (TargetBelief.detection_probability,
+    associate), so each belief's ``world`` is the one source of the line of sight. Whoever
+    holds the beliefs sets it (TargetBelief.world); the front end needs no world.
     """
 
     def __init__(self, sensor: SensorConfig, intrinsics: Optional[StereoIntrinsics] = None,
