@@ -25,6 +25,17 @@ detectable mass is left within reach.
 
 For speed the mass is computed on a systematic subsample of at most `max_samples` samples
 (weights preserved in expectation); the decision is deterministic for a given belief.
+
+Obstacles (``world``, a :class:`~activeloc_ros.world.world.World`, or None for free space):
+only standable candidates are kept (World.standable), travel is the grid path length
+(World.travel; an unreachable view is never chosen), and p_d includes the line of sight
+(:func:`~activeloc_ros.estimation.detection.fan_detection_probability`: one line of sight
+per position and subsample point that some heading could detect). The target is searched
+out also when every view that would detect it is unreachable. Measured on hex10_warehouse
+(prior beliefs, robot at the start, 2 busy cores): 18-32 ms a decision (gaussian), 31-36 ms
+(pixel) for the targets among the racks and in the bay, 14-16 ms and 22-24 ms for those in
+the open, against 4-17 ms without the world; a path tree from a robot cell not asked
+before adds about 25 ms once (World.travel caches it).
 """
 
 from dataclasses import dataclass
@@ -71,12 +82,17 @@ def systematic_subsample(samples, weights, n: int):
 
 
 class SearchPlanner:
-    """Search views of every target of a mission (one grid per target)."""
+    """
+    Search views of every target of a mission (one grid per target).
+
+    `world`: the World whose obstacles the views obey (module docstring), or None for free
+    space; a plain attribute, so that it can be set when a map arrives.
+    """
 
     def __init__(self, mission: Mission, mode: str, dropout: float = 0.0,
                  n_headings: int = 12, spread_centres: int = 4, max_samples: int = 256,
                  give_up_mass: float = GIVE_UP_MASS,
-                 detection_value_m: float = DETECTION_VALUE_M):
+                 detection_value_m: float = DETECTION_VALUE_M, world=None):
         if n_headings < 1:
             raise ValueError(f'n_headings must be >= 1, got {n_headings}')
         if max_samples < 1:
@@ -96,10 +112,13 @@ class SearchPlanner:
         self.rho = mission.planner.rho
         self.detection_value_m = float(detection_value_m)
         self.give_up_mass = float(give_up_mass)
+        self.world = world
 
     def candidates(self, target: int, samples, weights):
         """
         Return the candidate poses: positions (P, 2) and each one's headings (P, H).
+
+        With a world only the standable positions are returned (P may be 0).
 
         :param samples: (N, 2) belief samples; weights (N,) their weights.
         """
@@ -124,17 +143,20 @@ class SearchPlanner:
         heads = np.concatenate([np.broadcast_to(self.headings, (pos.shape[0],
                                                                 self.headings.size)),
                                 face[:, None]], axis=1)  # (P, H + 1)
+        if self.world is not None:
+            standable = self.world.standable(pos)
+            pos, heads = pos[standable], heads[standable]
         return pos, heads
 
     def detection_mass(self, target: int, samples, weights, positions, headings):
         """
-        Return sum_i w_i p_d(x_i | c, h) (P, H) on the subsample.
+        Return sum_i w_i p_d(x_i | c, h) (P, H) on the subsample (occluded by the world).
 
         :param positions: (P, 2); headings: (P, H), each position's fan of headings.
         """
         sub, w = systematic_subsample(samples, weights, self.max_samples)
         p_d = fan_detection_probability(self.stereo, sub, positions, headings, self.mode,
-                                        self.dropout)  # (P, H, n)
+                                        self.dropout, world=self.world)  # (P, H, n)
         return p_d @ w
 
     def decide(self, target: int, samples, weights, position) -> Optional[SearchView]:
@@ -154,15 +176,25 @@ class SearchPlanner:
             raise ValueError('belief samples and weights must be finite, weights >= 0 and '
                              'not all zero')
         pos, heads = self.candidates(target, samples, weights)
+        if pos.shape[0] == 0:
+            return None  # no candidate the robot may stand on
         mass = self.detection_mass(target, samples, weights, pos, heads).reshape(-1)
         if mass.max() < self.give_up_mass:
             return None
         positions = np.repeat(pos, heads.shape[1], axis=0)
         headings = heads.reshape(-1)
-        travel = np.linalg.norm(positions - np.asarray(position, dtype=float), axis=1)
-        # value = (1 - rho) m G - rho |c - p|
-        value = (1.0 - self.rho) * mass * self.detection_value_m - self.rho * travel
-        value = np.where(mass >= self.give_up_mass, value, -np.inf)
+        if self.world is None:
+            travel = np.linalg.norm(positions - np.asarray(position, dtype=float), axis=1)
+        else:
+            # the grid path length, inf where unreachable (one per position)
+            travel = np.repeat(self.world.travel(np.asarray(position, dtype=float), pos),
+                               heads.shape[1])
+        # value = (1 - rho) m G - rho |c - p| (with a world: the path length for |c - p|)
+        with np.errstate(invalid='ignore'):  # rho = 0 times an unreachable view's inf
+            value = (1.0 - self.rho) * mass * self.detection_value_m - self.rho * travel
+        value = np.where((mass >= self.give_up_mass) & np.isfinite(travel), value, -np.inf)
         k = int(np.argmax(value))
+        if value[k] == -np.inf:
+            return None  # every view that would detect it is unreachable
         return SearchView(position=positions[k].copy(), heading=float(headings[k]),
                           mass=float(mass[k]))
