@@ -29,21 +29,30 @@ Conventions (README, 'ROS 2 interface'):
   cloud: it still says "nothing was seen" (negative information).
 * The stereo intrinsics are the two cameras' ``sensor_msgs/CameraInfo``: the rectified
   projection matrices P (the right one with P[3] = -f b) and the image size.
+* An occupancy map is a ``nav_msgs/OccupancyGrid`` as map_server publishes it: frame
+  ``map``, ``info.width`` columns and ``info.height`` rows of ``info.resolution`` m, row 0 at
+  ``info.origin`` (the outer corner of cell (0, 0); its orientation a rotation about z
+  only), ``data`` row by row with -1 (unknown) or 0..100 (occupancy in %). It becomes an
+  :class:`~activeloc_ros.world.occupancy.OccupancyMap` (obstacles: a value v with
+  v / 100 >= occupied_thresh, and -1 unless allow_unknown; inflated by robot_radius_m).
 
 Every reader and writer raises ValueError naming the offending field and value when a number
 is not finite (or a shape is wrong); structural checks on covariances (symmetry, positive
 definiteness) are left to :func:`activeloc_ros.estimation.kalman.check_cov`.
 """
 
+import array
 from enum import Enum
 import math
 import re
 import sys
 from typing import Iterable, Optional, Sequence, Tuple, Union
 
+from activeloc_ros.world.occupancy import OccupancyMap
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, Quaternion
+from nav_msgs.msg import OccupancyGrid
 import numpy as np
 from sensor_msgs.msg import CameraInfo, PointCloud2, PointField
 
@@ -521,6 +530,101 @@ def camera_info_projection(msg: CameraInfo) -> Tuple[np.ndarray, int, int]:
         raise ValueError(f'camera_info image size must be at least 1 x 1, got {msg.width} x '
                          f'{msg.height}')
     return P, int(msg.width), int(msg.height)
+
+
+# --- occupancy grids ----------------------------------------------------------------------
+
+MAP_AXIS_TOLERANCE = 1e-9
+"""Largest |(q.x, q.y)| / |q| of a map origin's quaternion: a rotation about z only."""
+
+
+def _map_yaw(q: Quaternion) -> float:
+    """Return the yaw of a map origin's quaternion, which must rotate about z only."""
+    x, y, z, w = (_finite(f'info.origin.orientation.{k}', getattr(q, k)) for k in 'xyzw')
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    if not norm > 0.0:
+        raise ValueError('info.origin.orientation must be a non-zero quaternion, got '
+                         f'{(x, y, z, w)!r}')
+    if math.hypot(x, y) > MAP_AXIS_TOLERANCE * norm:
+        raise ValueError('info.origin.orientation must be a rotation about z (x = y = 0), '
+                         f'got {(x, y, z, w)!r}')
+    return math.remainder(2.0 * math.atan2(z, w), 2.0 * math.pi)
+
+
+def occupancy_grid_to_map(msg: OccupancyGrid, occupied_thresh: float = 0.65,
+                          allow_unknown: bool = False, robot_radius_m: float = 0.0,
+                          frame_id: str = 'map') -> OccupancyMap:
+    """
+    Return the OccupancyMap of a nav_msgs/OccupancyGrid (module docstring).
+
+    :param occupied_thresh: a value v is an obstacle when v / 100 >= occupied_thresh.
+    :param allow_unknown: whether unknown cells (-1) are free.
+    :param robot_radius_m: the obstacles' inflation radius (m).
+    :param frame_id: the frame the grid must be in.
+    :raises ValueError: naming what is wrong: the frame_id, width * height against the data's
+        length, a non-finite or non-positive resolution, a non-finite origin, an origin
+        quaternion that is not a rotation about z, a value outside -1..100.
+    """
+    if msg.header.frame_id != frame_id:
+        raise ValueError(f'frame_id must be {frame_id!r}, got {msg.header.frame_id!r}')
+    info = msg.info
+    width, height = int(info.width), int(info.height)
+    if width == 0 or height == 0:
+        raise ValueError(f'info.width and info.height must be > 0, got {width} x {height}')
+    # rclpy holds int8[] as array.array('b'): read it without copying element by element.
+    data = np.frombuffer(msg.data, dtype=np.int8) if isinstance(msg.data, array.array) \
+        else np.asarray(msg.data)
+    if data.ndim != 1 or data.size != width * height:
+        raise ValueError(f'data must hold info.width * info.height = {width} * {height} = '
+                         f'{width * height} values, got {data.size}')
+    bad = np.flatnonzero((data < -1) | (data > 100))
+    if bad.size:
+        raise ValueError(f'data values must be -1 (unknown) or 0..100, got data[{bad[0]}] = '
+                         f'{int(data[bad[0]])} ({bad.size} such values)')
+    resolution = _finite('info.resolution', info.resolution)
+    if not resolution > 0.0:
+        raise ValueError(f'info.resolution must be > 0, got {resolution!r}')
+    position = info.origin.position
+    origin = (_finite('info.origin.position.x', position.x),
+              _finite('info.origin.position.y', position.y),
+              _map_yaw(info.origin.orientation))
+    return OccupancyMap.from_grid(width, height, resolution, origin, data,
+                                  occupied_thresh=occupied_thresh, allow_unknown=allow_unknown,
+                                  robot_radius_m=robot_radius_m)
+
+
+def occupancy_grid_message(values, resolution: float, origin, stamp: Optional[Time] = None,
+                           frame_id: str = 'map') -> OccupancyGrid:
+    """
+    Build the nav_msgs/OccupancyGrid of occupancy values, as map_server publishes a map file.
+
+    :param values: (H, W) integers -1 or 0..100, [row, column], row 0 at the origin
+        (MapFile.values).
+    :param resolution: cell size in m, > 0.
+    :param origin: (x, y, yaw) of the outer corner of cell (0, 0).
+    :param stamp: header stamp and info.map_load_time (default: zero).
+    :raises ValueError: on values outside -1..100, a bad resolution or origin.
+    """
+    grid = np.asarray(values)
+    if grid.ndim != 2 or 0 in grid.shape:
+        raise ValueError(f'values must be a non-empty (H, W) array, got shape {grid.shape}')
+    if grid.dtype.kind not in 'iu' or np.any((grid < -1) | (grid > 100)):
+        raise ValueError('values must be integers -1 (unknown) or 0..100')
+    res = _finite('resolution', resolution)
+    if not res > 0.0:
+        raise ValueError(f'resolution must be > 0, got {res!r}')
+    x, y, yaw = _finite_array('origin', origin, (3,))
+    msg = OccupancyGrid()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp
+        msg.info.map_load_time = stamp
+    msg.info.resolution = res
+    msg.info.height, msg.info.width = (int(n) for n in grid.shape)
+    msg.info.origin.position.x, msg.info.origin.position.y = float(x), float(y)
+    msg.info.origin.orientation = yaw_to_quaternion(float(yaw))
+    msg.data = array.array('b', grid.astype(np.int8).ravel().tobytes())
+    return msg
 
 
 # --- diagnostics --------------------------------------------------------------------------

@@ -48,6 +48,13 @@ RIGHT_CAMERA_INFO_TOPIC = 'stereo/right/camera_info'
 # as targets/<name>/picture_pose is with a measurement.
 STEREO_PICTURE_POSE_TOPIC = 'stereo/picture_pose'
 DIAGNOSTICS_TOPIC = 'diagnostics'
+# The site's obstacles (nav_msgs/OccupancyGrid, frame 'map'), as map_server publishes them:
+# the planner, kf, stereo_sensor and robot_sim replace the mission's map with each valid one
+# (conversions.occupancy_grid_to_map); `activeloc sim` publishes the mission's map here.
+MAP_TOPIC = 'map'
+# The waypoints of the drive robot_sim is on (nav_msgs/Path, frame 'map'), as Nav2 publishes
+# its plan: from where the goal was accepted to where the drive ends; empty when it stands.
+ROBOT_SIM_PLAN_TOPIC = 'robot_sim/plan'
 
 
 def measurement_topic(target_name: str) -> str:
@@ -143,6 +150,10 @@ BELIEF_QOS = latched()
 PLANNER_PATH_QOS = latched()
 KF_STATUS_QOS = latched()
 PLANNER_MARKERS_QOS = latched()
+# map_server's profile (reliable, transient local, depth 1): a node started after the map
+# server still gets the map; RViz's Map display subscribes the same way.
+MAP_QOS = latched()
+ROBOT_SIM_PLAN_QOS = latched()
 # 'default' in the README's interface table: the rmw default profile (reliable, volatile,
 # keep last 10).
 DIAGNOSTICS_QOS = reliable(10)
@@ -177,6 +188,11 @@ class StatusName(WireText):
     KF_PICTURE = 'kf/picture'  # one per detections message: association and clutter
     KF_CAMERA = 'kf/camera_info'  # intrinsics received, refused or unlike the mission's
     ROBOT_SIM = 'robot_sim'  # one per goal event, key event
+    # One per message on `map`, keys result (MapResult) and reason; and once at start.
+    PLANNER_MAP = 'planner/map'
+    STEREO_SENSOR_MAP = 'stereo_sensor/map'
+    KF_MAP = 'kf/map'
+    ROBOT_SIM_MAP = 'robot_sim/map'
 
 
 class StatusKey(WireText):
@@ -201,6 +217,14 @@ class PlannerState(WireText):
     COMPLETE = 'complete'
 
 
+class PlannerReason(WireText):
+    """Values of key ``reason`` of status ``planner`` that the node itself sets."""
+
+    # The goal was not reached within goal_timeout_s, or given up after max_goal_attempts
+    # sends with a map: the view is unreachable for that target, the planner decides again.
+    GOAL_UNREACHABLE = 'goal unreachable'
+
+
 class SensorResult(WireText):
     """Key ``result`` of status ``stereo_sensor``."""
 
@@ -214,6 +238,7 @@ class SensorReason(WireText):
 
     NONE = ''  # hit
     NOT_VISIBLE = 'not visible'  # miss
+    OCCLUDED = 'occluded'  # miss: in the field of view and range, an obstacle in between
     DROPOUT = 'dropout'  # miss
     UNKNOWN_TARGET = 'unknown target'  # error
     NO_ROBOT_POSE = 'no robot pose'  # error: not ready yet, says nothing about visibility
@@ -254,4 +279,13 @@ class RobotSimEvent(WireText):
     GOAL_ACCEPTED = 'goal_accepted'
     GOAL_REJECTED = 'goal_rejected'
     GOAL_REACHED = 'goal_reached'
-    GOAL_ABORTED = 'goal_aborted'
+    GOAL_ABORTED = 'goal_aborted'  # also a goal with no path on the map (not driven)
+
+
+class MapResult(WireText):
+    """Key ``result`` of the ``<node>/map`` statuses."""
+
+    MISSION = 'mission'  # at start: the mission's map (or none: free space) is in use
+    ACCEPTED = 'accepted'  # a map message replaced the map in use
+    UNCHANGED = 'unchanged'  # a map message equal to the one in use (kept, caches too)
+    REFUSED = 'refused'  # a bad map message: the map in use is kept

@@ -184,6 +184,12 @@ time (the front end is rebuilt, as on a change of ``gate_probability``);
 ``camera_frame`` (read-only, default ``stereo_camera``), ``detections_qos`` (read-only,
 ``kept`` | ``reliable`` | ``sensor_data``, default ``kept``: the subscription's QoS, to match
 a detector that publishes volatile or best effort).
+
+Obstacles (:mod:`activeloc_ros.nodes.map_input`: ``occupied_thresh``, ``allow_unknown``,
+``robot_radius_m``, read-only): the World of the mission's map at start, replaced by each
+valid ``map`` message (nav_msgs/OccupancyGrid, reliable, transient local, depth 1; status
+``kf/map``), is every belief's ``world``: its detection probability includes occlusion, so a
+miss says nothing about what an obstacle hides. A refused map changes no belief.
 """
 
 from collections import deque, OrderedDict
@@ -216,6 +222,7 @@ from activeloc_ros.nodes.interface import (
     StatusName,
 )
 from activeloc_ros.nodes.kf_pictures import PictureInput
+from activeloc_ros.nodes.map_input import MapInput
 from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.pose_history import NONE, PoseHistory, WAIT
 from activeloc_ros.nodes.pose_input import RobotPose, RobotPoseInput
@@ -287,6 +294,10 @@ class KalmanFilterNode(Node):
         self._restore()
 
         self._status = StatusPublisher(self)
+        # Obstacles: a miss behind a wall says nothing about what is behind it (the beliefs'
+        # detection probability includes occlusion).
+        self._map = MapInput(self, p, mission, self._status, StatusName.KF_MAP, self._on_world)
+        self._on_world(self._map.world)
         self._kf_status_pub = self.create_publisher(DiagnosticArray, KF_STATUS_TOPIC,
                                                     KF_STATUS_QOS)
         self._belief_pubs, self._estimate_pubs, self._subs = {}, {}, []
@@ -325,6 +336,16 @@ class KalmanFilterNode(Node):
             f'mission {mission.name!r}: {len(names)} targets ({searching} searched with '
             f'{noise} detection, dropout {dropout:g}), {model} filters, gate '
             f'{"disabled" if gate is None else f"d^2 <= {gate:.4g}"}')
+
+    def _on_world(self, world) -> None:
+        """Give every belief the World (None: free space): its p_d includes occlusion."""
+        for belief in self._beliefs.values():
+            belief.world = world
+
+    @property
+    def world(self):
+        """Return the World the beliefs see through (None: free space)."""
+        return self._map.world
 
     @property
     def filters(self):

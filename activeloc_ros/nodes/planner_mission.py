@@ -19,8 +19,19 @@ rig centre actually reached at each observation.
 A goal given up (robot_sim's status ``goal_aborted`` stamped after the goal was sent; a Nav2
 robot simply stops: it stood still outside the tolerance for ``goal_stall_s``) is sent again, up to
 ``max_goal_attempts`` sends in all; after the last one the picture is taken from where the
-robot stands (a warning is logged). Deactivating while driving cancels the goal by
-publishing the robot's current base pose as the goal; activating again re-sends the goal.
+robot stands (a warning is logged) in free space, while with a map (the planner's ``world``)
+the view is unreachable, as below: a robot that cannot get there is blocked by the map.
+
+Unreachable goals. A goal not reached within the goal timeout of its decision (node clock;
+parameter ``goal_timeout_s``, or with 0 derived at the decision as GOAL_TIMEOUT_MARGIN_S +
+GOAL_TIMEOUT_FACTOR x the travel length from the robot's base to the base goal (the map's
+path length where it has one, else the straight line) / the mission's ``max_speed_mps``) is
+unreachable: the planner is told so (``report_unreachable``: no picture was taken, not a
+miss, and that view is not asked again for that target), the status ``planner`` says
+``reason`` ``goal unreachable`` (PlannerReason), and the next decision is taken at once.
+
+Deactivating while driving cancels the goal by publishing the robot's current base pose as
+the goal; activating again re-sends the goal.
 
 Outcome of an observation of target i: the kf's status for target i (status ``kf`` on
 ``diagnostics``): ``fused`` is a measurement, ``negative`` (a miss fused: the sensor saw
@@ -54,7 +65,7 @@ from activeloc_ros.nodes.conversions import (
 from activeloc_ros.nodes.interface import (
     FRAME_ID, GOAL_POSE_QOS, GOAL_POSE_TOPIC, OBSERVE_TARGET_QOS, OBSERVE_TARGET_TOPIC,
     PLANNER_MARKERS_QOS, PLANNER_MARKERS_TOPIC, PLANNER_PATH_QOS, PLANNER_PATH_TOPIC,
-    PlannerState, RobotSimEvent, StatusKey, StatusName,
+    PlannerReason, PlannerState, RobotSimEvent, StatusKey, StatusName,
 )
 from activeloc_ros.nodes.markers import mission_markers
 from activeloc_ros.nodes.planner_inputs import PlannerInputs
@@ -70,6 +81,9 @@ from std_msgs.msg import String
 from visualization_msgs.msg import MarkerArray
 
 RETRY_PERIOD_S = 0.1
+GOAL_TIMEOUT_MARGIN_S = 10.0
+GOAL_TIMEOUT_FACTOR = 3.0
+"""The derived goal timeout: margin + factor x travel length / max speed (seconds)."""
 MAX_REQUESTS = 3
 """Requests of one picture that the sensor never answered before it counts as a miss."""
 
@@ -118,6 +132,8 @@ class MissionRun:
         self.arrival = ArrivalCheck()
         self.aborted = False  # robot_sim gave the current goal up
         self.goal_sent_ns = 0  # node-clock time the current goal was last sent
+        self.goal_deadline = math.inf  # node-clock time by which the current goal is reached
+        self.goal_timeout = math.inf  # its timeout (s)
         self.resume = False  # a goal was cancelled by deactivate: re-send it on activate
         self.observe_sent_at = 0.0
         self.retry_at = None  # when to repeat a request the sensor could not serve yet
@@ -324,6 +340,9 @@ class MissionRun:
         if self.arrival.arrived(tol, ytol, now):
             self._observe(now)
             return
+        if now >= self.goal_deadline:
+            self._unreachable(now, f'not reached within {self._timeout_text()}')
+            return
         stale = self.inputs.stale(now, self._param('stale_timeout_s'))
         if stale:
             self._blocked(stale)
@@ -338,10 +357,44 @@ class MissionRun:
                 f'goal for {name} {why} (send {self.state.goal_attempts}): sending it again')
             self._send_goal(now)
             return
+        if self.planner.world is not None:
+            self._unreachable(now, f'{why} after {self.state.goal_attempts} sends')
+            return
         self.node.get_logger().warning(
             f'goal for {name} {why} after {self.state.goal_attempts} sends: observing from '
             f'where the robot stands')
         self._observe(now)
+
+    def _timeout_text(self) -> str:
+        return f'{self.goal_timeout:.3g} s'
+
+    def _goal_timeout(self) -> float:
+        """Return the current goal's timeout (s): the parameter's, or derived (docstring)."""
+        timeout = self._param('goal_timeout_s')
+        if timeout > 0.0:
+            return timeout
+        start = self.inputs.pose.position
+        goal = self.state.goal_base[0]
+        length = float(np.linalg.norm(np.asarray(goal) - start))
+        world = self.planner.world
+        if world is not None:
+            on_map = float(world.travel(start, goal))
+            if math.isfinite(on_map):
+                length = on_map
+        return GOAL_TIMEOUT_MARGIN_S + GOAL_TIMEOUT_FACTOR * length / \
+            self.mission.robot.max_speed_mps
+
+    def _unreachable(self, now: float, why: str) -> None:
+        """Tell the planner the current goal cannot be reached, and decide again."""
+        name = self.names[self.state.goal.target]
+        self.node.get_logger().warning(
+            f'goal for {name} unreachable ({why}): that view is not asked again for {name}')
+        self.planner.report_unreachable()
+        self.state.phase = PlannerState.WAITING
+        self.goal_deadline = math.inf
+        self.save()
+        self._publish_state(PlannerReason.GOAL_UNREACHABLE)
+        self._try_decide(now)
 
     def _blocked(self, reason: str) -> None:
         if reason != self._last_block:
@@ -386,6 +439,9 @@ class MissionRun:
         position, yaw = self.state.goal_base
         pose = self.inputs.pose
         self.arrival.start(position, yaw, (pose.position, pose.yaw), now)
+        if self.state.goal_attempts == 0:  # a new decision (or resumed): its deadline
+            self.goal_timeout = self._goal_timeout()
+            self.goal_deadline = now + self.goal_timeout
         self.aborted = False
         self.state.goal_attempts += 1
         now_msg = self.node.get_clock().now()
@@ -426,7 +482,8 @@ class MissionRun:
             ('misses', sum(t.misses for t in logs)),
             ('failed', ','.join(n for n, t in zip(self.names, logs) if t.status == FAILED)),
             ('lifecycle', 'active' if self.active else 'inactive'),
-            ('goal_attempts', self.state.goal_attempts), (StatusKey.REASON, reason)])
+            ('goal_attempts', self.state.goal_attempts), (StatusKey.REASON, reason),
+            ('unreachable', sum(len(views) for views in self.planner.unreachable))])
 
     def _publish_path(self, stamp) -> None:
         msg = Path()

@@ -34,11 +34,19 @@ Robot pose: :class:`~activeloc_ros.nodes.pose_input.RobotPoseInput` (``robot_pos
 PoseStamped | Odometry | PoseWithCovarianceStamped, ``camera_mount``, ``pose_stddev``); the
 policy's views are rig poses, the goals base poses (planner_mission).
 
+Obstacles (:mod:`activeloc_ros.nodes.map_input`; parameters ``occupied_thresh``,
+``allow_unknown``, ``robot_radius_m``): ``configure`` reads the mission's map (a bad map file
+fails it) and subscribes ``map`` (nav_msgs/OccupancyGrid, reliable, transient local, depth 1);
+the World is the planner's and its search planner's (``world``), replaced by each valid map
+message (status ``planner/map``); ``cleanup`` drops both. A goal not reached within
+``goal_timeout_s`` is unreachable for that target (planner_mission).
+
 Mission state is published on ``diagnostics`` as status ``planner`` with keys ``state``
 (waiting | driving | observing | complete), ``target``, ``step``, ``decisions``,
 ``measurements``, ``misses``, ``failed``, ``lifecycle`` (active | inactive),
-``goal_attempts``, ``reason``. When the policy stops, the node publishes ``state`` =
-``complete`` and stops commanding. Rejected inputs: status ``planner/input``.
+``goal_attempts``, ``reason``, ``unreachable`` (views found unreachable so far). When the
+policy stops, the node publishes ``state`` = ``complete`` and stops commanding. Rejected
+inputs: status ``planner/input``.
 
 Topic names, QoS, status names and the values above are those of
 :mod:`activeloc_ros.nodes.interface`, never spelled again here.
@@ -50,6 +58,7 @@ from activeloc_ros.estimation.detection import MODES as NOISE_MODES
 from activeloc_ros.mission.config import load_mission
 from activeloc_ros.nodes.diagnostics import StatusPublisher
 from activeloc_ros.nodes.interface import NodeName, StatusKey, StatusName
+from activeloc_ros.nodes.map_input import MapInput
 from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.planner_mission import MissionRun
 from activeloc_ros.nodes.pose_input import RobotPoseInput
@@ -96,7 +105,12 @@ class PlannerNode(LifecycleNode):
             p('goal_stall_s', 2.0, 'Seconds (node clock) standing still outside the '
               'tolerance after which a goal is sent again.', bounds=(0.01, 600.0))
             p('max_goal_attempts', 5, 'Sends of one goal; after the last, the picture is taken '
-              'from where the robot stands.', bounds=(1, 1000))
+              'from where the robot stands (with a map: the view is unreachable).',
+              bounds=(1, 1000))
+            p('goal_timeout_s', 0.0, 'Seconds (node clock) from a decision within which its '
+              'goal must be reached, else the view is unreachable for that target; 0: '
+              'derived, 10 s + 3 x the travel length (map path, else straight line) / the '
+              "mission's max_speed_mps.", bounds=(0.0, 1e6))
             p('observe_timeout_s', 5.0, 'Seconds (node clock) to wait for an observation '
               'outcome before a miss.', bounds=(0.01, 600.0))
             p('stale_timeout_s', 5.0, 'A robot pose older than this (seconds, node clock) '
@@ -112,6 +126,12 @@ class PlannerNode(LifecycleNode):
             autostart = p('autostart', True, 'Configure and activate at start (as a Nav2 '
                           'lifecycle manager would).', read_only=True)
             self.status = StatusPublisher(self)
+            try:  # the map parameters' defaults; configure reads the mission (and says why)
+                defaults = load_mission(self._param('mission'))
+            except Exception:
+                defaults = None
+            self.map_input = MapInput(self, p, defaults, self.status, StatusName.PLANNER_MAP,
+                                      self._on_world, start=False)
             self.pose_input = RobotPoseInput(self, p, self._on_pose,
                                              lambda reason: self._reject('robot_pose', reason))
         except BaseException:
@@ -139,10 +159,13 @@ class PlannerNode(LifecycleNode):
             planner = make_planner(kind, mission, policy, seed=param('seed'))
             if planner.search is None:
                 planner.search = SearchPlanner(mission, param('noise_mode'), param('dropout'))
+            self._set_world(planner, self.map_input.reset(mission))
             self.run = MissionRun(self, mission, planner, self.pose_input.mount, self.status,
                                   self._reject, param('state_file'))
             self.run.restore()
+            self.map_input.subscribe()
         except Exception as exc:
+            self.map_input.destroy()
             self.configure_error = str(exc)
             self.get_logger().error(f'configure failed: {exc}')
             self.status.publish(StatusName.PLANNER, DiagnosticStatus.ERROR, 'configure failed',
@@ -198,9 +221,21 @@ class PlannerNode(LifecycleNode):
         return precompute(mission)
 
     def _drop_run(self) -> None:
+        self.map_input.destroy()
         if self.run is not None:
             self.run.destroy()
             self.run = None
+
+    @staticmethod
+    def _set_world(planner, world) -> None:
+        """Give the planner and its search planner the World (None: free space)."""
+        planner.world = world
+        if planner.search is not None:
+            planner.search.world = world
+
+    def _on_world(self, world) -> None:
+        if self.run is not None:
+            self._set_world(self.run.planner, world)
 
     def _on_pose(self, pose) -> None:
         if self.run is not None:
@@ -214,6 +249,11 @@ class PlannerNode(LifecycleNode):
                              ('rejected_total', self.rejected)])
 
     # --- the configured mission, for callers and tests (None while unconfigured) -------
+    @property
+    def world(self):
+        """Return the World the planner plans in (None: free space or unconfigured)."""
+        return self.map_input.world
+
     @property
     def planner(self):
         """Return the planner deciding the actions."""

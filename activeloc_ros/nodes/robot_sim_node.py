@@ -8,11 +8,24 @@ to the end point. Simulated time runs ``time_scale`` times faster than the stead
 clock, measured between timer ticks, so missions can run faster than real time. Header
 stamps are the node clock's time (ROS time), not simulated time.
 
+Obstacles (README, "Obstacles"; :mod:`activeloc_ros.nodes.map_input`: the mission's map at
+start, replaced by each valid ``map`` message; parameters ``occupied_thresh``,
+``allow_unknown``, ``robot_radius_m``). With a map the robot drives the waypoints of
+:meth:`World.path <activeloc_ros.world.world.World.path>` from where it stands to the goal,
+straight segment by straight segment (each free on the map inflated by robot_radius_m), with
+the kinematics above on each segment (one tick's step carries on past a waypoint), so it
+never drives through an obstacle. A goal with no path (in an obstacle or its inflation, off
+the map, cut off, or the robot itself stands in one) is not driven to: it is reported at once
+as ``goal_aborted`` with a reason starting 'no path', as a Nav2 robot reports a goal its
+planner cannot reach, and the robot stays where it is. A new map while driving re-plans the
+rest of the drive from where the robot is (no path: ``goal_aborted`` there). Without a map
+the drive is the straight line, as before, bit for bit.
+
 Imperfect navigation (both off by default, so the robot then ends exactly on every goal):
 
 * ``stop_short_m``: each goal ends a uniform random distance in [0, stop_short_m] short of
-  the goal along the drive, never past it (a goal closer than that ends where the robot
-  is), with the goal's yaw;
+  the goal along the drive (along its waypoints, with a map), never past it (a goal closer
+  than that ends where the robot is), with the goal's yaw;
 * ``abort_probability``: each accepted goal is aborted with this probability at a uniform
   random fraction of its drive; the robot stops there (yaw: its direction of travel) and
   reports ``goal_aborted``. A new goal (even the same pose sent again) is accepted as usual.
@@ -44,7 +57,13 @@ Topics (relative names, QoS from :mod:`activeloc_ros.nodes.interface`):
   the last tick over its simulated duration, linear.y and angular.z are 0) or
   geometry_msgs/PoseWithCovarianceStamped; frame ``frame_id``;
 * publishes ``sim/true_pose`` (geometry_msgs/PoseStamped, reliable, volatile, depth 10);
-* subscribes ``goal_pose`` (geometry_msgs/PoseStamped, reliable, transient local, depth 1);
+* publishes ``robot_sim/plan`` (nav_msgs/Path, frame ``frame_id``, reliable, transient
+  local, depth 1), as Nav2 publishes its plan: at each accepted goal (and re-plan) the
+  robot's position and the waypoints of its drive up to where it ends; empty for a goal with
+  no path. The true positions actually passed (start, every waypoint, every drive's end) are
+  :attr:`RobotSimNode.driven_path`, what ``activeloc sim`` records as the mission's path;
+* subscribes ``goal_pose`` (geometry_msgs/PoseStamped, reliable, transient local, depth 1)
+  and ``map`` (nav_msgs/OccupancyGrid, reliable, transient local, depth 1);
 * publishes ``diagnostics`` (diagnostic_msgs/DiagnosticArray), one status per goal event,
   name ``robot_sim``, key ``event``:
 
@@ -55,31 +74,35 @@ Topics (relative names, QoS from :mod:`activeloc_ros.nodes.interface`):
   - ``goal_reached`` (OK, message 'goal reached'): keys x, y, yaw of the true pose actually
     reached (the goal itself unless it stopped short);
   - ``goal_aborted`` (WARN, message 'goal aborted'): keys x, y, yaw of the true pose where
-    the robot stopped, and reason.
+    the robot stopped, and reason (a goal with no path: 'no path ...', published at once);
+* publishes ``diagnostics`` status ``robot_sim/map`` at start and for every ``map``
+  message (:mod:`activeloc_ros.nodes.map_input`).
 
 Parameters: ``mission`` (read-only, preset name or YAML path; gives the start pose and the
 default speed), ``start`` (read-only, [x, y, yaw]; default the mission's robot.start and
-robot.start_yaw), ``max_speed_mps`` (> 0; default the mission's), ``time_scale``
-([0.1, 1e4]), ``publish_rate_hz`` (read-only), ``frame_id`` (read-only, 'map'),
-``robot_pose_type`` (read-only, PoseStamped | Odometry | PoseWithCovarianceStamped),
-``seed`` (read-only, [0, 2^31 - 1]), ``pose_noise_stddev`` ([x, y, yaw] m, m, rad >= 0;
-default zeros), ``pose_bias_stddev`` (read-only, [x, y, yaw] >= 0; default zeros),
-``pose_bias`` ([x, y, yaw], any finite numbers; default zeros), ``declared_pose_stddev``
-([x, y, yaw] >= 0; default the initial pose_noise_stddev), ``stop_short_m`` ([0, 1000];
-default 0) and ``abort_probability`` ([0, 1]; default 0). The list parameters are 3 finite
-floats (write 0.0, not 0: an integer list is another parameter type). Everything but the
-read-only ones may change at run time; a change of pose_noise_stddev does not change
-declared_pose_stddev (set both), and stop_short_m and abort_probability apply from the next
-accepted goal.
+robot.start_yaw), ``max_speed_mps`` (> 0; default the mission's), ``time_scale`` ([0.1,
+1e4]), ``publish_rate_hz`` (read-only), ``frame_id`` (read-only, 'map'), ``robot_pose_type``
+(read-only, PoseStamped | Odometry | PoseWithCovarianceStamped), ``seed`` (read-only, [0,
+2^31 - 1]), ``pose_noise_stddev`` ([x, y, yaw] m, m, rad >= 0; default zeros),
+``pose_bias_stddev`` (read-only, [x, y, yaw] >= 0; default zeros), ``pose_bias`` ([x, y,
+yaw], any finite numbers; default zeros), ``declared_pose_stddev`` ([x, y, yaw] >= 0;
+default the initial pose_noise_stddev), ``stop_short_m`` ([0, 1000]; default 0) and
+``abort_probability`` ([0, 1]; default 0), and the map's ``occupied_thresh``,
+``allow_unknown``, ``robot_radius_m`` (read-only; :mod:`activeloc_ros.nodes.map_input`). The
+list parameters are 3 finite floats (write 0.0, not 0: an integer list is another parameter
+type). Everything but the read-only ones may change at run time; a change of
+pose_noise_stddev does not change declared_pose_stddev (set both), and stop_short_m and
+abort_probability apply from the next accepted goal.
 
 State file (``state_file``, read-only, default '' = none): the robot's true pose, the drive
-it is on (goal, where it ends, whether it aborts), the stamp of the goal it took it from and
-its random streams are written atomically (:mod:`activeloc_ros.persistence`, kind
-``robot_sim``) on every goal event and every 0.2 s while driving, and restored at start, so
-a robot killed and restarted does not jump back to the mission's start: it goes on from
-where it was (at most 0.2 s of driving back). The latched goal it then receives again is
-the one it was on (same stamp) and is not driven again. A refused file (corrupt, another
-node's or mission's) is logged with the reason and the robot starts fresh.
+it is on (goal, where it ends, whether it aborts, its waypoints left), the stamp of the goal
+it took it from and its random streams are written atomically
+(:mod:`activeloc_ros.persistence`, kind ``robot_sim``) on every goal event and every 0.2 s
+while driving, and restored at start, so a robot killed and restarted does not jump back to
+the mission's start: it goes on from where it was (at most 0.2 s of driving back). The
+latched goal it then receives again is the one it was on (same stamp) and is not driven
+again. A refused file (corrupt, another node's or mission's) is logged with the reason and
+the robot starts fresh.
 """
 
 from dataclasses import dataclass
@@ -91,18 +114,20 @@ from activeloc_ros.nodes.conversions import pose2d_to_pose_stamped, pose_stamped
 from activeloc_ros.nodes.diagnostics import StatusPublisher
 from activeloc_ros.nodes.interface import (
     FRAME_ID, GOAL_POSE_QOS, GOAL_POSE_TOPIC, NodeName, ROBOT_POSE_QOS, ROBOT_POSE_TOPIC,
-    ROBOT_POSE_TYPES, RobotSimEvent, StatusKey, StatusName, TRUE_POSE_QOS, TRUE_POSE_TOPIC,
+    ROBOT_POSE_TYPES, ROBOT_SIM_PLAN_QOS, ROBOT_SIM_PLAN_TOPIC, RobotSimEvent, StatusKey,
+    StatusName, TRUE_POSE_QOS, TRUE_POSE_TOPIC,
 )
+from activeloc_ros.nodes.map_input import MapInput
 from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.pose_input import robot_pose_message
 from activeloc_ros.nodes.runner import run_node
 from activeloc_ros.persistence import (
-    read_state, restore_rng, restored_or_fresh, rng_state, saved_or_logged, StateReader,
-    write_state,
+    read_state, restore_rng, restored_or_fresh, rng_state, saved_or_logged, StateError,
+    StateReader, write_state,
 )
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import Odometry, Path
 import numpy as np
 from rclpy.node import Node
 
@@ -152,6 +177,36 @@ def drive_end(position, goal, short: float) -> np.ndarray:
     return position + delta * (remaining / distance)
 
 
+NO_PATH = 'no path to the goal on the map'
+
+
+def polyline_length(points) -> float:
+    """Return the length of a polyline (K, 2)."""
+    legs = np.diff(np.asarray(points, dtype=float), axis=0)
+    return float(np.sum(np.hypot(legs[:, 0], legs[:, 1])))
+
+
+def polyline_cut(points, distance: float) -> np.ndarray:
+    """
+    Return the polyline (K, 2) cut `distance` along it: its points up to there, then the cut.
+
+    The first point is always kept; a distance at or beyond the length gives the whole
+    polyline (its last point exactly).
+    """
+    points = np.asarray(points, dtype=float)
+    out = [points[0].copy()]
+    left = float(distance)
+    for a, b in zip(points[:-1], points[1:]):
+        length = float(np.hypot(*(b - a)))
+        if length >= left:
+            if left > 0.0:
+                out.append(b.copy() if length == left else a + (b - a) * (left / length))
+            return np.array(out)
+        out.append(b.copy())
+        left -= length
+    return np.array(out)
+
+
 @dataclass
 class Drive:
     """An accepted goal as the simulator executes it."""
@@ -160,6 +215,11 @@ class Drive:
     goal_yaw: float
     end: np.ndarray  # (2,) where the robot stops: the goal, short of it or the abort point
     abort_reason: str  # '' unless this drive is aborted at `end`
+    waypoints: np.ndarray = None  # (K, 2) the points still to reach, the last one `end`
+
+    def __post_init__(self):
+        if self.waypoints is None:
+            self.waypoints = np.array([self.end], dtype=float)
 
 
 class RobotSimNode(Node):
@@ -231,11 +291,15 @@ class RobotSimNode(Node):
         self._goal_stamp = None  # (sec, nanosec) of the goal message last taken
         self._saved_at = -math.inf
         self._restore()
+        self._driven = [self._position.copy()]  # true positions passed: start, waypoints, ends
 
         self._true_pub = self.create_publisher(PoseStamped, TRUE_POSE_TOPIC, TRUE_POSE_QOS)
         self._pose_pub = self.create_publisher(ROBOT_POSE_TYPES[self._pose_type],
                                                ROBOT_POSE_TOPIC, ROBOT_POSE_QOS)
+        self._plan_pub = self.create_publisher(Path, ROBOT_SIM_PLAN_TOPIC, ROBOT_SIM_PLAN_QOS)
         self._status = StatusPublisher(self)
+        self._map = MapInput(self, p, mission, self._status, StatusName.ROBOT_SIM_MAP,
+                             self._on_world)
         self._goal_sub = self.create_subscription(PoseStamped, GOAL_POSE_TOPIC, self._on_goal,
                                                   GOAL_POSE_QOS)
         self._last_tick = time.monotonic()
@@ -260,11 +324,35 @@ class RobotSimNode(Node):
         if self._goal_stamp == stamp and any(stamp):
             return  # the latched goal again after a restart: the drive restored is its own
         self._goal_stamp = stamp
+        self._note_turn()
         self._drive = self._plan_drive(position, yaw)
+        if self._drive is None:  # no path on the map: not driven, reported as given up
+            self._save()
+            self._publish_plan(None)
+            self._publish_no_path(f'{NO_PATH} (in an obstacle, off the map or cut off)')
+            return
         self._save()
+        self._publish_plan(self._drive)
         self._publish_status(DiagnosticStatus.OK, 'goal accepted', RobotSimEvent.GOAL_ACCEPTED,
                              [('x', float(position[0])), ('y', float(position[1])),
                               ('yaw', float(yaw))])
+
+    def _on_world(self, world) -> None:
+        """Re-plan the rest of the drive on a new map (give it up if it has no path there)."""
+        drive = self._drive
+        if drive is None:
+            return
+        self._note_turn()
+        path = world.path(self._position, drive.end)
+        if path is None:
+            self._drive = None
+            self._save()
+            self._publish_plan(None)
+            self._publish_no_path(f'{NO_PATH} after the map changed')
+            return
+        drive.waypoints = np.array(path[1:], dtype=float)
+        self._save()
+        self._publish_plan(drive)
 
     def _on_timer(self) -> None:
         now = time.monotonic()
@@ -289,7 +377,8 @@ class RobotSimNode(Node):
         if self._drive is not None:
             d = self._drive
             drive = {'goal': [float(v) for v in d.goal], 'goal_yaw': float(d.goal_yaw),
-                     'end': [float(v) for v in d.end], 'abort_reason': d.abort_reason}
+                     'end': [float(v) for v in d.end], 'abort_reason': d.abort_reason,
+                     'waypoints': np.asarray(d.waypoints, dtype=float).tolist()}
         payload = {'position': [float(v) for v in self._position], 'yaw': float(self._yaw),
                    'drive': drive,
                    'goal_stamp': None if self._goal_stamp is None else list(self._goal_stamp),
@@ -316,8 +405,14 @@ class RobotSimNode(Node):
         drive = None
         if not reader.is_null('drive'):
             sub = reader.sub('drive')
+            waypoints = None
+            if 'waypoints' in sub.tree:  # a file of a version before maps has none
+                waypoints = sub.numbers('waypoints', (len(sub.items('waypoints')), 2))
+                if len(waypoints) == 0 or not np.array_equal(waypoints[-1],
+                                                             sub.numbers('end', (2,))):
+                    raise StateError(f'{sub.path("waypoints")}: must end at the drive\'s end')
             drive = Drive(sub.numbers('goal', (2,)), sub.number('goal_yaw'),
-                          sub.numbers('end', (2,)), sub.text('abort_reason'))
+                          sub.numbers('end', (2,)), sub.text('abort_reason'), waypoints)
         stamp = None
         if not reader.is_null('goal_stamp'):
             items = reader.items('goal_stamp', length=2)
@@ -330,39 +425,70 @@ class RobotSimNode(Node):
         return True
 
     # --- helpers --------------------------------------------------------------------------
-    def _plan_drive(self, goal, goal_yaw: float) -> Drive:
-        """Draw how the drive to a new goal ends (stop short, abort) and return it."""
+    def _plan_drive(self, goal, goal_yaw: float):
+        """
+        Draw how the drive to a new goal ends (stop short, abort) and return it.
+
+        Without a map the drive is the straight line; with one it follows the map's
+        waypoints, and a goal without a path returns None (the draws are made all the same).
+        """
         u_short, u_abort, u_fraction = self._nav_rng.random(3)  # always 3: a stable stream
         short = float(u_short) * self.get_parameter('stop_short_m').value  # s ~ U[0, s_max]
-        end = drive_end(self._position, goal, short)
-        reason = ''
         probability = self.get_parameter('abort_probability').value
-        if u_abort < probability:  # u ~ U[0, 1): P(abort) = p exactly, never at p = 0
-            fraction = float(u_fraction)
-            end = self._position + (end - self._position) * fraction
-            reason = (f'simulated navigation failure (abort_probability {probability:g}) '
-                      f'after {100.0 * fraction:.0f} % of the drive')
-        return Drive(np.array(goal, dtype=float), float(goal_yaw), end, reason)
+        aborts = u_abort < probability  # u ~ U[0, 1): P(abort) = p exactly, never at p = 0
+        fraction = float(u_fraction)
+        reason = '' if not aborts else (
+            f'simulated navigation failure (abort_probability {probability:g}) '
+            f'after {100.0 * fraction:.0f} % of the drive')
+        goal = np.array(goal, dtype=float)
+        world = self._map.world
+        if world is None:
+            end = drive_end(self._position, goal, short)
+            if aborts:
+                end = self._position + (end - self._position) * fraction
+            return Drive(goal, float(goal_yaw), end, reason)
+        path = world.path(self._position, goal)
+        if path is None:
+            return None
+        if short > 0.0 or aborts:
+            # D_end = max(0, L - s), times the abort fraction, along the waypoints.
+            reach = max(0.0, polyline_length(path) - short) * (fraction if aborts else 1.0)
+            path = polyline_cut(path, reach)
+        end = path[-1].copy() if len(path) > 1 else self._position.copy()
+        waypoints = np.array(path[1:], dtype=float) if len(path) > 1 else end[None].copy()
+        return Drive(goal, float(goal_yaw), end, reason, waypoints)
 
     def _advance(self, dt: float) -> None:
-        """Move up to max_speed * dt along the straight line to the drive's end."""
+        """Move up to max_speed * dt along the drive's waypoints (straight, segment by segment)."""
         drive = self._drive
-        delta = drive.end - self._position
-        distance = float(np.hypot(delta[0], delta[1]))
         speed = self.get_parameter('max_speed_mps').value
         step = speed * dt
-        if distance > step:
-            self._position = self._position + delta * (step / distance)
-            self._yaw = math.atan2(delta[1], delta[0])  # face the direction of travel
-            self._speed = speed
-            return
-        self._position = drive.end.copy()
+        travelled = 0.0
+        last = None  # the last leg moved along this tick
+        while True:
+            delta = drive.waypoints[0] - self._position
+            distance = float(np.hypot(delta[0], delta[1]))
+            if distance > step:
+                self._position = self._position + delta * (step / distance)
+                self._yaw = math.atan2(delta[1], delta[0])  # face the direction of travel
+                self._speed = speed
+                return
+            self._position = drive.waypoints[0].copy()
+            step -= distance
+            travelled += distance
+            if distance > 0.0:
+                last = delta
+            if len(drive.waypoints) == 1:
+                break
+            drive.waypoints = drive.waypoints[1:]
+            self._driven.append(self._position.copy())
+        self._driven.append(self._position.copy())
         if dt > 0.0:
-            self._speed = distance / dt
+            self._speed = travelled / dt
         self._drive = None
         if drive.abort_reason:  # stopped on the way: the yaw stays that of the travel
-            if distance > 0.0:
-                self._yaw = math.atan2(delta[1], delta[0])
+            if last is not None:
+                self._yaw = math.atan2(last[1], last[0])
             self.get_logger().warning(f'goal aborted: {drive.abort_reason}')
             self._publish_status(DiagnosticStatus.WARN, 'goal aborted',
                                  RobotSimEvent.GOAL_ABORTED,
@@ -371,6 +497,41 @@ class RobotSimNode(Node):
         self._yaw = drive.goal_yaw
         self._publish_status(DiagnosticStatus.OK, 'goal reached', RobotSimEvent.GOAL_REACHED,
                              self._pose_values())
+
+    def _note_turn(self) -> None:
+        """Record where the robot is when its drive changes (a new goal or map)."""
+        if not np.array_equal(self._driven[-1], self._position):
+            self._driven.append(self._position.copy())
+
+    @property
+    def driven_path(self) -> np.ndarray:
+        """Return the true positions (K, 2) passed: the start, every waypoint, every end."""
+        return np.array(self._driven, dtype=float)
+
+    @property
+    def world(self):
+        """Return the World the robot drives in (None: free space)."""
+        return self._map.world
+
+    def _publish_plan(self, drive) -> None:
+        """Publish the drive's waypoints from the robot's position (empty: no drive)."""
+        msg = Path()
+        msg.header.frame_id = self._frame_id
+        msg.header.stamp = self.get_clock().now().to_msg()
+        if drive is not None:
+            points = [self._position, *drive.waypoints]
+            # Each pose faces along its leg; the last one the goal's yaw.
+            headings = [math.atan2(b[1] - a[1], b[0] - a[0])
+                        for a, b in zip(points, points[1:])] + [drive.goal_yaw]
+            for point, heading in zip(points, headings):
+                msg.poses.append(pose2d_to_pose_stamped(point, heading, msg.header.stamp,
+                                                        self._frame_id))
+        self._plan_pub.publish(msg)
+
+    def _publish_no_path(self, reason: str) -> None:
+        self.get_logger().warning(f'goal aborted: {reason}')
+        self._publish_status(DiagnosticStatus.WARN, 'goal aborted', RobotSimEvent.GOAL_ABORTED,
+                             [*self._pose_values(), (StatusKey.REASON, reason)])
 
     def _pose_values(self):
         return [('x', float(self._position[0])), ('y', float(self._position[1])),

@@ -87,7 +87,7 @@ key             value
 ==============  ==========================================================================
 target          the requested name, as received
 result          ``hit`` | ``miss`` | ``error``
-reason          hit: ``''``; miss: ``not visible`` | ``dropout``;
+reason          hit: ``''``; miss: ``not visible`` | ``occluded`` | ``dropout``;
                 error: ``unknown target`` | ``no robot pose``
 observation     1, 2, 3, ...: count of observe_target messages received by this node
 stamp           float seconds of the pose used (miss / hit), ``''`` on error
@@ -103,14 +103,26 @@ measured disparity below d_min, detail says so) or ``dropout`` (visible, dropped
 measurement or miss message is published (the status follows the picture's detections), and
 timer pictures get no status.
 
-Levels and messages: hit -> OK, 'measurement'; miss -> WARN, 'no measurement';
-error -> ERROR, 'observation refused'. ``not visible`` means outside the field of view,
-behind the rig, or beyond the disparity limit; in ``pixel`` mode a measured disparity below
-d_min is also ``not visible`` (detail says so). ``dropout`` happens with probability
-``dropout`` when the target is visible. A subscriber that counts results filters
-``status.name == 'stereo_sensor'`` and reads ``result``; other status names this node uses
-(``stereo_sensor/config`` at start and for an ignored ``rate_hz``, ``stereo_sensor/input``
-for a rejected robot_pose or sim/true_pose) never carry a ``result`` key.
+Levels and messages: hit -> OK, 'measurement'; miss -> WARN, 'no measurement'; error ->
+ERROR, 'observation refused'. ``not visible`` means outside the field of view, behind the
+rig, or beyond the disparity limit; in ``pixel`` mode a measured disparity below d_min is
+also ``not visible`` (detail says so). ``occluded`` means visible but with no free line of
+sight on the map (an obstacle cell touches the segment from the rig centre to the target,
+the target's own cell spared: :func:`~activeloc_ros.perception.camera_sim.in_sight`).
+``dropout`` happens with probability ``dropout`` when the target is in sight. A subscriber
+that counts results filters ``status.name == 'stereo_sensor'`` and reads ``result``; other
+status names this node uses (``stereo_sensor/config`` at start and for an ignored
+``rate_hz``, ``stereo_sensor/input`` for a rejected robot_pose or sim/true_pose) never carry
+a ``result`` key.
+
+Obstacles (:mod:`activeloc_ros.nodes.map_input`; ``occupied_thresh``, ``allow_unknown``,
+``robot_radius_m``, read-only): the World of the mission's map at start, replaced by each
+valid ``map`` message (nav_msgs/OccupancyGrid, reliable, transient local, depth 1; status
+``stereo_sensor/map``). A target is seen only with a free line of sight from the TRUE rig:
+a requested observation of an occluded target is a miss with reason ``occluded`` (one
+dropout number is still drawn, so the streams stay those of the direct loop), and a
+``report_all`` picture is :func:`~activeloc_ros.perception.camera_sim.simulate_picture` with
+the World (occluded targets are not detected). Without a map nothing is occluded.
 
 Parameters: ``mission`` (read-only), ``noise_mode`` ('gaussian' | 'pixel', may change at run
 time), ``seed`` (read-only int >= 0), ``dropout`` (probability in [0, 1]),
@@ -162,12 +174,13 @@ from activeloc_ros.nodes.interface import (
     picture_pose_topic, RIGHT_CAMERA_INFO_TOPIC, SensorReason, SensorResult, StatusKey,
     StatusName, STEREO_PICTURE_POSE_TOPIC, TRUE_POSE_QOS, TRUE_POSE_TOPIC,
 )
+from activeloc_ros.nodes.map_input import MapInput
 from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.pose_input import (
     picture_pose_message, POSE_COV_INDICES, RobotPose, RobotPoseInput,
 )
 from activeloc_ros.nodes.runner import run_node
-from activeloc_ros.perception.camera_sim import clutter_stream, simulate_picture
+from activeloc_ros.perception.camera_sim import clutter_stream, in_sight, simulate_picture
 from activeloc_ros.perception.stereo_detections import CLUTTER, StereoIntrinsics
 from activeloc_ros.persistence import (
     read_state, restore_rng, restored_or_fresh, rng_state, saved_or_logged, StateError,
@@ -269,6 +282,8 @@ class StereoSensorNode(Node):
         self._last_picture_ns = None  # pose stamp of the last picture (one per pose on a timer)
 
         self._status = StatusPublisher(self)
+        self._map = MapInput(self, p, mission, self._status, StatusName.STEREO_SENSOR_MAP,
+                             lambda world: None)  # read at each picture
         # A camera reporting every target has no per-target topics, and the other mode no
         # camera topics: each mode's graph is only what it publishes.
         names = () if self._report_all else tuple(self._truth)
@@ -407,6 +422,8 @@ class StereoSensorNode(Node):
         miss = None  # (reason, detail) of a picture that measured nothing
         if not bool(self._model.visible(truth, centre, heading)):
             miss = SensorReason.NOT_VISIBLE, ''
+        elif not in_sight(self._model, truth, centre, heading, world=self._map.world):
+            miss = SensorReason.OCCLUDED, ''
         elif dropped:
             miss = SensorReason.DROPOUT, ''
         else:
@@ -443,7 +460,7 @@ class StereoSensorNode(Node):
     def _observe_in_picture(self, name: str, observation: int, pose: RobotPose, stamp,
                             true_rig, note: str) -> None:
         """Take a picture for an observe_target request; its status is about `name`."""
-        picture, visible, by_dropout, mode = self._take_picture(pose, stamp, true_rig)
+        picture, seen, by_dropout, mode = self._take_picture(pose, stamp, true_rig)
         i = list(self._truth).index(name)
         extra = [('detections', len(picture.labels)),
                  ('clutter', int(np.sum(picture.labels == CLUTTER)))]
@@ -452,8 +469,10 @@ class StereoSensorNode(Node):
             self._publish_result(name, SensorResult.HIT, SensorReason.NONE, stamp_text,
                                  f'{note}noise_mode {mode}', observation, extra)
             return
-        if i not in visible:
-            reason, text = SensorReason.NOT_VISIBLE, ''
+        if i not in seen:
+            in_view = bool(self._model.visible(self._truth_array[i], *true_rig))
+            reason = SensorReason.OCCLUDED if in_view else SensorReason.NOT_VISIBLE
+            text = ''
         elif i in by_dropout:
             reason, text = SensorReason.DROPOUT, ''
         else:  # visible, not dropped, yet lost: the measured disparity (pixel noise)
@@ -477,24 +496,26 @@ class StereoSensorNode(Node):
         """
         Simulate and publish one picture of every target; return what the status needs.
 
-        :returns: (SimulatedPicture, indices of the targets visible from the true rig, those
-            of them the dropout stream dropped, noise mode).
+        :returns: (SimulatedPicture, indices of the targets in sight of the true rig (visible
+            and, with a map, a free line of sight), those of them the dropout stream dropped,
+            noise mode).
         """
         mode = self.get_parameter('noise_mode').value
         dropout = self.get_parameter('dropout').value
         centre, heading = true_rig
-        visible = [i for i, truth in enumerate(self._truth_array)
-                   if bool(self._model.visible(truth, centre, heading))]
-        # simulate_picture draws one dropout number per visible target, in mission order:
+        world = self._map.world
+        seen = [i for i, truth in enumerate(self._truth_array)
+                if in_sight(self._model, truth, centre, heading, world=world)]
+        # simulate_picture draws one dropout number per target in sight, in mission order:
         # the same draws from a copy tell a dropout from a loss to pixel noise.
         ahead = copy.deepcopy(self._dropout_rng)
-        by_dropout = {i for i in visible if ahead.random() < dropout}
+        by_dropout = {i for i in seen if ahead.random() < dropout}
         # Exactly direct_loop.run_mission(detections='all')'s call, on the same streams.
         picture = simulate_picture(self._model, self._intrinsics, self._truth_array,
                                    (centre, heading), list(self._noise_rngs.values()),
                                    self._dropout_rng, self._clutter_rng, mode, dropout,
                                    self.get_parameter('clutter_rate').value,
-                                   (pose.centre, pose.heading))
+                                   (pose.centre, pose.heading), world=world)
         base = picture_pose_message(pose.pose, pose.cov, stamp)
         self._publish_picture(base, picture.detections, stamp)
         self._last_picture_ns = None if stamp_is_zero(pose.stamp) else \
@@ -507,7 +528,7 @@ class StereoSensorNode(Node):
         self._pictures.append((stamp_to_nanoseconds(stamp), _pose_numbers(base),
                                picture.detections.tolist()))
         self._save()
-        return picture, visible, by_dropout, mode
+        return picture, seen, by_dropout, mode
 
     def _publish_picture(self, base: PoseWithCovarianceStamped, detections, stamp) -> None:
         """Publish picture_pose, the two camera_info and the detections, in this order."""
@@ -656,6 +677,11 @@ class StereoSensorNode(Node):
         if pictures:
             self._last_picture_ns = pictures[-1][0]
         return sent, pictures
+
+    @property
+    def world(self):
+        """Return the World the camera sees in (None: free space)."""
+        return self._map.world
 
     @property
     def hits(self):

@@ -21,6 +21,9 @@ robot_sim:
     # stop_short_m: 0.0            # [0, 1000] each goal ends up to this far short of it
     # abort_probability: 0.0       # [0, 1] a goal is given up partway (goal_aborted)
     # state_file: ''               # read-only: JSON state (pose, drive), restored at start
+    # occupied_thresh: 0.65        # read-only [0, 1]: map cells with v / 100 >= this are obstacles (default: the mission map file's)
+    # allow_unknown: false         # read-only: unknown map cells are free (default: the mission's map.allow_unknown)
+    # robot_radius_m: 0.3          # read-only [0, 100] m: obstacle inflation (default: the mission's map.robot_radius_m)
 
 stereo_sensor:
   ros__parameters:
@@ -37,6 +40,9 @@ stereo_sensor:
     # clutter_rate: 0.0            # [0, 100] report_all: Poisson mean false detections per picture
     # rate_hz: 0.0                 # [0, 100] report_all: also a picture at this rate (node clock)
     # camera_frame: stereo_camera  # read-only: frame_id of stereo/detections and camera_info
+    # occupied_thresh: 0.65        # read-only [0, 1]: map cells with v / 100 >= this are obstacles (default: the mission map file's)
+    # allow_unknown: false         # read-only: unknown map cells are free (default: the mission's map.allow_unknown)
+    # robot_radius_m: 0.3          # read-only [0, 100] m: obstacle inflation (default: the mission's map.robot_radius_m)
 
 kf:
   ros__parameters:
@@ -59,6 +65,9 @@ kf:
     # intrinsics_source: mission   # read-only: mission | camera_info (stereo/{left,right}/camera_info)
     # camera_frame: stereo_camera  # read-only: the frame_id stereo/detections must carry
     # detections_qos: kept         # read-only: kept | reliable | sensor_data (match your detector)
+    # occupied_thresh: 0.65        # read-only [0, 1]: map cells with v / 100 >= this are obstacles (default: the mission map file's)
+    # allow_unknown: false         # read-only: unknown map cells are free (default: the mission's map.allow_unknown)
+    # robot_radius_m: 0.3          # read-only [0, 100] m: obstacle inflation (default: the mission's map.robot_radius_m)
 
 planner:
   ros__parameters:
@@ -69,7 +78,8 @@ planner:
     goal_tolerance_m: 0.25         # [1e-4, 10] m arrival tolerance (Nav2's default)
     yaw_tolerance_rad: 0.25        # [1e-4, 3.2] rad arrival heading tolerance (Nav2's default)
     goal_stall_s: 2.0              # [0.01, 600] s standing still outside the tolerance: send again
-    max_goal_attempts: 5           # [1, 1000] sends of a goal; then observe where the robot stands
+    max_goal_attempts: 5           # [1, 1000] sends of a goal; then observe where the robot stands (with a map: unreachable)
+    goal_timeout_s: 0.0            # [0, 1e6] s (node clock) to reach a goal, else unreachable; 0 = 10 s + 3 x path length / max speed
     observe_timeout_s: 5.0         # [0.01, 600] s (node clock) before an observation counts as a miss
     stale_timeout_s: 5.0           # [0.01, 3600] s (node clock): no goal while robot_pose is older
     tick_hz: 50.0                  # read-only [1, 1000] state-machine rate
@@ -80,3 +90,6 @@ planner:
     # pose_stddev: [0.0, 0.0, 0.0]   # [x, y, yaw] used where robot_pose has no covariance
     # autostart: true              # read-only: configure and activate at start (lifecycle)
     # state_file: ''               # read-only: JSON state (logs, phase, goal), restored at configure
+    # occupied_thresh: 0.65        # read-only [0, 1]: map cells with v / 100 >= this are obstacles (default: the mission map file's)
+    # allow_unknown: false         # read-only: unknown map cells are free (default: the mission's map.allow_unknown)
+    # robot_radius_m: 0.3          # read-only [0, 100] m: obstacle inflation (default: the mission's map.robot_radius_m)
