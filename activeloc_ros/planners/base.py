@@ -147,12 +147,16 @@ class Planner:
             ok &= np.sum((p - bad) ** 2, axis=1) > UNREACHABLE_RADIUS_M ** 2
         return ok
 
-    def travel(self, position, goals) -> np.ndarray:
-        """Return the travel lengths (...,) from position (2,) to goals (..., 2), in m."""
+    def travel(self, position, goals, limit=None) -> np.ndarray:
+        """
+        Return the travel lengths (...,) from position (2,) to goals (..., 2), in m.
+
+        :param limit: with a world, search only this far: a goal farther away is inf.
+        """
         goals = np.asarray(goals, dtype=float)
         if self.world is None:
             return np.linalg.norm(goals - np.asarray(position, dtype=float), axis=-1)
-        return self.world.travel(position, goals)
+        return self.world.travel(position, goals, limit)
 
     def report_unreachable(self) -> None:
         """Record that the last action's goal was not reached; no picture was taken."""

@@ -179,13 +179,12 @@ class DPPlanner(Planner):
         ok = self.allowed_views(target, x, goals)
         if not ok.any():
             return None
-        q = np.full(len(goals), -np.inf)
-        # One path tree from the robot's cell (cached) prices every allowed view.
-        q[ok] = loc.action_values(c, self.rho, self.gamma_local)[ok] \
-            - self.rho * self.travel(position, goals[ok])  # Q = G - rho L
-        if not np.isfinite(q).any():
-            return None  # allowed, but none reachable from here
-        return int(np.argmax(q))  # first index on ties, as the policy table
+        g = np.where(ok, loc.action_values(c, self.rho, self.gamma_local), -np.inf)
+        if self.world is None:  # free space, some views found unreachable
+            q = g - self.rho * np.linalg.norm(goals - position, axis=1)
+            return int(np.argmax(q))
+        best, _ = self.world.best_by_travel(position, goals, g, self.rho)  # Q = G - rho L
+        return best
 
     def grid_positions(self, target: int, centre) -> np.ndarray:
         """Return the world positions (V, 2) of target's views around `centre`."""

@@ -183,18 +183,22 @@ class SearchPlanner:
             return None
         positions = np.repeat(pos, heads.shape[1], axis=0)
         headings = heads.reshape(-1)
+        gain = np.where(mass >= self.give_up_mass,
+                        (1.0 - self.rho) * mass * self.detection_value_m, -np.inf)
         if self.world is None:
             travel = np.linalg.norm(positions - np.asarray(position, dtype=float), axis=1)
+            value = gain - self.rho * travel  # value = (1 - rho) m G - rho |c - p|
+            k = int(np.argmax(value))
         else:
-            # the grid path length, inf where unreachable (one per position)
-            travel = np.repeat(self.world.travel(np.asarray(position, dtype=float), pos),
-                               heads.shape[1])
-        # value = (1 - rho) m G - rho |c - p| (with a world: the path length for |c - p|)
-        with np.errstate(invalid='ignore'):  # rho = 0 times an unreachable view's inf
-            value = (1.0 - self.rho) * mass * self.detection_value_m - self.rho * travel
-        value = np.where((mass >= self.give_up_mass) & np.isfinite(travel), value, -np.inf)
-        k = int(np.argmax(value))
-        if value[k] == -np.inf:
-            return None  # every view that would detect it is unreachable
+            # The best heading per position, then the path lengths, searched lazily
+            # (World.best_by_travel): value = (1 - rho) m G - rho L(p, c).
+            per_position = gain.reshape(pos.shape[0], heads.shape[1])
+            h = np.argmax(per_position, axis=1)
+            best, _ = self.world.best_by_travel(
+                np.asarray(position, dtype=float), pos,
+                per_position[np.arange(pos.shape[0]), h], self.rho)
+            if best is None:
+                return None  # every view that would detect it is unreachable
+            k = best * heads.shape[1] + int(h[best])
         return SearchView(position=positions[k].copy(), heading=float(headings[k]),
                           mass=float(mass[k]))

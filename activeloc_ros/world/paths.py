@@ -97,20 +97,29 @@ class GridPaths:
         offset = np.linalg.norm(points - self.map.cell_to_world(cells), axis=-1)
         return node, offset
 
-    def _tree(self, node):
-        """Return (lengths (N,), predecessors (N,)) from a node, from the cache or one run."""
-        tree = self._trees.get(node)
-        if tree is None:
-            tree = csgraph.dijkstra(self._graph, directed=True, indices=node,
-                                    return_predecessors=True)
-            self._trees[node] = tree
-            if len(self._trees) > self.cache_size:
-                self._trees.popitem(last=False)  # the least recently used
-        else:
+    def _tree(self, node, limit=math.inf, cached_only=False):
+        """
+        Return (lengths (N,), predecessors (N,)) from a node, complete within `limit` m.
+
+        A cached tree serves when it was grown at least as far (a tree grown to a limit has
+        the exact lengths of every node within it, inf beyond). cached_only: return the
+        cached tree whatever its limit, or None.
+        """
+        entry = self._trees.get(node)
+        if entry is not None and (cached_only or entry[0] >= limit):
             self._trees.move_to_end(node)
+            return entry[1]
+        if cached_only:
+            return None
+        tree = csgraph.dijkstra(self._graph, directed=True, indices=node,
+                                return_predecessors=True, limit=limit)
+        self._trees[node] = (limit, tree)
+        self._trees.move_to_end(node)
+        if len(self._trees) > self.cache_size:
+            self._trees.popitem(last=False)  # the least recently used
         return tree
 
-    def lengths(self, source, targets) -> np.ndarray:
+    def lengths(self, source, targets, limit=None) -> np.ndarray:
         """
         Return the path lengths in m from a source to many targets (inf where unreachable).
 
@@ -119,6 +128,9 @@ class GridPaths:
 
         :param source: (2,) world point.
         :param targets: (..., 2) world points.
+        :param limit: grow the tree only this far (m, between cell centres): a target
+            farther away is inf, as an unreachable one (a caller ranking by the straight
+            line knows it is at least the limit). None: the whole map.
         :return: (...,) lengths.
         """
         src = as_points('source', source)
@@ -133,7 +145,8 @@ class GridPaths:
             return out.reshape(shape)
         node, offset = self._ends(tgt)
         ok = node >= 0
-        out[ok] = src_offset + self._tree(src_node)[0][node[ok]] + offset[ok]
+        grown = math.inf if limit is None else float(limit)
+        out[ok] = src_offset + self._tree(src_node, grown)[0][node[ok]] + offset[ok]
         same = node == src_node
         out[same] = np.linalg.norm(tgt[same] - src, axis=-1)
         return out.reshape(shape)
@@ -230,7 +243,10 @@ class GridPaths:
             return None
         if node_a == node_b:
             return np.stack([a, b])
-        dist, predecessors = self._tree(node_a)
+        # A tree grown to a limit for the decision usually holds the goal already.
+        dist, predecessors = self._tree(node_a, cached_only=True) or (None, None)
+        if dist is None or not np.isfinite(dist[node_b]):
+            dist, predecessors = self._tree(node_a)
         if not np.isfinite(dist[node_b]):
             return None
         chain = [node_b]

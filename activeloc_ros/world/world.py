@@ -16,12 +16,17 @@ robot ask one :class:`World`, so that they agree on the rules (README, "Obstacle
 A mission without a map has no World: everything is free space, as in the paper.
 """
 
-from typing import Optional
+from typing import Optional, Tuple
 
 from activeloc_ros.mission.model import Mission
 from activeloc_ros.world.occupancy import as_points, OccupancyMap, read_map_file
 from activeloc_ros.world.paths import GridPaths
 import numpy as np
+
+# How far a lazy path search first grows (best_by_travel): LAZY_REACH times the farthest
+# candidate's straight line, plus LAZY_MARGIN_M.
+LAZY_REACH = 1.5
+LAZY_MARGIN_M = 10.0
 
 
 class World:
@@ -104,15 +109,52 @@ class World:
             ok[ok] = self.map.sees(v[ok], e)
         return ok
 
-    def travel(self, start, goals) -> np.ndarray:
+    def travel(self, start, goals, limit=None) -> np.ndarray:
         """
         Return the path lengths in m from start to each goal (inf where unreachable).
 
         :param start: (2,) world point (its Dijkstra tree is cached).
         :param goals: (..., 2) world points.
+        :param limit: search only this far (m): a goal farther away is inf too (GridPaths).
         :return: (...,) lengths, each at least the straight line.
         """
-        return self.paths.lengths(start, goals)
+        return self.paths.lengths(start, goals, limit)
+
+    def best_by_travel(self, start, goals, gain, rho: float) -> Tuple[Optional[int], np.ndarray]:
+        """
+        Return argmax_k gain_k - rho L(start, goal_k) and the values, searching lazily.
+
+        The planners' choice among obstacles (README, "Obstacles"). L is at least the
+        straight line, so the path search first grows only LAZY_REACH times the farthest
+        candidate's straight line plus LAZY_MARGIN_M: a goal it does not reach has value
+        <= gain - rho limit, and when the best goal reached beats that for every goal not
+        reached, the answer is exact. Otherwise the whole map is searched. First index on
+        ties.
+
+        :param goals: (K, 2) world points.
+        :param gain: (K,) what each goal is worth before its travel; -inf: not a candidate.
+        :param rho: the travel weight, >= 0.
+        :return: (index, or None when no candidate is reachable; values (K,), -inf where
+            not a candidate or unreachable).
+        """
+        goals = as_points('goals', goals).reshape(-1, 2)
+        gain = np.asarray(gain, dtype=float).reshape(-1)
+        candidate = np.isfinite(gain)
+        if not candidate.any():
+            return None, np.full(len(gain), -np.inf)
+        straight = np.linalg.norm(goals - np.asarray(start, dtype=float), axis=1)
+        limit = LAZY_REACH * float(np.max(straight[candidate])) + LAZY_MARGIN_M
+        for reach in (limit, None):
+            travel = self.travel(start, goals, reach)
+            with np.errstate(invalid='ignore'):  # rho = 0 times an unreachable goal's inf
+                value = np.where(candidate & np.isfinite(travel), gain - rho * travel, -np.inf)
+            best = int(np.argmax(value))
+            unread = candidate & ~np.isfinite(travel)
+            if reach is None or not unread.any() or (
+                    np.isfinite(value[best])
+                    and value[best] > np.max(gain[unread]) - rho * reach):
+                break
+        return (best if np.isfinite(value[best]) else None), value
 
     def path(self, start, goal) -> Optional[np.ndarray]:
         """
