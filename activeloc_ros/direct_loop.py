@@ -27,10 +27,11 @@ from activeloc_ros.estimation.stereo import StereoModel
 from activeloc_ros.estimation.target_belief import belief_seed, FILTER, TargetBelief
 from activeloc_ros.mission.model import Mission
 from activeloc_ros.mission.scenarios import draw_true_positions, TruthMode
-from activeloc_ros.perception.camera_sim import clutter_stream, simulate_picture
+from activeloc_ros.perception.camera_sim import clutter_stream, in_sight, simulate_picture
 from activeloc_ros.perception.frontend import StereoFrontEnd
 from activeloc_ros.planners.base import CLOSED, FAILED, OPEN, Planner
 from activeloc_ros.planners.search import SearchPlanner
+from activeloc_ros.world.world import World
 import numpy as np
 
 
@@ -281,6 +282,10 @@ class MissionResult:
     decision_seconds: List[float] = field(default_factory=list)
     search_decisions: List[bool] = field(default_factory=list)
     detections: Optional[DetectionCounts] = None
+    pictures: List[List[float]] = field(default_factory=list)
+    """Every picture as [x, y, heading, target asked for] of the true rig."""
+    unreachable: int = 0
+    """Goals the robot could not reach (no path on the map): no picture was taken."""
 
 
 def target_status(log, n_measurements: int) -> str:
@@ -326,7 +331,8 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
                 on_step: Optional[Callable[[int], None]] = None,
                 estimator: str = 'world',
                 pose_noise: Optional[PoseNoise] = None, *, detections: str = 'requested',
-                clutter_rate: float = 0.0, association: str = 'jpda') -> MissionResult:
+                clutter_rate: float = 0.0, association: str = 'jpda',
+                world: Union[World, None, str] = 'mission') -> MissionResult:
     """
     Run one mission to completion with the direct loop.
 
@@ -348,6 +354,10 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
         stereo front end, :mod:`activeloc_ros.perception`).
     :param clutter_rate: 'all': mean false detections per picture, simulated and assumed.
     :param association: 'all': the front end's 'jpda' or 'gnn'.
+    :param world: the obstacles (README, "Obstacles"): 'mission' for the mission's map (none:
+        free space), a World, or None for free space whatever the mission says. The robot
+        drives the grid path to each goal (its waypoints are the result's path); a goal
+        with no path is reported unreachable to the planner, and no picture is taken.
     """
     t0 = time.perf_counter()
     truths = mission_truths(mission) if truths is None else np.asarray(truths, dtype=float)
@@ -355,11 +365,16 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
     rngs = noise_streams(seed, mission.n_targets)
     drop_rng = dropout_stream(seed)
     gate = None if gate_probability is None else chi2_gate(gate_probability)
+    if isinstance(world, str):
+        if world != 'mission':
+            raise ValueError(f"world must be 'mission', a World or None, got {world!r}")
+        world = World.from_mission(mission)
     filters = [TargetBelief(t.prior_mean, t.prior_cov, mission.sensor, noise, estimator, gate,
-                            seed=belief_seed(seed, i), dropout=dropout)
+                            seed=belief_seed(seed, i), dropout=dropout, world=world)
                for i, t in enumerate(mission.targets)]
     if planner.search is None:
-        planner.search = SearchPlanner(mission, noise, dropout)
+        planner.search = SearchPlanner(mission, noise, dropout, world=world)
+    planner.world = planner.search.world = world
     white_rng, bias_rng = pose_noise_streams(seed)
     if pose_noise is not None:
         white = _three('white_stddev', pose_noise.white_stddev)
@@ -378,6 +393,7 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
     shown = []  # every picture as (detections, centre, heading, pose_cov)
     position = np.array(mission.robot.start, dtype=float)
     path = [position.copy()]
+    pictures, unreachable = [], 0
     distance, steps, latencies, searches = 0.0, 0, [], []
     completed = False
     for _ in range(max_steps):
@@ -390,11 +406,20 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
         if action is None:
             completed = True
             break
-        distance += float(np.linalg.norm(action.position - position))
-        position = np.array(action.position, dtype=float)
-        path.append(position.copy())
+        goal = np.array(action.position, dtype=float)
+        waypoints = np.stack([position, goal]) if world is None else world.path(position, goal)
         steps += 1
+        if waypoints is None:
+            unreachable += 1
+            planner.report_unreachable()
+            if on_step is not None:
+                on_step(steps)
+            continue
+        distance += float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1)))
+        path += [p.copy() for p in waypoints[1:]]
+        position = goal
         i = action.target
+        pictures.append([float(position[0]), float(position[1]), float(action.heading), i])
         # the believed rig pose: truth + bias + white noise (the truth without pose noise)
         centre, heading, pose_cov = position, action.heading, None
         if pose_noise is not None:
@@ -406,7 +431,7 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
             picture = simulate_picture(stereo, frontend.intrinsics, truths,
                                        (position, action.heading), rngs, drop_rng,
                                        clutter_rng, noise, dropout, clutter_rate,
-                                       (centre, heading))
+                                       (centre, heading), world=world)
             tight = [f.phase == FILTER for f in filters]
             report = frontend.process(filters, picture.detections, centre, heading,
                                       pose_cov, requested=i)
@@ -419,7 +444,8 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
                 on_step(steps)
             continue
         dropped = drop_rng.random() < dropout
-        meas = None if dropped and stereo.visible(truths[i], position, action.heading) else \
+        seen = in_sight(stereo, truths[i], position, action.heading, world)
+        meas = None if dropped or not seen else \
             stereo.simulate(truths[i], position, action.heading, rngs[i], mode=noise,
                             believed=(centre, heading))
         fused = False
@@ -438,6 +464,7 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
                        time.perf_counter() - t0, latencies, completed,
                        None if camera is None else camera[3])
     result.search_decisions = searches
+    result.pictures, result.unreachable = pictures, unreachable
     if camera is not None:
         result.detections = camera[2]
         for picture in shown:

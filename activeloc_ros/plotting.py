@@ -96,7 +96,12 @@ def draw_mission(ax, mission, result, title: str = ''):
                     fontsize=7)
     if len(path):
         ax.plot(path[:, 0], path[:, 1], '-', color='tab:orange', lw=1.0, alpha=0.9)
-        ax.plot(path[:, 0], path[:, 1], '.', color='tab:orange', ms=3)
+        # Dots where pictures were taken (a driven path's waypoints are only corners);
+        # a result without that record (summary.json of the nodes) dots every vertex.
+        shots = np.asarray([p[:2] for p in getattr(result, 'pictures', None) or []],
+                           dtype=float).reshape(-1, 2)
+        dots = shots if len(shots) else path
+        ax.plot(dots[:, 0], dots[:, 1], '.', color='tab:orange', ms=3)
         ax.plot(path[0, 0], path[0, 1], 's', color='k', ms=7, mfc='none')
         ax.plot(path[-1, 0], path[-1, 1], '^', color='k', ms=7, mfc='none')
     ax.set_aspect('equal', adjustable='datalim')
@@ -108,8 +113,9 @@ def draw_mission(ax, mission, result, title: str = ''):
         f'H = {result.objective_H:.3f}, distance {result.distance_m:.0f} m, '
         f'max error {worst:.3f} m')
     if missing:
-        title += '\n' + textwrap.fill(f'map not drawn: {missing}', width=110, max_lines=3,
-                                       placeholder=' ...')
+        note = textwrap.fill(f'map not drawn: {missing}', width=110, max_lines=3,
+                             placeholder=' ...')
+        title += '\n' + note
     ax.set_title(title, fontsize=8)
     ax.grid(True, lw=0.3)
     return occupancy

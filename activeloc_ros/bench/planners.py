@@ -38,6 +38,7 @@ METRICS = (
     ('misses_per_target', 'misses / target', '{:.2f}'),
     ('decision_ms', 'ms / decision', '{:.3f}'),
     ('failed', 'failed targets', '{:.2f}'),
+    ('unreachable', 'unreachable goals', '{:.2f}'),
 )
 
 
@@ -58,6 +59,7 @@ def run_metrics(result) -> Dict[str, float]:
         'search_seconds': seconds[search].tolist(),
         'localize_seconds': seconds[~search].tolist(),
         'failed': float(sum(t.status == 'failed' for t in result.targets)),
+        'unreachable': float(result.unreachable),
         'failures': [{'target': t.name, 'reason': t.reason, 'misses': t.misses}
                      for t in result.targets if t.status == 'failed'],
     }
