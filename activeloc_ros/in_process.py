@@ -7,8 +7,16 @@ shared memory only: a one-process simulation needs no network and sends nothing 
 while RViz or other processes on the same host still see its topics.
 
 Writes OUT/summary.json (see :class:`activeloc_ros.direct_loop.MissionResult`) and
-OUT/mission.png. SIGINT / SIGTERM end the mission early: the summary is still written,
-with ``completed: false``. Every node keeps its state file in OUT/state/ (README,
+OUT/mission.png.
+
+A mission with a map (README, "Obstacles"): the process also publishes the mission's map on
+``map`` (nav_msgs/OccupancyGrid, reliable, transient local, depth 1, once, as map_server
+does: RViz's Map display and any late node get it), and the summary's ``path`` is the
+robot's driven path (robot_sim's start, every waypoint around the obstacles, every drive's
+end) with ``distance_m`` its length, instead of the straight lines between observations.
+
+SIGINT / SIGTERM end the mission early: the summary is still written, with
+``completed: false``. Every node keeps its state file in OUT/state/ (README,
 "Crash-safe state"): a new run removes them first, a run with ``resume`` goes on from them
 (an interrupted mission continues where it stopped).
 """
@@ -79,6 +87,8 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
     from activeloc_ros.nodes.planner_node import PlannerNode
     from activeloc_ros.nodes.robot_sim_node import RobotSimNode
     from activeloc_ros.nodes.stereo_sensor_node import StereoSensorNode
+    from activeloc_ros.world.world import World
+    import numpy as np
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -108,6 +118,7 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
             raise _Stop()
 
     mission = load_mission(mission_arg)
+    World.from_mission(mission)  # a missing or changed map file: stop before any node
     signals = (signal.SIGINT, signal.SIGTERM)
     old_handlers = {s: signal.signal(s, on_signal) for s in signals}
 
@@ -174,6 +185,8 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
             Parameter('dropout', value=float(dropout)), Parameter('autostart', value=False),
             state('planner')])
         nodes = [robot, sensor, kf, plan]
+        if mission.map is not None:
+            nodes.append(_map_publisher(ctx, mission))
         if plan.trigger_configure() != TransitionCallbackReturn.SUCCESS:
             raise ValueError(plan.configure_error)
         plan.trigger_activate()
@@ -198,8 +211,12 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
             bar.close()
         completed = plan.done.done()
         filters = [kf.filters[name] for name in plan.names]
+        path, distance = [mission.robot.start] + plan.path, plan.distance_m
+        if mission.map is not None:  # around the obstacles: the path the robot drove
+            path = list(robot.driven_path)
+            distance = float(sum(np.linalg.norm(b - a) for a, b in zip(path[:-1], path[1:])))
         result = summarize(mission, plan.planner, filters, mission_truths(mission),
-                           [mission.robot.start] + plan.path, plan.distance_m,
+                           path, distance,
                            len(plan.outcomes), noise, seed, time.perf_counter() - t0,
                            plan.latencies, completed,
                            None if detections == 'requested' else
@@ -212,6 +229,22 @@ def run_sim(mission_arg: Optional[str], policy_path: Optional[str], out_dir: str
             node.destroy_node()
         rclpy.try_shutdown(context=ctx)
     return _write_outputs(out, mission, result, estimator, interrupted, timeout_s, log)
+
+
+def _map_publisher(ctx, mission):
+    """Return a node that has published the mission's map on ``map``, as map_server does."""
+    from activeloc_ros.nodes.conversions import occupancy_grid_message
+    from activeloc_ros.nodes.interface import FRAME_ID, MAP_QOS, MAP_TOPIC
+    from activeloc_ros.world.occupancy import read_map_file
+    from nav_msgs.msg import OccupancyGrid
+    from rclpy.node import Node
+    node = Node('map_server', context=ctx)
+    map_file = read_map_file(mission.map.path)
+    publisher = node.create_publisher(OccupancyGrid, MAP_TOPIC, MAP_QOS)
+    publisher.publish(occupancy_grid_message(
+        map_file.values, map_file.resolution, map_file.origin,
+        node.get_clock().now().to_msg(), FRAME_ID))
+    return node
 
 
 def _write_outputs(out: Path, mission, result, estimator, interrupted, timeout_s, log) -> dict:

@@ -466,3 +466,22 @@ def test_a_goal_not_reached_in_time_is_unreachable_and_the_planner_moves_on(
     assert plan.planner.targets[target].misses == 0
     status = [v for v in probe.named('planner') if v.get('reason') == 'goal unreachable'][0]
     assert status['unreachable'] == '1'
+
+
+# --- activeloc sim ---------------------------------------------------------------------------
+def test_activeloc_sim_with_a_map_records_the_driven_path_around_the_wall(tmp_path):
+    import json
+    from activeloc_ros.in_process import run_sim
+    mission = _mission(tmp_path, WALL, radius=1.0)
+    summary = run_sim(mission, None, str(tmp_path / 'out'), planner='greedy',
+                      noise='gaussian', time_scale=50.0, timeout_s=60.0, progress=False)
+    assert summary['completed'], summary['done_reason']
+    assert json.loads((tmp_path / 'out' / 'summary.json').read_text()) == summary
+    path = summary['path']
+    assert path[0] == [3.5, 2.5] and len(path) >= 3
+    cells, shape = ref.blocked_cells([[v == '#' for v in row] for row in WALL])
+    inflated = ref.inflate(cells, shape, 1.0, 1.0)
+    assert ref.path_clear(inflated, path, 1.0, (0.0, 0.0), shape=shape), \
+        ref.first_blocked_leg(inflated, path, 1.0, (0.0, 0.0), shape=shape)
+    length = float(np.sum(np.linalg.norm(np.diff(np.array(path), axis=0), axis=1)))
+    assert summary['distance_m'] == pytest.approx(length, rel=1e-12)
