@@ -283,7 +283,8 @@ class MissionResult:
     search_decisions: List[bool] = field(default_factory=list)
     detections: Optional[DetectionCounts] = None
     pictures: List[List[float]] = field(default_factory=list)
-    """Every picture as [x, y, heading, target asked for] of the true rig."""
+    """Every picture as [x, y, heading, target asked for, 1 if it measured that target] of
+    the true rig (measured: detected, fused or not)."""
     unreachable: int = 0
     """Goals the robot could not reach (no path on the map): no picture was taken."""
 
@@ -439,6 +440,7 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
             shown.append((picture.detections, centre, heading, pose_cov))
             for outcome in report.targets:
                 measured[outcome.index] += outcome.measured
+            pictures[-1].append(int(report.outcome(i).measured))
             planner.report(report.outcome(i).measured)
             if on_step is not None:
                 on_step(steps)
@@ -457,6 +459,7 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
                                           pose_cov).accepted
             except FilterInputError:
                 fused = False
+        pictures[-1].append(int(meas is not None))
         planner.report(fused)
         if on_step is not None:
             on_step(steps)

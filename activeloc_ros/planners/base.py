@@ -125,7 +125,8 @@ class Planner:
         if self.targets[i].status != OPEN or not self.searching(i):
             return None
         samples, weights = self.beliefs[i]
-        view = self.search.decide(i, samples, weights, position)
+        view = self.search.decide(i, samples, weights, position, self.unreachable[i],
+                                  UNREACHABLE_RADIUS_M)
         if view is None:
             self.fail(i, 'searched out: no view within reach would detect it')
             return None

@@ -159,12 +159,15 @@ class SearchPlanner:
                                         self.dropout, world=self.world)  # (P, H, n)
         return p_d @ w
 
-    def decide(self, target: int, samples, weights, position) -> Optional[SearchView]:
+    def decide(self, target: int, samples, weights, position, avoid=(),
+               avoid_radius_m: float = 0.0) -> Optional[SearchView]:
         """
         Return the best search view of `target`, or None if it is searched out.
 
         :param samples: (N, 2) belief samples; weights (N,) non-negative, not all zero.
         :param position: (2,) robot position.
+        :param avoid: world points (2,) of views whose goal was not reached: no candidate
+            within avoid_radius_m of one is taken.
         """
         samples = np.asarray(samples, dtype=float)
         weights = np.asarray(weights, dtype=float)
@@ -176,6 +179,10 @@ class SearchPlanner:
             raise ValueError('belief samples and weights must be finite, weights >= 0 and '
                              'not all zero')
         pos, heads = self.candidates(target, samples, weights)
+        for bad in avoid:
+            keep = np.sum((pos - np.asarray(bad, dtype=float)) ** 2, axis=1) \
+                > avoid_radius_m ** 2
+            pos, heads = pos[keep], heads[keep]
         if pos.shape[0] == 0:
             return None  # no candidate the robot may stand on
         mass = self.detection_mass(target, samples, weights, pos, heads).reshape(-1)
