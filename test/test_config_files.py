@@ -148,6 +148,8 @@ def test_rviz_config_shows_the_package_topics_with_their_qos():
         interface.TRUE_POSE_TOPIC: ('Pose', interface.TRUE_POSE_QOS),
         interface.PLANNER_PATH_TOPIC: ('Path', interface.PLANNER_PATH_QOS),
         interface.PLANNER_MARKERS_TOPIC: ('MarkerArray', interface.PLANNER_MARKERS_QOS),
+        interface.MAP_TOPIC: ('Map', interface.MAP_QOS),
+        interface.ROBOT_SIM_PLAN_TOPIC: ('Path', interface.ROBOT_SIM_PLAN_QOS),
     }
     for name in names:
         expected[interface.estimate_topic(name)] = ('PoseWithCovariance',

@@ -21,12 +21,12 @@ SIGNATURES = {
     'make_planner': ['kind', 'mission', 'policy', 'seed', 'views_per_target', 'max_misses'],
     'run_mission': ['mission', 'planner', 'seed', 'noise', 'truths', 'max_steps',
                     'gate_probability', 'dropout', 'on_step', 'estimator', 'pose_noise',
-                    'detections', 'clutter_rate', 'association'],
+                    'detections', 'clutter_rate', 'association', 'world'],
     'draw_truths': ['mission', 'seed', 'max_sigma', 'mode'],
 }
 # Parameters added after the first release are keyword-only, so positional calls keep working.
 KEYWORD_ONLY = {'draw_truths': ['mode'],
-                'run_mission': ['detections', 'clutter_rate', 'association']}
+                'run_mission': ['detections', 'clutter_rate', 'association', 'world']}
 TYPES = ('Action', 'Mission', 'MissionError', 'MissionResult', 'Planner', 'Policy',
          'PolicyFileError', 'TargetResult')
 
