@@ -64,7 +64,7 @@ def main() -> None:
             'origin': [ORIGIN[0], ORIGIN[1], 0.0], 'negate': 0, 'occupied_thresh': 0.65,
             'free_thresh': 0.25}
     (HERE / 'hex10_warehouse.yaml').write_text(
-        '# The hex10_warehouse preset\'s map (tools/make_warehouse_map.py writes it).\n'
+        "# The hex10_warehouse preset's map (tools/make_warehouse_map.py writes it).\n"
         + yaml.safe_dump(meta, sort_keys=False), encoding='utf-8')
 
 
