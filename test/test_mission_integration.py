@@ -69,6 +69,10 @@ DESIGN_TOPICS = [
     ('/planner/markers', 'pub', 'planner', 'visualization_msgs/msg/MarkerArray', RELIABLE,
      LATCHED),
     ('/diagnostics', 'sub', 'planner', DIAG, RELIABLE, VOLATILE),
+    ('/robot_sim/plan', 'pub', 'robot_sim', 'nav_msgs/msg/Path', RELIABLE, LATCHED),
+] + [
+    ('/map', 'sub', node, 'nav_msgs/msg/OccupancyGrid', RELIABLE, LATCHED)
+    for node in ('planner', 'stereo_sensor', 'kf', 'robot_sim')
 ] + [
     ('/diagnostics', 'pub', node, DIAG, RELIABLE, VOLATILE)
     for node in ('planner', 'stereo_sensor', 'kf', 'robot_sim')
