@@ -267,4 +267,4 @@ def test_search_candidates_are_standable_and_reachable():
     positions, _ = planner.candidates(0, samples, np.ones(500))
     assert np.all(SEARCH_WORLD.standable(positions))
     free = SearchPlanner(mission, 'gaussian').candidates(0, samples, np.ones(500))[0]
-    assert len(positions) < len(free)  # the wall and its margin removed some
+    assert not np.all(SEARCH_WORLD.standable(free))  # the wall and its margin remove some

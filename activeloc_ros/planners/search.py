@@ -42,10 +42,11 @@ from dataclasses import dataclass
 import math
 from typing import Optional
 
-from activeloc_ros.estimation.detection import fan_detection_probability
+from activeloc_ros.estimation.detection import fan_detection_probability, line_of_sight
 from activeloc_ros.estimation.stereo import StereoModel
 from activeloc_ros.mission.model import Mission
 from activeloc_ros.solver.grid import ViewGrid
+from activeloc_ros.world.world import LAZY_MARGIN_M, LAZY_REACH
 import numpy as np
 
 #: Detection mass below which no candidate is worth a picture: the target is searched out.
@@ -53,6 +54,10 @@ GIVE_UP_MASS = 0.02
 
 #: What a detection is worth in the search score, in metres of sqrt(tr P) (module docstring).
 DETECTION_VALUE_M = 0.5
+
+
+SEARCH_BATCH = 32
+"""Candidate positions whose lines of sight are tested at a time among obstacles."""
 
 
 @dataclass
@@ -113,6 +118,9 @@ class SearchPlanner:
         self.detection_value_m = float(detection_value_m)
         self.give_up_mass = float(give_up_mass)
         self.world = world
+        # Among obstacles each (position, sample) pair costs a line of sight: half the
+        # subsample keeps a search decision within about 50 ms on hex10_warehouse.
+        self.obstacle_samples = max(1, self.max_samples // 2)
 
     def candidates(self, target: int, samples, weights):
         """
@@ -138,6 +146,11 @@ class SearchPlanner:
             ring = (n_r - 1) // 2
             middle = grid.offsets[ring * n_phi:(ring + 1) * n_phi]
             centres += [samples[p] + middle for p in picks]
+            if self.world is not None:
+                # Among obstacles the mass left hides in places seen only from close by
+                # (a shelf's face from its aisle): the inner ring round the same samples.
+                inner = grid.offsets[:n_phi]
+                centres += [samples[p] + inner for p in picks]
         pos = np.concatenate(centres)  # (P, 2)
         face = np.arctan2(mean[1] - pos[:, 1], mean[0] - pos[:, 0])
         heads = np.concatenate([np.broadcast_to(self.headings, (pos.shape[0],
@@ -147,6 +160,59 @@ class SearchPlanner:
             standable = self.world.standable(pos)
             pos, heads = pos[standable], heads[standable]
         return pos, heads
+
+    def _decide_among_obstacles(self, samples, weights, pos, heads, position):
+        """
+        Return the best search view among obstacles, evaluated lazily (exact).
+
+        The free-space mass m_free(c, h) bounds the occluded one from above (p_d times
+        1[line of sight]), and the path length L the straight line from below, so
+        (1 - rho) m_free G - rho |c - p| bounds a position's value. Positions are read in
+        that order, a batch at a time (the lines of sight of its samples, then its path
+        lengths), until no position left can beat the best one read. The target is
+        searched out when no position's occluded mass reaches give_up_mass.
+        """
+        sub, w = systematic_subsample(samples, weights, self.obstacle_samples)
+        free = fan_detection_probability(self.stereo, sub, pos, heads, self.mode,
+                                         self.dropout)  # (P, H, n), free space
+        scale = (1.0 - self.rho) * self.detection_value_m
+        bound = np.where(free @ w >= self.give_up_mass, scale * (free @ w), -np.inf).max(1)
+        straight = np.linalg.norm(pos - position, axis=1)
+        upper = bound - self.rho * straight  # value <= upper
+        order = np.argsort(-upper, kind='stable')
+        order = order[np.isfinite(upper[order])]
+        limit = LAZY_REACH * float(np.max(straight)) + LAZY_MARGIN_M
+        best = (-np.inf, None, None)  # (value, position index, heading index)
+        for start in range(0, order.size, SEARCH_BATCH):
+            batch = order[start:start + SEARCH_BATCH]
+            if upper[batch[0]] <= best[0]:
+                break
+            shape = (batch.size, sub.shape[0], 2)
+            seen = np.zeros(shape[:2])
+            reach = np.any(free[batch] > 0.0, axis=1)  # (B, n): some heading may detect
+            pairs = np.nonzero(reach)
+            seen[pairs] = line_of_sight(self.world, pos[batch][pairs[0]], sub[pairs[1]])
+            mass = (free[batch] * seen[:, None, :]) @ w  # (B, H), occluded
+            gain = np.where(mass >= self.give_up_mass, scale * mass, -np.inf)
+            h = np.argmax(gain, axis=1)
+            g = gain[np.arange(batch.size), h]
+            if not np.isfinite(g).any():
+                continue
+            travel = self.world.travel(position, pos[batch], limit)
+            far = np.isfinite(g) & ~np.isfinite(travel)
+            if far.any():  # beyond the limit, or unreachable: the whole map decides
+                travel[far] = self.world.travel(position, pos[batch][far])
+            with np.errstate(invalid='ignore'):  # rho = 0 times an unreachable view's inf
+                value = np.where(np.isfinite(travel), g - self.rho * travel, -np.inf)
+            j = int(np.argmax(value))
+            if value[j] > best[0]:
+                best = (float(value[j]), int(batch[j]), int(h[j]))
+        if best[1] is None:
+            return None  # searched out, or every view that would detect it unreachable
+        i, k = best[1], best[2]
+        seen = line_of_sight(self.world, pos[i], sub)
+        m = float((free[i, k] * seen) @ w)
+        return SearchView(position=pos[i].copy(), heading=float(heads[i, k]), mass=m)
 
     def detection_mass(self, target: int, samples, weights, positions, headings):
         """
@@ -185,6 +251,9 @@ class SearchPlanner:
             pos, heads = pos[keep], heads[keep]
         if pos.shape[0] == 0:
             return None  # no candidate the robot may stand on
+        if self.world is not None:
+            return self._decide_among_obstacles(samples, weights, pos, heads,
+                                                np.asarray(position, dtype=float))
         mass = self.detection_mass(target, samples, weights, pos, heads).reshape(-1)
         if mass.max() < self.give_up_mass:
             return None
@@ -192,20 +261,8 @@ class SearchPlanner:
         headings = heads.reshape(-1)
         gain = np.where(mass >= self.give_up_mass,
                         (1.0 - self.rho) * mass * self.detection_value_m, -np.inf)
-        if self.world is None:
-            travel = np.linalg.norm(positions - np.asarray(position, dtype=float), axis=1)
-            value = gain - self.rho * travel  # value = (1 - rho) m G - rho |c - p|
-            k = int(np.argmax(value))
-        else:
-            # The best heading per position, then the path lengths, searched lazily
-            # (World.best_by_travel): value = (1 - rho) m G - rho L(p, c).
-            per_position = gain.reshape(pos.shape[0], heads.shape[1])
-            h = np.argmax(per_position, axis=1)
-            best, _ = self.world.best_by_travel(
-                np.asarray(position, dtype=float), pos,
-                per_position[np.arange(pos.shape[0]), h], self.rho)
-            if best is None:
-                return None  # every view that would detect it is unreachable
-            k = best * heads.shape[1] + int(h[best])
+        travel = np.linalg.norm(positions - np.asarray(position, dtype=float), axis=1)
+        value = gain - self.rho * travel  # value = (1 - rho) m G - rho |c - p|
+        k = int(np.argmax(value))
         return SearchView(position=positions[k].copy(), heading=float(headings[k]),
                           mass=float(mass[k]))
