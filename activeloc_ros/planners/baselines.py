@@ -113,6 +113,7 @@ class GreedyPlanner(_GridPlanner):
 
     def _decide(self, position, estimates) -> Optional[Action]:
         best = (0.0, None, None)
+        pooled = []  # among obstacles: (target, goals, value before travel) of every target
         for i in self.open_targets():
             x, P = estimates[i]
             fused = fuse_cov(np.asarray(P)[None], self.view_cov[i])  # (P^-1 + Q^-1)^-1
@@ -124,14 +125,25 @@ class GreedyPlanner(_GridPlanner):
             # towards a partly visible target mostly buys a miss.
             whole = ok & (seen >= 1.0)
             allowed = whole if np.any(whole) else ok
-            gain = seen * self.projected_gain(i, P, fused)
-            dist = np.full(len(ok), np.inf)
-            dist[ok] = self.travel(position, np.asarray(x) + self.grids[i].offsets[ok])
-            value = (1.0 - self.rho) * gain - self.rho * dist
+            gain = (1.0 - self.rho) * (seen * self.projected_gain(i, P, fused))
+            goals = np.asarray(x) + self.grids[i].offsets
+            if self.world is not None:
+                pooled.append((i, goals, np.where(allowed, gain, -np.inf)))
+                continue
+            value = gain - self.rho * np.linalg.norm(goals - position, axis=1)
             value = np.where(allowed, value, -np.inf)
             a = int(np.argmax(value))
             if np.isfinite(value[a]) and value[a] > best[0]:
                 best = (float(value[a]), i, a)
+        if pooled:
+            # One lazy path search over every target's views (World.best_by_travel).
+            k, value = self.world.best_by_travel(
+                position, np.concatenate([g for _, g, _ in pooled]),
+                np.concatenate([v for _, _, v in pooled]), self.rho)
+            if k is not None and value[k] > 0.0:
+                sizes = np.cumsum([len(g) for _, g, _ in pooled])
+                j = int(np.searchsorted(sizes, k, side='right'))
+                best = (float(value[k]), pooled[j][0], k - (sizes[j - 1] if j else 0))
         if best[1] is None:
             self.done_reason = 'no view has a positive greedy value'
             return None
