@@ -56,7 +56,7 @@ GIVE_UP_MASS = 0.02
 DETECTION_VALUE_M = 0.5
 
 
-SEARCH_BATCH = 32
+SEARCH_BATCH = 64
 """Candidate positions whose lines of sight are tested at a time among obstacles."""
 
 
@@ -183,6 +183,7 @@ class SearchPlanner:
         order = order[np.isfinite(upper[order])]
         limit = LAZY_REACH * float(np.max(straight)) + LAZY_MARGIN_M
         best = (-np.inf, None, None)  # (value, position index, heading index)
+        travel_all = self.world.travel(position, pos, limit)  # one (cached) tree for all
         for start in range(0, order.size, SEARCH_BATCH):
             batch = order[start:start + SEARCH_BATCH]
             if upper[batch[0]] <= best[0]:
@@ -198,10 +199,12 @@ class SearchPlanner:
             g = gain[np.arange(batch.size), h]
             if not np.isfinite(g).any():
                 continue
-            travel = self.world.travel(position, pos[batch], limit)
+            travel = travel_all[batch]
             far = np.isfinite(g) & ~np.isfinite(travel)
-            if far.any():  # beyond the limit, or unreachable: the whole map decides
-                travel[far] = self.world.travel(position, pos[batch][far])
+            if far.any():  # beyond the limit (reachable): the whole map decides
+                far[far] = self.world.paths.connected(position, pos[batch][far])
+                if far.any():
+                    travel[far] = self.world.travel(position, pos[batch][far])
             with np.errstate(invalid='ignore'):  # rho = 0 times an unreachable view's inf
                 value = np.where(np.isfinite(travel), g - self.rho * travel, -np.inf)
             j = int(np.argmax(value))

@@ -86,6 +86,7 @@ class GridPaths:
         # Both directions stored once: csgraph would symmetrize an undirected graph per run.
         self._graph = (graph + graph.T).tocsr()
         self._trees = collections.OrderedDict()
+        self._labels = None  # connected component of each node, computed when first asked
 
     def _ends(self, points):
         """Return the nodes (N,) of points (N, 2) (-1 where not free) and |point - centre| (N,)."""
@@ -150,6 +151,29 @@ class GridPaths:
         same = node == src_node
         out[same] = np.linalg.norm(tgt[same] - src, axis=-1)
         return out.reshape(shape)
+
+    def connected(self, source, targets) -> np.ndarray:
+        """
+        Return whether each target is reachable from source at all (same free component).
+
+        Exactly where lengths(source, targets) is finite, without a Dijkstra: a caller that
+        grew a tree only to a limit tells a goal beyond it from an unreachable one.
+
+        :param source: (2,) world point.
+        :param targets: (..., 2) world points.
+        :return: (...,) bool.
+        """
+        if self._labels is None:
+            _, self._labels = csgraph.connected_components(self._graph, directed=False)
+        src = as_points('source', source)
+        tgt = as_points('targets', targets)
+        shape = tgt.shape[:-1]
+        (src_node,), _ = self._ends(src.reshape(1, 2))
+        node, _ = self._ends(tgt.reshape(-1, 2))
+        if src_node < 0:
+            return np.zeros(shape, dtype=bool)
+        ok = (node >= 0) & (self._labels[np.maximum(node, 0)] == self._labels[src_node])
+        return ok.reshape(shape)
 
     def nearest_lengths(self, sources, targets) -> np.ndarray:
         """

@@ -127,9 +127,9 @@ class World:
         The planners' choice among obstacles (README, "Obstacles"). L is at least the
         straight line, so the path search first grows only LAZY_REACH times the farthest
         candidate's straight line plus LAZY_MARGIN_M: a goal it does not reach has value
-        <= gain - rho limit, and when the best goal reached beats that for every goal not
-        reached, the answer is exact. Otherwise the whole map is searched. First index on
-        ties.
+        <= gain - rho limit, and when the best goal reached beats that for every reachable
+        goal not reached, the answer is exact. Otherwise the whole map is searched. First
+        index on ties.
 
         :param goals: (K, 2) world points.
         :param gain: (K,) what each goal is worth before its travel; -inf: not a candidate.
@@ -150,6 +150,8 @@ class World:
                 value = np.where(candidate & np.isfinite(travel), gain - rho * travel, -np.inf)
             best = int(np.argmax(value))
             unread = candidate & ~np.isfinite(travel)
+            if unread.any():  # beyond the limit, not unreachable
+                unread[unread] = self.paths.connected(start, goals[unread])
             if reach is None or not unread.any() or (
                     np.isfinite(value[best])
                     and value[best] > np.max(gain[unread]) - rho * reach):
