@@ -171,15 +171,19 @@ class NearestFirstPlanner(_GridPlanner):
         n_phi, n_r = grid.config.bearings, grid.config.rings
         step = max(1, n_phi // self.n_views)
         best = (math.inf, [])
+        fallback = (math.inf, [])  # among obstacles: the best ring whatever it fits
         seen = self.visibility(i, x, P)
         ok = self.allowed(i, x)
         for k in range(n_r):
-            views = [k * n_phi + (entry_bearing + s * step) % n_phi for s in range(self.n_views)]
-            views = [v for v in views if ok[v]]  # among obstacles, the ring's allowed views
+            planned = [k * n_phi + (entry_bearing + s * step) % n_phi
+                       for s in range(self.n_views)]
+            views = []
+            for v in planned:  # among obstacles, a blocked view by its nearest allowed one
+                v = v if ok[v] and v not in views else self._substitute(i, v, ok, views)
+                if v is not None:
+                    views.append(v)
             if not views:
                 continue
-            if seen[views[0]] < 1.0 and k < n_r - 1:
-                continue  # the 2-sigma ellipse does not fit in view: expect misses
             cov = np.asarray(P, dtype=float)
             for v in views:
                 cov = fuse_cov(cov, self.view_cov[i][v])
@@ -187,9 +191,15 @@ class NearestFirstPlanner(_GridPlanner):
             travel = (grid.config.radius_m - grid.radii[views[0]]
                       + float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1))))
             cost = (1.0 - self.rho) * math.sqrt(np.trace(cov)) + self.rho * travel
+            if cost < fallback[0]:
+                fallback = (cost, views)
+            if seen[views[0]] < 1.0 and k < n_r - 1:
+                continue  # the 2-sigma ellipse does not fit in view: expect misses
             if cost < best[0]:
                 best = (cost, views)
-        return best[1]
+        # In free space the outer ring always qualifies; among obstacles it may be blocked
+        # where an inner ring is not.
+        return best[1] or fallback[1]
 
     def _start_target(self, position, estimates) -> Optional[Action]:
         candidates = self.open_targets()
@@ -222,14 +232,30 @@ class NearestFirstPlanner(_GridPlanner):
 
     def _next_view(self, position, estimates) -> Optional[Action]:
         # Among obstacles the live grid moves with the estimate: a planned view that is no
-        # longer allowed is dropped (None once none is left: the target is done).
+        # longer allowed is replaced by the allowed view of its ring nearest in bearing not
+        # already planned, else dropped (None once none is left: the target is done).
         i = self.current
         ok = self.allowed(i, estimates[i][0])
         while self.queue and not ok[self.queue[0]]:
-            self.queue.pop(0)
+            substitute = self._substitute(i, self.queue[0], ok, self.queue)
+            if substitute is None:
+                self.queue.pop(0)
+            else:
+                self.queue[0] = substitute
         if not self.queue:
             return None
         return self.action(i, self.queue[0], estimates, 'nearest-first ring view')
+
+    def _substitute(self, i: int, view: int, ok, taken) -> Optional[int]:
+        """Return the allowed view of view's ring nearest it in bearing, not taken; or None."""
+        n_phi = self.grids[i].config.bearings
+        ring, bearing = divmod(view, n_phi)
+        for step in range(1, n_phi // 2 + 1):
+            for b in (bearing + step, bearing - step):
+                v = ring * n_phi + b % n_phi
+                if ok[v] and v not in taken:
+                    return v
+        return None
 
     def report(self, measured: bool) -> None:
         """Advance along the ring plan after a measurement."""
