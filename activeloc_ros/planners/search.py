@@ -200,13 +200,17 @@ class SearchPlanner:
             if not np.isfinite(g).any():
                 continue
             travel = travel_all[batch]
-            far = np.isfinite(g) & ~np.isfinite(travel)
-            if far.any():  # beyond the limit (reachable): the whole map decides
+            with np.errstate(invalid='ignore'):  # rho = 0 times an unreachable view's inf
+                value = np.where(np.isfinite(travel), g - self.rho * travel, -np.inf)
+            # A position beyond the limit has L > limit: it is read (the whole map searched)
+            # only when it could still beat the best value so far, and is reachable at all.
+            far = np.isfinite(g) & ~np.isfinite(travel) & \
+                (g - self.rho * limit > max(best[0], float(np.max(value))))
+            if far.any():
                 far[far] = self.world.paths.connected(position, pos[batch][far])
                 if far.any():
                     travel[far] = self.world.travel(position, pos[batch][far])
-            with np.errstate(invalid='ignore'):  # rho = 0 times an unreachable view's inf
-                value = np.where(np.isfinite(travel), g - self.rho * travel, -np.inf)
+                    value[far] = g[far] - self.rho * travel[far]
             j = int(np.argmax(value))
             if value[j] > best[0]:
                 best = (float(value[j]), int(batch[j]), int(h[j]))

@@ -86,7 +86,8 @@ class GridPaths:
         # Both directions stored once: csgraph would symmetrize an undirected graph per run.
         self._graph = (graph + graph.T).tocsr()
         self._trees = collections.OrderedDict()
-        self._labels = None  # connected component of each node, computed when first asked
+        # The free components (one run, a few ms): connected() needs no Dijkstra.
+        _, self._labels = csgraph.connected_components(self._graph, directed=False)
 
     def _ends(self, points):
         """Return the nodes (N,) of points (N, 2) (-1 where not free) and |point - centre| (N,)."""
@@ -163,8 +164,6 @@ class GridPaths:
         :param targets: (..., 2) world points.
         :return: (...,) bool.
         """
-        if self._labels is None:
-            _, self._labels = csgraph.connected_components(self._graph, directed=False)
         src = as_points('source', source)
         tgt = as_points('targets', targets)
         shape = tgt.shape[:-1]
