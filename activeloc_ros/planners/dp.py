@@ -18,6 +18,7 @@ from activeloc_ros.planners.base import (
 )
 from activeloc_ros.solver.covspace import CovarianceSet
 from activeloc_ros.solver.policy import Policy
+from activeloc_ros.world.world import LAZY_MARGIN_M, LAZY_REACH
 import numpy as np
 
 STUCK_LIMIT = 10  # measurements at one global step before the DP planner moves k on
@@ -110,10 +111,17 @@ class DPPlanner(Planner):
         # allowed, the entry nearest in a straight line names the global state, and the
         # travel is to the nearest allowed view of the grid (the local action goes there).
         ok = self.allowed_views(target, centre, pts)
-        d = np.where(ok, self.travel(position, pts), np.inf)
-        if np.isfinite(d).any():
-            j = int(np.argmin(d))
-            return j, float(d[j])
+        if ok.any():
+            # L >= the straight line: a search grown a little beyond the farthest allowed
+            # entry finds the nearest one exactly when that one lies within the limit.
+            straight = np.linalg.norm(pts[ok] - position, axis=1)
+            limit = LAZY_REACH * float(np.max(straight)) + LAZY_MARGIN_M
+            d = np.where(ok, self.travel(position, pts, limit), np.inf)
+            if not np.min(d) <= limit:
+                d = np.where(ok, self.travel(position, pts), np.inf)
+            if np.isfinite(d).any():
+                j = int(np.argmin(d))
+                return j, float(d[j])
         j = int(np.argmin(np.linalg.norm(pts - position, axis=1)))
         views = np.asarray(centre) + loc.views
         ok = self.allowed_views(target, centre, views)
@@ -121,16 +129,34 @@ class DPPlanner(Planner):
         return j, float(np.min(d))
 
     def _best_switch(self, v_after: int, position, estimates, exclude: int):
-        """Best target to go to next: argmax_i' -rho d + gamma V(v', i', j*, 0)."""
+        """
+        Best target to go to next: argmax_i' -rho d + gamma V(v', i', j*, 0).
+
+        Among obstacles the targets are read in the order of an upper bound, -rho times the
+        straight line to the nearest entry plus gamma max_j V(v', i', j, 0), until none left
+        can beat the best one read (d is at least the straight line): the far targets'
+        path lengths are seldom needed.
+        """
+        others = [i2 for i2 in range(len(self.targets)) if i2 != exclude]
+        order, bound = others, None
+        if self.world is not None:
+            bound = {}
+            for i2 in others:
+                loc = self.locals[self.target_local[i2]]
+                pts = np.asarray(estimates[i2][0]) + loc.views[self.entry_views]
+                near = float(np.min(np.linalg.norm(pts - position, axis=1)))
+                bound[i2] = -self.rho * near + self.gamma_global * float(
+                    np.max(self.global_value[v_after, i2, :, 0]))
+            order = sorted(others, key=lambda i2: -bound[i2])
         best = (-np.inf, None, None)
-        for i2 in range(len(self.targets)):
-            if i2 == exclude:
-                continue
+        for i2 in order:
+            if bound is not None and bound[i2] <= best[0]:
+                break
             j2, d = self._entry_choice(i2, estimates[i2][0], position)
             if not np.isfinite(d):
                 continue  # no allowed view of i2 can be reached from here
             q = -self.rho * d + self.gamma_global * self.global_value[v_after, i2, j2, 0]
-            if q > best[0]:
+            if q > best[0] or (q == best[0] and best[1] is not None and i2 < best[1]):
                 best = (q, i2, j2)
         return best
 
