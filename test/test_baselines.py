@@ -281,8 +281,8 @@ def test_view_count_must_be_positive(mission, kind):
 
 
 def test_registry_builds_each_planner_with_its_arguments(mission):
-    assert set(PLANNERS) == {'dp', 'greedy', 'nearest', 'random'}
-    for kind in ('greedy', 'nearest', 'random'):
+    assert set(PLANNERS) == {'dp', 'greedy', 'nearest', 'random', 'arvi'}
+    for kind in ('greedy', 'nearest', 'random', 'arvi'):
         default = make_planner(kind, mission)
         assert default.name == kind
         assert default.max_misses == mission.planner.max_misses

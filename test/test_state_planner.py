@@ -28,6 +28,8 @@ import pytest
 from test_state_belief import attributes
 
 NOISE, DROPOUT, N_SAMPLES = 'pixel', 0.1, 300
+# arvi with an expansion budget, not a wall-clock one, so that its decisions are deterministic
+OPTIONS = {'arvi': {'expansions': 200}}
 MISSION = mission_from_dict({
     'name': 'three_state',
     'grid': {'radius_m': 20.0, 'rings': 4, 'bearings': 8},
@@ -104,7 +106,7 @@ class World:
 
 
 def _planner(kind, policy, seed):
-    planner = make_planner(kind, MISSION, policy, seed=seed)
+    planner = make_planner(kind, MISSION, policy, seed=seed, **OPTIONS.get(kind, {}))
     planner.search = SearchPlanner(MISSION, NOISE, DROPOUT)
     return planner
 
@@ -211,6 +213,8 @@ def _nearest_queue(s):
     ('nearest', lambda s: s['own'].update(current=3), ['own.current']),
     ('random', lambda s: s['own']['rng'].update(inc='0x4'), ['own.rng.inc']),
     ('greedy', lambda s: s.update(last_measured=None), ['last_measured']),
+    ('arvi', lambda s: s['own']['expansion_log'].append(-1), ['own.expansion_log']),
+    ('arvi', lambda s: s['own'].update(plan=[[0.0]]), ['own.plan']),
 ])
 def test_a_bad_planner_state_is_refused_and_changes_nothing(kind, change, words, policy):
     planner = _midway(kind, policy)
