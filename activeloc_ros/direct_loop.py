@@ -281,6 +281,8 @@ class MissionResult:
     path: List[List[float]] = field(default_factory=list)
     decision_seconds: List[float] = field(default_factory=list)
     search_decisions: List[bool] = field(default_factory=list)
+    prepare_seconds: List[float] = field(default_factory=list)
+    """Per goal driven to, the time Planner.prepare took (while driving, not deciding)."""
     detections: Optional[DetectionCounts] = None
     pictures: List[List[float]] = field(default_factory=list)
     """Every picture as [x, y, heading, target asked for, 1 if it measured that target] of
@@ -395,7 +397,10 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
     position = np.array(mission.robot.start, dtype=float)
     path = [position.copy()]
     pictures, unreachable = [], 0
-    distance, steps, latencies, searches = 0.0, 0, [], []
+    distance, steps, latencies, searches, prepares = 0.0, 0, [], [], []
+    tic = time.perf_counter()
+    planner.prepare(position)  # before the start, as the planner node does on its first pose
+    prepares.append(time.perf_counter() - tic)
     completed = False
     for _ in range(max_steps):
         estimates = [(kf.x, kf.P) for kf in filters]
@@ -418,6 +423,10 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
             continue
         distance += float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1)))
         path += [p.copy() for p in waypoints[1:]]
+        # While the robot drives (the nodes do the same once the goal is out).
+        tic = time.perf_counter()
+        planner.prepare(goal)
+        prepares.append(time.perf_counter() - tic)
         position = goal
         i = action.target
         pictures.append([float(position[0]), float(position[1]), float(action.heading), i])
@@ -466,7 +475,7 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
     result = summarize(mission, planner, filters, truths, path, distance, steps, noise, seed,
                        time.perf_counter() - t0, latencies, completed,
                        None if camera is None else camera[3])
-    result.search_decisions = searches
+    result.search_decisions, result.prepare_seconds = searches, prepares
     result.pictures, result.unreachable = pictures, unreachable
     if camera is not None:
         result.detections = camera[2]

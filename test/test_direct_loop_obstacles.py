@@ -38,12 +38,26 @@ def check_mission(result, truths, ref, inflated):
     assert len(result.path) > len(result.pictures) + 1
 
 
+_RUNS = {}
+
+
+def warehouse_run(warehouse, kind, seed, prepare=True):
+    """Return (result, truths) of a hex10_warehouse mission (kept for the module)."""
+    key = (kind, seed, prepare)
+    if key not in _RUNS:
+        mission, policy = warehouse[:2]
+        truths = draw_truths(mission, seed, mode='full')
+        planner = make_planner(kind, mission, policy, seed=seed)
+        if not prepare:
+            planner.prepare = lambda goal: None
+        _RUNS[key] = run_mission(mission, planner, seed=seed, truths=truths), truths
+    return _RUNS[key]
+
+
 @pytest.mark.parametrize('kind,seed', [('dp', 0), ('dp', 3), ('greedy', 1)])
 def test_a_warehouse_mission_localizes_every_target_and_obeys_the_walls(warehouse, kind, seed):
     mission, policy, ref, inflated = warehouse
-    truths = draw_truths(mission, seed, mode='full')
-    planner = make_planner(kind, mission, policy, seed=seed)
-    result = run_mission(mission, planner, seed=seed, truths=truths)
+    result, truths = warehouse_run(warehouse, kind, seed)
     assert [t.status for t in result.targets] == ['localized'] * mission.n_targets
     check_mission(result, truths, ref, inflated)
     # every target's final estimate within its 99.9 % ellipse, as in free space
@@ -58,3 +72,13 @@ def test_the_same_mission_without_the_world_drives_through_walls(warehouse):
     res, origin, shape = ref['resolution'], ref['origin'], ref['shape']
     # the check above would fail: a straight path crosses a rack (so it can fail)
     assert not path_clear(inflated, result.path, res, origin, shape=shape)
+
+
+def test_the_trees_grown_while_driving_change_no_decision(warehouse):
+    # Planner.prepare only fills the path cache: without it every decision is the same.
+    with_prepare, _ = warehouse_run(warehouse, 'dp', 3)
+    without, _ = warehouse_run(warehouse, 'dp', 3, prepare=False)
+    assert len(with_prepare.prepare_seconds) == with_prepare.steps - with_prepare.unreachable + 1
+    assert without.pictures == with_prepare.pictures
+    assert without.path == with_prepare.path
+    assert without.objective_H == with_prepare.objective_H

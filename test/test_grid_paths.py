@@ -207,6 +207,31 @@ def test_one_dijkstra_per_source_cell_while_cached(monkeypatch):
     assert len(runs) == 4
 
 
+def test_a_prepared_source_is_read_from_the_cache(monkeypatch):
+    rng = np.random.default_rng(11)
+    occupancy = OccupancyMap(random_grid(rng, (12, 12), 0.2), RESOLUTION, ORIGIN)
+    free = ~occupancy.inflated
+    source, other = random_free_points(rng, occupancy, 2)
+    targets = random_free_points(rng, occupancy, 40)
+    expected = GridPaths(occupancy).lengths(source, targets)
+    paths = GridPaths(occupancy)
+    assert paths.prepare(source)
+    assert not paths.prepare(to_world(np.argwhere(~free)[0][::-1] + 0.5))  # in an obstacle
+
+    def no_dijkstra(*args, **kwargs):
+        raise AssertionError('a prepared source grew another tree')
+
+    monkeypatch.setattr(paths_module.csgraph, 'dijkstra', no_dijkstra)
+    # whatever the limit asked, and the waypoints too: all from the prepared tree
+    np.testing.assert_array_equal(paths.lengths(source, targets), expected)
+    # (a tree grown farther than a limit serves it: the goals beyond are known too)
+    np.testing.assert_array_equal(paths.lengths(source, targets, limit=3.0), expected)
+    reachable = np.flatnonzero(np.isfinite(expected))
+    assert paths.waypoints(source, targets[reachable[0]]) is not None
+    with pytest.raises(AssertionError, match='prepared source'):
+        paths.lengths(other, targets)  # not prepared: a tree is grown
+
+
 # --- waypoints ----------------------------------------------------------------------------
 @pytest.mark.parametrize('seed, radius', [(0, 0.0), (1, 0.5), (2, 0.3), (3, 0.75)])
 def test_waypoints_never_touch_an_inflated_cell_and_are_no_longer_than_the_length(seed,

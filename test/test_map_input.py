@@ -485,3 +485,39 @@ def test_activeloc_sim_with_a_map_records_the_driven_path_around_the_wall(tmp_pa
         ref.first_blocked_leg(inflated, path, 1.0, (0.0, 0.0), shape=shape)
     length = float(np.sum(np.linalg.norm(np.diff(np.array(path), axis=0), axis=1)))
     assert summary['distance_m'] == pytest.approx(length, rel=1e-12)
+
+
+def test_the_planner_grows_its_path_trees_before_deciding_and_while_driving(context, tmp_path):
+    from activeloc_ros.nodes.kf_node import KalmanFilterNode
+    from activeloc_ros.nodes.planner_node import PlannerNode
+    param = Parameter('mission', value=_mission(tmp_path, WALL, radius=1.0))
+    kf = KalmanFilterNode(context=context, parameter_overrides=[param])
+    plan = PlannerNode(context=context, parameter_overrides=[
+        param, Parameter('planner', value='greedy')])
+    probe = Probe(context)
+    planner, calls = plan.planner, []
+    prepare, decide = planner.prepare, planner.next_action
+
+    def recorded_prepare(goal):
+        calls.append(('prepare', np.array(goal, dtype=float)))
+        prepare(goal)
+
+    def recorded_decide(position, *args):
+        calls.append(('decide', np.array(position, dtype=float)))
+        action = decide(position, *args)
+        calls.append(('action', np.array(action.position, dtype=float)))
+        return action
+
+    planner.prepare, planner.next_action = recorded_prepare, recorded_decide
+    with h.spinning(context, kf, plan, probe) as executor:
+        timer = probe.create_timer(0.02, lambda: probe.pose_pub.publish(
+            pose2d_to_pose_stamped([3.5, 2.5], 0.0, probe.get_clock().now().to_msg(), 'map')))
+        assert h.wait_until(executor, probe, lambda: probe.goals, timeout=10.0)
+        probe.destroy_timer(timer)
+    kinds = [k for k, _ in calls]
+    first = kinds.index('decide')
+    # the start's tree before the first decision, the goal's as soon as the goal is out
+    assert 'prepare' in kinds[:first]
+    np.testing.assert_array_equal(calls[kinds.index('prepare')][1], calls[first][1])
+    assert kinds[first + 1:first + 3] == ['action', 'prepare']
+    np.testing.assert_array_equal(calls[first + 2][1], calls[first + 1][1])

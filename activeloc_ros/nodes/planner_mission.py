@@ -260,6 +260,10 @@ class MissionRun:
         """Take a valid RobotPose (the node's RobotPoseInput callback)."""
         now = self._now()
         self.inputs.take_pose(pose, now)
+        if self.state.decisions == 0 and self.state.phase == PlannerState.WAITING:
+            # Before the first decision: ready for it where the robot stands (a cached
+            # tree makes this a look-up from the second pose in the same cell on).
+            self.planner.prepare(self.inputs.pose.centre)
         self.arrival.pose(pose.position, pose.yaw, now, self._param('goal_tolerance_m'),
                           self._param('yaw_tolerance_rad'))
 
@@ -433,6 +437,8 @@ class MissionRun:
         self._publish_path(stamp)
         self._publish_markers()
         self._publish_state(action.note)
+        # The goal is out: while the robot drives, grow what the decision there will read.
+        self.planner.prepare(action.position)
 
     def _send_goal(self, now: float):
         """Publish the base goal (again); return its stamp."""

@@ -152,12 +152,25 @@ class Planner:
         """
         Return the travel lengths (...,) from position (2,) to goals (..., 2), in m.
 
-        :param limit: with a world, search only this far: a goal farther away is inf.
+        :param limit: with a world, search only this far: a goal farther away may
+            be inf.
         """
         goals = np.asarray(goals, dtype=float)
         if self.world is None:
             return np.linalg.norm(goals - np.asarray(position, dtype=float), axis=-1)
         return self.world.travel(position, goals, limit)
+
+    def prepare(self, goal) -> None:
+        """
+        Get ready for the decision at `goal` (2,), the last action's: call it while driving.
+
+        Among obstacles it grows the path tree from the goal (World.prepare), so that the
+        decision taken there, whatever its phase, reads its path lengths from the cache. The
+        direct loop and the planner node call it once the goal is out; the decisions are the
+        same without it, only slower. Free space: nothing to do.
+        """
+        if self.world is not None:
+            self.world.prepare(np.asarray(goal, dtype=float))
 
     def report_unreachable(self) -> None:
         """Record that the last action's goal was not reached; no picture was taken."""

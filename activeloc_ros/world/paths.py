@@ -131,7 +131,7 @@ class GridPaths:
         :param source: (2,) world point.
         :param targets: (..., 2) world points.
         :param limit: grow the tree only this far (m, between cell centres): a target
-            farther away is inf, as an unreachable one (a caller ranking by the straight
+            farther away may be inf, as an unreachable one (a caller ranking by the straight
             line knows it is at least the limit). None: the whole map.
         :return: (...,) lengths.
         """
@@ -152,6 +152,24 @@ class GridPaths:
         same = node == src_node
         out[same] = np.linalg.norm(tgt[same] - src, axis=-1)
         return out.reshape(shape)
+
+    def prepare(self, source) -> bool:
+        """
+        Grow the whole tree from a source's cell into the cache, unless it is there already.
+
+        What the next queries from `source` need, grown ahead (World.prepare).
+
+        :param source: (2,) world point.
+        :return: whether the source is free (a tree is cached for it).
+        """
+        src = as_points('source', source)
+        if src.shape != (2,):
+            raise ValueError(f'source must have shape (2,), got {src.shape}')
+        (node,), _ = self._ends(src[None])
+        if node < 0:
+            return False
+        self._tree(int(node))
+        return True
 
     def connected(self, source, targets) -> np.ndarray:
         """

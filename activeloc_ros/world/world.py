@@ -115,10 +115,24 @@ class World:
 
         :param start: (2,) world point (its Dijkstra tree is cached).
         :param goals: (..., 2) world points.
-        :param limit: search only this far (m): a goal farther away is inf too (GridPaths).
+        :param limit: search only this far (m): a goal farther away may be inf too (a cached
+            tree grown farther knows it: GridPaths).
         :return: (...,) lengths, each at least the straight line.
         """
         return self.paths.lengths(start, goals, limit)
+
+    def prepare(self, point) -> bool:
+        """
+        Grow the path tree of the whole map from `point`, for the decisions taken there.
+
+        Call it while the robot drives to `point` (Planner.prepare): a decision from there
+        then reads every path length from the cache instead of growing a tree (about 25 ms
+        on hex10_warehouse's 120,000 cells). Lengths are the same either way.
+
+        :param point: (2,) world point.
+        :return: whether the point is standable (else nothing is grown).
+        """
+        return self.paths.prepare(point)
 
     def best_by_travel(self, start, goals, gain, rho: float) -> Tuple[Optional[int], np.ndarray]:
         """
