@@ -127,8 +127,10 @@ def _register_sim(subparsers):
                         help='stereo noise mode: pixel (real stereo noise in the images, '
                              'the default) or gaussian (the model of the paper, to '
                              'reproduce it)')
-    parser.add_argument('--planner', choices=('dp', 'greedy', 'nearest', 'random'),
-                        default='dp', help='planner (default: dp)')
+    parser.add_argument('--planner', default='dp', metavar='NAME',
+                        help='planner: dp, greedy, nearest, random, arvi or one an installed '
+                             'package registers (entry-point group activeloc_ros.planners; '
+                             'default: dp)')
     parser.add_argument('--time-scale', type=float, default=200.0,
                         help='simulated seconds per wall second for the robot (default: 200)')
     parser.add_argument('--timeout', type=float, default=600.0,
@@ -180,6 +182,10 @@ def _cmd_sim(args) -> int:
         raise MissionError('--clutter', '', f'must be in [0, 100], got {args.clutter}')
     if not 0.0 <= args.rate_hz <= 100.0:
         raise MissionError('--rate-hz', '', f'must be in [0, 100], got {args.rate_hz}')
+    from activeloc_ros.planners.registry import available_planners
+    if args.planner not in available_planners():
+        raise MissionError('--planner', '', f'must be one of {", ".join(available_planners())}, '
+                                            f'got {args.planner!r}')
     if args.detections == 'requested' and (args.clutter or args.rate_hz):
         raise MissionError('--clutter/--rate-hz', '', 'need --detections all (a sensor told '
                                                       'which target to look at sees no clutter)')
@@ -239,7 +245,12 @@ def _register_bench(subparsers):
     planners.add_argument('--noise', choices=('gaussian', 'pixel', 'both'), default='both',
                           help='noise mode(s) (default: both)')
     planners.add_argument('--planners', default='dp,greedy,nearest,random',
-                          help='comma-separated planners (default: all)')
+                          help='comma-separated planners: dp, greedy, nearest, random, arvi or '
+                               'an entry point of group activeloc_ros.planners (default: '
+                               'dp,greedy,nearest,random)')
+    planners.add_argument('--budgets', default=None, metavar='S,S,...',
+                          help="arvi's wall-clock seconds per decision, one run each (e.g. "
+                               '0.01,0.1,1.0), reported beside dp (default: its 1 s)')
     _add_truths_argument(planners)
     planners.add_argument('--layout', type=_layout_type, default='preset',
                           metavar='preset|random:M',
@@ -247,8 +258,18 @@ def _register_bench(subparsers):
                                'layout of M targets (random_layout_mission(M, seed=s)) with '
                                'the mission as its base and its own policy (default: preset)')
     planners.add_argument('-o', '--out', default='bench', metavar='DIR',
-                          help='output folder for planners.json/.md (default: bench)')
+                          help='output folder for planners.json/.md/.jsonl (one JSON line a '
+                               'mission, for bench replay; default: bench)')
     planners.set_defaults(func=_cmd_bench_planners)
+
+    replay = commands.add_parser(
+        'replay', help='run the missions of a planners.jsonl again, check the outcomes',
+        description='Run every mission line of a bench planners JSON lines file again (same '
+                    'planner, options, seed, noise, truths and mission) and check that each '
+                    'outcome is bit-identical; arvi is replayed with the expansions it '
+                    'recorded per decision as its budgets. Exit status 1 if any differs.')
+    replay.add_argument('file', metavar='FILE', help='a planners.jsonl')
+    replay.set_defaults(func=_cmd_bench_replay)
 
     estimators = commands.add_parser(
         'estimators', help='world-frame KF vs pixel-space estimators: NEES, lost targets',
@@ -353,12 +374,32 @@ def _positive_seeds(n: int) -> int:
 def _cmd_bench_planners(args) -> int:
     from pathlib import Path
     from activeloc_ros.bench import planners
+    import math
+    from activeloc_ros.planners.registry import available_planners
     kinds = [k.strip() for k in args.planners.split(',') if k.strip()]
-    unknown = [k for k in kinds if k not in ('dp', 'greedy', 'nearest', 'random')]
+    unknown = [k for k in kinds if k not in available_planners()]
     if not kinds or unknown:
         raise MissionError('--planners', '', f'unknown planner(s) {unknown or kinds}')
+    budgets = None
+    if args.budgets is not None:
+        try:
+            budgets = [float(b) for b in args.budgets.split(',') if b.strip()]
+        except ValueError:
+            raise MissionError('--budgets', '', f'not numbers: {args.budgets!r}') from None
+        if not budgets or not all(0.0 < b < math.inf for b in budgets):
+            raise MissionError('--budgets', '', f'must be seconds > 0, got {args.budgets!r}')
+        if 'arvi' not in kinds:
+            raise MissionError('--budgets', '', 'are for arvi: add it to --planners')
     return planners.main(args.mission, _positive_seeds(args.seeds), args.noise, kinds,
-                         Path(args.out), truths=args.truths, layout=args.layout)
+                         Path(args.out), truths=args.truths, layout=args.layout,
+                         budgets=budgets)
+
+
+def _cmd_bench_replay(args) -> int:
+    from activeloc_ros.bench import planners
+    differ = planners.replay(args.file)
+    print(f'{differ} outcome(s) differ' if differ else 'every outcome is identical')
+    return 1 if differ else 0
 
 
 def _cmd_bench_estimators(args) -> int:

@@ -63,7 +63,8 @@ from activeloc_ros.nodes.params import NodeParameters
 from activeloc_ros.nodes.planner_mission import MissionRun
 from activeloc_ros.nodes.pose_input import RobotPoseInput
 from activeloc_ros.nodes.runner import run_node
-from activeloc_ros.planners.registry import make_planner, PLANNERS
+from activeloc_ros.planners.arvi import DEFAULT_BUDGET_S
+from activeloc_ros.planners.registry import available_planners, make_planner
 from activeloc_ros.planners.search import SearchPlanner
 from activeloc_ros.solver.policy import Policy
 from activeloc_ros.solver.policy_file import load_policy
@@ -94,7 +95,11 @@ class PlannerNode(LifecycleNode):
               'file.', read_only=True)
             p('policy_file', '', 'Policy .npz from `activeloc precompute`; empty: solve at '
               'configure.', read_only=True)
-            p('planner', 'dp', f'Planner: one of {", ".join(PLANNERS)}.', choices=PLANNERS,
+            planners = available_planners()  # the built-in ones and the entry points'
+            p('planner', 'dp', f'Planner: one of {", ".join(planners)}.', choices=planners,
+              read_only=True)
+            p('budget_s', DEFAULT_BUDGET_S, "Wall-clock seconds of one 'arvi' decision "
+              '(anytime: the best first action found by then).', bounds=(1e-3, 600.0),
               read_only=True)
             p('seed', 0, 'Seed of randomised planners (the random baseline).',
               bounds=(0, 2 ** 31 - 1), read_only=True)
@@ -156,7 +161,8 @@ class PlannerNode(LifecycleNode):
             kind, policy, policy_file = param('planner'), self._policy, param('policy_file')
             if policy is None and kind == 'dp' or policy_file:
                 policy = self._load_policy(policy_file, mission)
-            planner = make_planner(kind, mission, policy, seed=param('seed'))
+            options = {'budget_s': param('budget_s')} if kind == 'arvi' else {}
+            planner = make_planner(kind, mission, policy, seed=param('seed'), **options)
             if planner.search is None:
                 planner.search = SearchPlanner(mission, param('noise_mode'), param('dropout'))
             self._set_world(planner, self.map_input.reset(mission))
