@@ -93,6 +93,15 @@ def test_line_of_sight_is_the_exact_segment_test():
     corners = np.array([[11.0, 3.0], [12.0, 13.0], [17.0, 6.0], [19.0, 8.0], [5.0, 12.0]])
     cameras = np.concatenate([cameras, np.repeat([[3.0, 1.0], [20.0, 14.0]], 5, axis=0)])
     points = np.concatenate([points, corners, corners])
+    # targets on shelves: points inside obstacle cells (their own cell spared), seen from
+    # near and far, and cameras inside obstacle cells
+    rows, cols = np.nonzero(OBSTACLES)
+    pick = rng.integers(0, rows.size, 1500)
+    inner = np.stack([cols[pick], rows[pick]], 1) + rng.integers(1, 8, (1500, 2)) / 8.0
+    near = np.clip(inner + rng.integers(-24, 25, (1500, 2)) / 8.0, 0.125,
+                   [WIDTH - 0.125, HEIGHT - 0.125])
+    cameras = np.concatenate([cameras, near, _lattice_points(rng, 500), inner[:200]])
+    points = np.concatenate([points, inner, inner[200:700], inner[:200] + 0.0])
     want = np.array([reference_sees(c, p) for c, p in zip(cameras, points)])
     assert 0.2 < want.mean() < 0.9  # both outcomes are exercised
     np.testing.assert_array_equal(line_of_sight(WORLD, cameras, points), want)

@@ -26,9 +26,12 @@ the camera measures a target only along a free line of sight, as the simulated s
 
 with the line of sight World.sees (the exact segment test, the target's own cell spared).
 A miss then says nothing about the samples behind a wall. The segment test costs far more
-than the rest of p_d, so it is made only where p_d > 0, and a pair whose bounding box
-(grown by _SLACK_CELLS) holds no obstacle cell and stays inside the map is accepted without
-it: every cell the segment touches lies in that box, so World.sees would say the same.
+than the rest of p_d, so it is made only where p_d > 0, and most pairs are settled without
+it (_sight_shortcut): a piece of the segment whose bounding box (grown by _SLACK_CELLS)
+holds no obstacle cell but the target's own is clear (every cell the piece touches lies in
+that box), and a piece whose middle lies deep inside another obstacle cell is blocked, so
+World.sees would say the same. Among hex10_warehouse's racks 95 % of a search's pairs are
+settled so.
 Without a world (None, free space) p_d is the one above, bit for bit.
 
 Vectorised for the search planner, which scores C candidate views against N samples of a
@@ -50,9 +53,11 @@ MODES = ('gaussian', 'pixel')
 _SLACK_CELLS = 1e-6
 # Per obstacle grid (read-only), its summed-area table: obstacle cells in a box in O(1).
 _SUMMED_OBSTACLES = weakref.WeakKeyDictionary()
-# Halvings of a segment by the shortcut of line_of_sight: pieces of 1/64 of the segment
-# (under a cell for the 37 m range of the presets at 1 m cells).
-SIGHT_LEVELS = 6
+# Halvings of a segment by the shortcut of line_of_sight: pieces of 1/16 of the segment.
+# Fewer pieces leave more pairs to the exact test, more cost more halvings: the slowest
+# search decisions among hex10_warehouse's racks took 14.5 ms at 4 levels (3: 16, 5: 15,
+# 6: 18); a miss update is about the same at 3-6.
+SIGHT_LEVELS = 4
 
 
 def check_mode(mode) -> str:
@@ -85,19 +90,25 @@ def _summed_obstacles(occupancy: OccupancyMap) -> np.ndarray:
     return table
 
 
-def _clear_boxes(occupancy: OccupancyMap, x0, y0, x1, y1) -> np.ndarray:
+def _clear_boxes(occupancy: OccupancyMap, x0, y0, x1, y1, spared, spare) -> np.ndarray:
     """
-    Return (K,) True where no obstacle cell meets the boxes [x0, x1] x [y0, y1] (grid).
+    Return (K,) True where no obstacle cell but the spared one meets the boxes (grid).
 
-    A cell meets a box when its closed square does: columns ceil(x0) - 1 .. floor(x1), rows
-    likewise. The boxes must lie inside the map (the caller checks).
+    A cell meets a box [x0, x1] x [y0, y1] when its closed square does: columns
+    ceil(x0) - 1 .. floor(x1), rows likewise. The boxes must lie inside the map (the caller
+    checks). spared: (columns (K,), rows (K,)) int, per box the cell that does not count
+    (the point's own, as in World.sees: a target on a shelf) where spare (K,) bool.
     """
     c0 = np.ceil(x0).astype(np.intp) - 1
     c1 = np.floor(x1).astype(np.intp) + 1
     r0 = np.ceil(y0).astype(np.intp) - 1
     r1 = np.floor(y1).astype(np.intp) + 1
     s = _summed_obstacles(occupancy)
-    return s[r1, c1] - s[r0, c1] - s[r1, c0] + s[r0, c0] == 0
+    count = s[r1, c1] - s[r0, c1] - s[r1, c0] + s[r0, c0]
+    col, row = spared
+    inside = (col >= c0) & (col < c1) & (row >= r0) & (row < r1)
+    count -= spare & inside & occupancy.obstacles[row, col]
+    return count == 0
 
 
 def _sight_shortcut(occupancy: OccupancyMap, centres, points) -> np.ndarray:
@@ -105,11 +116,13 @@ def _sight_shortcut(occupancy: OccupancyMap, centres, points) -> np.ndarray:
     Return (K,) 1 where segment centre-point (K, 2) is surely seen, 0 surely not, -1 unsure.
 
     Pieces of the segment (halved SIGHT_LEVELS times) are cleared when their bounding box,
-    grown by _SLACK_CELLS, holds no obstacle cell (every cell a piece touches is in it); a
-    pair whose pieces are all cleared, inside the map, is seen: World.sees would touch no
-    obstacle and the camera is not in one. A pair is surely hidden when the middle of a
-    piece lies deeper than _SLACK_CELLS inside an obstacle cell at least two cells from the
-    point's own (so not the spared one, whatever the rounding). The rest is unsure.
+    grown by _SLACK_CELLS, holds no obstacle cell but the point's own (every cell a piece
+    touches is in it; World.sees spares the own cell: a target on a shelf), the own cell
+    not spared when the camera stands in it; a pair whose pieces are all cleared, inside
+    the map, is seen: World.sees would touch no other obstacle and the camera is not in one.
+    A pair is surely hidden when the middle of a piece lies deeper than _SLACK_CELLS inside
+    an obstacle cell other than the point's own (that deep, the float middle and the true
+    segment share the cell, so World.sees counts it). The rest is unsure.
     """
     ga, gb = occupancy.world_to_grid(centres), occupancy.world_to_grid(points)
     height, width = occupancy.shape
@@ -122,6 +135,9 @@ def _sight_shortcut(occupancy: OccupancyMap, centres, points) -> np.ndarray:
     ax, ay = ga[:, 0], ga[:, 1]
     dx, dy = gb[:, 0] - ax, gb[:, 1] - ay
     own_c, own_r = np.floor(gb[:, 0]), np.floor(gb[:, 1])  # the point's own cell
+    own = (own_c.astype(np.intp), own_r.astype(np.intp))
+    # A camera in the point's cell is not spared: a camera in an obstacle sees nothing.
+    spare = (np.floor(ax) != own_c) | (np.floor(ay) != own_r)
     obstacles = occupancy.obstacles
     t0, t1 = np.zeros(pair.size), np.ones(pair.size)
     settled = ~inside  # blocked, or left to World.sees
@@ -133,14 +149,15 @@ def _sight_shortcut(occupancy: OccupancyMap, centres, points) -> np.ndarray:
         clear = _clear_boxes(occupancy, np.minimum(x0, x1) - _SLACK_CELLS,
                              np.minimum(y0, y1) - _SLACK_CELLS,
                              np.maximum(x0, x1) + _SLACK_CELLS,
-                             np.maximum(y0, y1) + _SLACK_CELLS)
+                             np.maximum(y0, y1) + _SLACK_CELLS,
+                             (own[0][pair], own[1][pair]), spare[pair])
         keep = ~clear
         pair, t0, t1 = pair[keep], t0[keep], t1[keep]
         tm = 0.5 * (t0 + t1)
         mx, my = ax[pair] + tm * dx[pair], ay[pair] + tm * dy[pair]
         cx, cy = np.floor(mx), np.floor(my)
         depth = np.minimum(np.minimum(mx - cx, cx + 1.0 - mx), np.minimum(my - cy, cy + 1.0 - my))
-        far = np.maximum(np.abs(cx - own_c[pair]), np.abs(cy - own_r[pair])) >= 2.0
+        far = (cx != own_c[pair]) | (cy != own_r[pair])  # not the spared cell
         hit = obstacles[cy.astype(np.intp), cx.astype(np.intp)] & (depth > _SLACK_CELLS) & far
         blocked[pair[hit]] = True
         keep = ~blocked[pair]
