@@ -31,11 +31,10 @@ only standable candidates are kept (World.standable), travel is the grid path le
 (World.travel; an unreachable view is never chosen), and p_d includes the line of sight
 (:func:`~activeloc_ros.estimation.detection.fan_detection_probability`: one line of sight
 per position and subsample point that some heading could detect). The target is searched
-out also when every view that would detect it is unreachable. Measured on hex10_warehouse
-(prior beliefs, robot at the start, 2 busy cores): 18-32 ms a decision (gaussian), 31-36 ms
-(pixel) for the targets among the racks and in the bay, 14-16 ms and 22-24 ms for those in
-the open, against 4-17 ms without the world; a path tree from a robot cell not asked
-before adds about 25 ms once (World.travel caches it).
+out also when every view that would detect it is unreachable. The path lengths come from
+the tree Planner.prepare grew while the robot drove to where it decides (World.travel
+caches it; a cell not prepared grows a tree of about the lazy limit in the decision), so a
+decision is mostly its lines of sight: README, "Obstacles", for the measured times.
 """
 
 from dataclasses import dataclass
