@@ -175,7 +175,7 @@ class _Tree:
             x, P = np.asarray(x, dtype=float), np.asarray(P, dtype=float)
             if int(planner.covsets[i].project(P)) == 0:
                 continue  # localization complete: never observed again
-            seen = planner.visibility(i, x, P)
+            seen = planner.visibility(i, x, P)  # w, read at the live estimate and held
             use = np.flatnonzero(planner.allowed(i, x) & (seen > 0.0))
             if use.size == 0:
                 continue
@@ -211,12 +211,14 @@ class _Tree:
                 return
         # Rows 0..n-1: straight lines between views; row n: travel from the robot.
         self.dist = np.concatenate([cdist(self.pos, self.pos), root[None]], axis=0)
+        self.rho_dist = self.rho * self.dist
         self.n = n
         self.cov0 = np.array(rows, dtype=float)  # (m, 3)
         self.f0 = np.array([float(self.cost[k](*self.cov0[k])) for k in range(self.m)])
         self.j0 = (1.0 - self.rho) * float(np.sum(self.f0))
         self._pairs = {}
         self._near = None
+        self.memo = [{} for _ in range(self.m)]
 
     def _drop(self, drop):
         keep = ~drop
@@ -228,6 +230,35 @@ class _Tree:
             blocks.append((k, start, start + size))
             start += size
         self.blocks = blocks
+
+    def outcomes(self, k: int, P, f):
+        """
+        Return what observing target k from each of its views does to covariances P.
+
+        P: (n, 3) distinct covariances, f: (n,) their costs. Returns P' (n, V, 3) (the
+        expected covariance, :func:`predict`), c(P') (n, V) and the step in J,
+        -(1 - rho) (c(P) - c(P')) (n, V): exactly 0 when the cell is unchanged, inf when
+        the target is complete (nothing to gain). Small tables are remembered for the
+        decision (a target not observed along a path keeps its covariance at every depth
+        and in every iteration).
+        """
+        if len(P) <= 8:
+            keys = [row.tobytes() for row in P]
+            memo = self.memo[k]
+            if all(key in memo for key in keys):
+                got = [memo[key] for key in keys]
+                return tuple(np.stack([g[j] for g in got]) for j in range(3))
+        _, s, e = self.blocks[k]
+        a, b, c = predict(P[:, 0, None], P[:, 1, None], P[:, 2, None],
+                          self.q[0, s:e], self.q[1, s:e], self.q[2, s:e], self.w[s:e])
+        table = np.stack([a, b, c], -1)
+        cost = self.cost[k](a, b, c)
+        step = -(1.0 - self.rho) * (f[:, None] - cost)
+        step[f == 0.0] = np.inf
+        if len(P) <= 8:
+            for j, key in enumerate(keys):
+                memo.setdefault(key, (table[j], cost[j], step[j]))
+        return table, cost, step
 
     def pairs(self, delta, widest):
         """
@@ -414,6 +445,11 @@ class ArviPlanner(_GridPlanner):
         return apply
 
 
+def _psd(m) -> np.ndarray:
+    """Return whether symmetric 2x2 matrices (..., 3) by components are PSD."""
+    return (m[..., 0] >= 0.0) & (m[..., 2] >= 0.0) & (m[..., 0] * m[..., 2] >= m[..., 1] ** 2)
+
+
 class _Search:
     """The forward search of one decision, run once per (delta, epsilon) iteration."""
 
@@ -486,12 +522,12 @@ class _Search:
         """
         t, rho = self.tree, self.rho
         tables, costs = [], []
-        for k, s, e in t.blocks:  # every distinct covariance of k by every view of k
-            P = level.tables[k]
-            a, b, c = predict(P[:, 0, None], P[:, 1, None], P[:, 2, None],
-                              t.q[0, s:e], t.q[1, s:e], t.q[2, s:e], t.w[s:e])
-            tables.append(np.stack([a, b, c], -1))
-            costs.append(t.cost[k](a, b, c))
+        steps = []  # per target, what observing it adds to J, by covariance and view
+        for k in range(t.m):  # every distinct covariance of k by every view of k
+            table, cost, step = t.outcomes(k, level.tables[k], level.costs[k])
+            tables.append(table)
+            costs.append(cost)
+            steps.append(step)
         S = len(level.J)
         per_block = max(1, CHILDREN_PER_BLOCK // t.n)
         done, found = 0, []
@@ -503,15 +539,11 @@ class _Search:
             if self.limit is not None:
                 take = min(take, max(1, self.limit - self.expanded))
             rows = np.arange(done, done + take)
-            J = np.empty((take, t.n))
+            # J' = J - (1 - rho) w (c(P) - c(P+)) + rho |p - view|
+            J = t.rho_dist[level.pv[rows]]
+            J += level.J[rows, None]
             for k, s, e in t.blocks:
-                u = level.ids[rows, k]
-                f = level.costs[k][u]
-                gain = f[:, None] - costs[k][u]  # exactly 0 when the cell is unchanged
-                # J' = J - (1 - rho) (c(P) - c(P')) + rho |p - view|
-                J[:, s:e] = (level.J[rows, None] - (1.0 - rho) * gain
-                             + rho * t.dist[level.pv[rows]][:, s:e])
-                J[:, s:e][f == 0.0] = np.inf  # complete: observing it gains nothing
+                J[:, s:e] += steps[k][level.ids[rows, k]]
             if fast:
                 r = np.argmin(J, axis=0)  # first (lowest) parent on ties
                 low = J[r, np.arange(t.n)]
@@ -552,10 +584,22 @@ class _Search:
         best = order[np.sort(first)]  # the best candidate of each view, in order of J
         if delta == math.inf:
             return best[:1]
+        owner, other, starts = t.pairs(delta, self.widest)
+        if owner.size > 16 * t.n:  # wide: few are kept, one at a time is quicker
+            views = col[best]
+            alive = np.ones(best.size, dtype=bool)
+            kept, i = [], 0
+            while True:
+                ahead = np.flatnonzero(alive[i:])
+                if not ahead.size:
+                    return best[np.asarray(kept, dtype=np.int64)]
+                i += int(ahead[0])
+                kept.append(i)
+                alive &= t.dist[views[i], views] > delta
+                alive[i] = False
         rank = np.full(t.n, np.iinfo(np.int64).max)
         rank[col[best]] = np.arange(best.size)
         alive = rank < best.size
-        owner, other, starts = t.pairs(delta, self.widest)
         kept = np.zeros(t.n, dtype=bool)
         while alive.any():
             if owner.size:
@@ -589,10 +633,9 @@ class _Search:
                 near = t.dist[col[c], kept_col] <= delta
                 if near.any():
                     other = np.asarray(kept_cov)[near]  # (K, m, 3)
-                    diff = scale * cov[None] - other  # (1 + eps) P_a - P_b >= 0 ?
-                    psd = (diff[..., 0] >= 0.0) & (diff[..., 2] >= 0.0) & \
-                        (diff[..., 0] * diff[..., 2] - diff[..., 1] ** 2 >= 0.0)
-                    dominated = psd.all(axis=1) & (np.asarray(kept_g)[near] <= scale * g[c])
+                    # P_b <= (1 + eps) P_a on every open target, and g_b <= (1 + eps) g_a
+                    dominated = _psd(scale * cov[None] - other).all(axis=1) & \
+                        (np.asarray(kept_g)[near] <= scale * g[c])
                     if dominated.any():
                         continue
             kept.append(c)
