@@ -37,15 +37,20 @@ planners of this package:
   reaches a's position with no more travel and a smaller covariance, so every
   continuation of a is matched by b's at no higher cost: the optimum is kept. With
   epsilon = inf (the default, as in ttenv's InfoPlanner) only positions count: the best
-  node within delta is kept. Each pruning of a node within delta costs at most rho delta.
+  node of each view, then greedy suppression within delta (so at most one node a view
+  and depth). Each pruning of a node within delta costs at most rho delta. The children
+  of a depth are scored in vectorised blocks of parents, every target's outcomes once per
+  distinct covariance (a table per target, shared by the nodes).
 * anytime: iterations from coarse to fine, each a full search of the horizon, keep the
   best node found in any of them (lowest J at any depth: stopping earlier is a plan too):
   first delta = epsilon = inf (one node a depth: a greedy rollout on J), then delta x 16,
-  x 8, x 4, x 2, delta (at epsilon), then delta / 2, / 4 and 0. The search stops at the
-  wall-clock budget (``budget_s``) or at an expansion budget (``expansions``: parents
-  expanded, for deterministic runs and replays), checked before each block of parents;
-  the root is always expanded. The first action of the best node is taken; the planner
-  replans after every observation.
+  x 8, x 4, x 2, delta (at epsilon), then delta / 2, / 4 and 0; an iteration whose delta
+  separates no more pairs of views than the one before is the same search and is
+  skipped. The search stops at the wall-clock budget (``budget_s``) or at an expansion
+  budget (``expansions``: parents expanded, for deterministic runs and replays), checked
+  before each block of parents, and when the schedule is done (a decision may take less
+  than its budget); the root is always expanded. The first action of the best node is
+  taken; the planner replans after every observation.
 * stop: no action (mission complete) when no node beats stopping now (J below the
   root's); a target whose live covariance is complete (Pi(P) = 0) is not observed again.
 
