@@ -85,7 +85,7 @@ def test_layouts_are_deterministic_per_seed(layouts):
 
 
 def test_bad_arguments_are_named():
-    for m in (0, 21, 2.0, True):
+    for m in (0, 201, 2.0, True):
         with pytest.raises(ValueError, match=f'm must be .*got {m!r}'):
             random_layout_mission(m, 0)
     with pytest.raises(ValueError, match='seed must be .*got -1'):
@@ -99,12 +99,12 @@ def test_bad_arguments_are_named():
 
 
 @pytest.mark.parametrize('text, expected', [('preset', None), ('random:1', 1),
-                                            ('random:6', 6), ('random:20', 20)])
+                                            ('random:6', 6), ('random:20', 20), ('random:200', 200)])
 def test_parse_layout(text, expected):
     assert parse_layout(text) == expected
 
 
-@pytest.mark.parametrize('text', ['random:0', 'random:21', 'random:', 'random:x',
+@pytest.mark.parametrize('text', ['random:0', 'random:201', 'random:', 'random:x',
                                   'random:-3', 'random', 'hex', ''])
 def test_parse_layout_names_what_it_rejects(text):
     with pytest.raises(ValueError, match=repr(text)):

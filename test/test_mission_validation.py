@@ -252,5 +252,12 @@ def test_empty_targets(expect_error, mission_with):
 
 def test_too_many_targets(expect_error, mission_with):
     targets = [{'name': f't{i}', 'prior_mean': [i, 0], 'prior_cov': [[1, 0], [0, 1]]}
-               for i in range(21)]
-    expect_error(mission_with([(('targets',), targets)]), 'targets', 'at most 20')
+               for i in range(201)]
+    expect_error(mission_with([(('targets',), targets)]), 'targets', 'at most 200')
+
+
+def test_two_hundred_targets_are_accepted(mission_with):
+    from activeloc_ros.mission.config import mission_from_dict
+    targets = [{'name': f't{i}', 'prior_mean': [100.0 * i, 0], 'prior_cov': [[1, 0], [0, 1]]}
+               for i in range(200)]
+    assert mission_from_dict(mission_with([(('targets',), targets)]), 'm200').n_targets == 200

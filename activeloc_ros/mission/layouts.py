@@ -53,7 +53,7 @@ LAYOUT_STREAM = 0x1A70
 
 def parse_layout(text: str, kinds=('random',)) -> Optional[int]:
     """
-    Parse a benchmark layout: ``'preset'`` gives None, ``'<kind>:M'`` gives M (1..20).
+    Parse a benchmark layout: ``'preset'`` gives None, ``'<kind>:M'`` gives M (1..MAX_TARGETS).
 
     :param kinds: the layout kinds accepted ('random', 'close').
     :raises ValueError: naming the text, for anything else.
@@ -117,7 +117,7 @@ def random_layout_mission(m: int, seed: int, *, base: Optional[Mission] = None,
     START_OFFSET_M outside the means' bounding box on the -x side, at its mid-height, with
     yaw 0, as in ``make_hex_mission``. Deterministic per (m, seed, arguments).
 
-    :param m: number of targets (1..20).
+    :param m: number of targets (1..MAX_TARGETS).
     :param seed: seed (int >= 0) of the layout and of the truths.
     :param min_spacing_m: minimum distance between means (default MIN_SPACING_R * R, R the
         base grid radius).

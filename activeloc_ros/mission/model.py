@@ -20,8 +20,9 @@ from activeloc_ros.mission import fields, schema
 from activeloc_ros.mission.units import fov_rad_to_deg
 import numpy as np
 
-#: Most targets a mission may have.
-MAX_TARGETS = 20
+#: Most targets a mission may have (beyond ~18 the exact global DP does not fit in memory;
+#: the approximate planner serves any number, solver.window_dp).
+MAX_TARGETS = 200
 #: A target name is used in ROS topic names (``/targets/<name>/estimate``).
 TARGET_NAME_RE = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
 
