@@ -97,12 +97,55 @@ def _register_precompute(subparsers):
                         help='policy file to write (.npz)')
     parser.add_argument('--json', action='store_true',
                         help='print exactly one JSON object with the statistics on stdout')
+    _add_global_arguments(parser)
     parser.set_defaults(func=_cmd_precompute)
+
+
+def _add_global_arguments(parser: argparse.ArgumentParser):
+    """Add --global, --max-memory and --window (the global planner and its budget)."""
+    parser.add_argument('--global', dest='global_mode', default='auto', metavar='MODE',
+                        help='global planner: exact (the exact global DP; refused at once '
+                             'when its estimated memory is over the budget), approx (a '
+                             'receding window of the exact DP, re-solved at each switch) or '
+                             'auto (exact within the budget, else approx; the default)')
+    parser.add_argument('--max-memory', default=None, metavar='SIZE',
+                        help='memory budget of an exact solve, e.g. 4GB, 512MB, 1.5GiB '
+                             '(default: half of physical memory, or of a cgroup or ulimit '
+                             'limit below it)')
+    parser.add_argument('--window', type=str, default=None, metavar='W',
+                        help='targets in one window of the approximate planner (default 8)')
+
+
+def _global_options(args) -> dict:
+    """Return precompute's global_mode, max_memory and window; MissionError naming a bad one."""
+    from activeloc_ros.solver.memory import parse_size
+    from activeloc_ros.solver.precompute import check_global_mode
+    from activeloc_ros.solver.window_dp import check_window
+    try:
+        mode = check_global_mode(args.global_mode)
+    except ValueError as exc:
+        raise MissionError('--global', '', str(exc)) from None
+    try:
+        budget = None if args.max_memory is None else parse_size(args.max_memory)
+    except ValueError as exc:
+        raise MissionError('--max-memory', '', str(exc)) from None
+    window = None
+    if args.window is not None:
+        try:
+            try:
+                value = int(args.window)
+            except ValueError:
+                value = args.window  # check_window names it
+            window = check_window(value)
+        except ValueError as exc:
+            raise MissionError('--window', '', str(exc)) from None
+    return {'global_mode': mode, 'max_memory': budget, 'window': window}
 
 
 def _cmd_precompute(args) -> int:
     from activeloc_ros.offline import run_precompute
-    return run_precompute(args.mission, args.output, as_json=args.json)
+    return run_precompute(args.mission, args.output, as_json=args.json,
+                          **_global_options(args))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -222,11 +265,16 @@ def _register_bench(subparsers):
     commands.required = True
     solver = commands.add_parser(
         'solver', help='states, seconds and peak memory of the solves for M = 2..16',
-        description='Precompute hexagonal-lattice missions (make_hex_mission) for each M, '
-                    'each in a fresh process, and report local/global states, seconds and '
-                    'peak RSS as a markdown table and JSON.')
+        description='Precompute hexagonal-lattice (or random) missions for each M, each in a '
+                    'fresh process, and report local/global states, seconds, peak RSS and '
+                    'the global mode that ran (and the exact estimate) as a markdown table '
+                    'and JSON.')
     solver.add_argument('--targets', default='2-16', metavar='RANGE',
                         help='M values, e.g. "2-16" or "4,10,14" (default: 2-16)')
+    _add_global_arguments(solver)
+    solver.add_argument('--layout', default='hex', choices=('hex', 'random'),
+                        help='missions: hex lattices (make_hex_mission, the default) or random '
+                             'layouts (random_layout_mission(M, seed=0))')
     solver.add_argument('--repeats', type=int, default=1,
                         help='runs per M; the median total is reported (default: 1)')
     solver.add_argument('-o', '--output', default='bench/solver.json', metavar='FILE',
@@ -360,8 +408,9 @@ def _parse_range(text: str):
         except ValueError:
             raise MissionError('--targets', '', f'not a range of integers: {text!r}') from None
         values.extend(range(lo_i, hi_i + 1))
-    if not values or min(values) < 1 or max(values) > 20:
-        raise MissionError('--targets', '', f'M must be within 1..20, got {text!r}')
+    from activeloc_ros.mission.model import MAX_TARGETS
+    if not values or min(values) < 1 or max(values) > MAX_TARGETS:
+        raise MissionError('--targets', '', f'M must be within 1..{MAX_TARGETS}, got {text!r}')
     return values
 
 
@@ -443,7 +492,8 @@ def _cmd_bench_solver(args) -> int:
     from activeloc_ros.bench import solver
     if args.repeats < 1:
         raise MissionError('--repeats', '', f'must be >= 1, got {args.repeats}')
-    return solver.main(_parse_range(args.targets), args.repeats, Path(args.output))
+    return solver.main(_parse_range(args.targets), args.repeats, Path(args.output),
+                       layout=args.layout, **_global_options(args))
 
 
 # ---------------------------------------------------------------------------------------------

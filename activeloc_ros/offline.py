@@ -12,8 +12,9 @@ import resource
 import sys
 import time
 
-from activeloc_ros.mission.config import load_mission
+from activeloc_ros.mission.config import load_mission, MissionError
 from activeloc_ros.mission.model import Mission
+from activeloc_ros.solver.memory import format_size, MemoryBudgetError
 from activeloc_ros.solver.policy import Policy
 from activeloc_ros.solver.policy_file import load_policy, PolicyFileError, save_policy
 from activeloc_ros.solver.precompute import precompute
@@ -65,28 +66,46 @@ def summary_dict(policy: Policy) -> dict:
 
 def human_summary(stats: dict, out: Path) -> str:
     """Return a short human-readable report of a precompute run."""
-    loc, glo = stats['local'], stats['global']
+    loc, glo, mem = stats['local'], stats['global'], stats['memory']
     k = sorted(set(loc['K']))
+    if glo['mode'] == 'exact':
+        how = 'exact'
+    else:
+        how = (f"approx (first window of {glo['window']} targets"
+               f"{' + the tail' if glo['tail'] else ''}; re-solved online at each switch)")
     return '\n'.join([
         f"mission {stats['mission']} ({stats['targets']} targets), "
         f"sha256 {stats['mission_sha256'][:12]}...",
         f"local DP : {loc['problems']} problem(s), {loc['views']} views x "
         f"{loc['covariances']} covariances = {loc['states']:,} states, "
         f"{loc['iterations']} sweeps, {loc['seconds']:.3f} s, K = {k}",
-        f"global DP: {glo['states']:,} states x {glo['actions']} actions, "
+        f"global DP: {how}: {glo['states']:,} states x {glo['actions']} actions, "
         f"{glo['iterations']} sweeps, {glo['seconds']:.3f} s",
+        f"exact global DP: {mem['states']:,} states, estimated "
+        f"{format_size(mem['exact_bytes'])} against a budget of "
+        f"{format_size(mem['budget_bytes'])}",
         f"value at start {stats['value_at_start']:.6g}; total {stats['total_seconds']:.3f} s; "
         f"peak RSS {stats['peak_rss_mb']:.0f} MiB",
         f'policy written to {out}',
     ])
 
 
-def run_precompute(mission_arg, out, as_json: bool = False) -> int:
-    """Solve a mission and write its policy file; print a summary or one JSON object."""
+def run_precompute(mission_arg, out, as_json: bool = False, global_mode: str = 'auto',
+                   max_memory=None, window=None) -> int:
+    """
+    Solve a mission and write its policy file; print a summary or one JSON object.
+
+    :param global_mode, max_memory, window: those of :func:`precompute`.
+    :raises MissionError: an exact solve over the memory budget (its estimate and the
+        budget), or a bad option.
+    """
     mission = load_mission(mission_arg)
     progress = StageProgress(enabled=True)
     try:
-        policy = precompute(mission, progress=progress)
+        policy = precompute(mission, progress=progress, global_mode=global_mode,
+                            max_memory=max_memory, window=window)
+    except MemoryBudgetError as exc:
+        raise MissionError(mission.source, '--global', str(exc)) from None
     finally:
         progress.close()
     path = save_policy(policy, out)
@@ -106,7 +125,12 @@ def cache_dir() -> Path:
 
 
 def cached_policy(mission: Mission, log=print) -> Policy:
-    """Return the cached policy for this exact mission (by sha256), solving it if needed."""
+    """
+    Return the cached policy for this exact mission (by sha256), solving it if needed.
+
+    Solved with precompute's defaults: the exact global DP when it fits in half of this
+    machine's memory, the approximate planner beyond it.
+    """
     path = cache_dir() / f'{mission.name}-{mission.sha256[:16]}.npz'
     if path.exists():
         try:
@@ -119,5 +143,6 @@ def cached_policy(mission: Mission, log=print) -> Policy:
         save_policy(policy, path)
     except OSError as exc:
         log(f'could not cache the policy at {path}: {exc}')
-    log(f'precomputed {mission.name} in {time.perf_counter() - t0:.2f} s')
+    log(f'precomputed {mission.name} ({policy.stats["global"]["mode"]} global planner) in '
+        f'{time.perf_counter() - t0:.2f} s')
     return policy

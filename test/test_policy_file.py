@@ -71,7 +71,9 @@ def _refused(path, *words, expected=None):
 
 def test_round_trip(policy, saved):
     loaded = load_policy(saved)
-    assert sorted(loaded.arrays) == sorted(policy.arrays) == sorted(policy_file.SCHEMA)
+    assert sorted(loaded.arrays) == sorted(policy.arrays) == \
+        sorted(list(policy_file.SCHEMA) + ['global_mode'])
+    assert str(loaded.arrays['global_mode']) == 'exact'
     for name, arr in policy.arrays.items():
         got = loaded.arrays[name]
         assert got.shape == np.asarray(arr).shape, name
@@ -202,7 +204,7 @@ def test_object_array_refused(saved):
 # version and mission checks
 
 
-@pytest.mark.parametrize('version', [0, 2, 99])
+@pytest.mark.parametrize('version', [0, 3, 99])
 def test_wrong_format_version(saved, version):
     _rewrite(saved, format_version=np.array(version, dtype=np.int64))
     _refused(saved, 'format_version', str(version))
@@ -318,3 +320,102 @@ def test_missing_and_unexpected_arrays(saved, policy):
 def test_start_target_out_of_range(saved, policy):
     _rewrite(saved, start_target=np.array(policy.mission.n_targets, dtype=np.int64))
     _refused(saved, 'start_target', 'outside')
+
+
+# ---------------------------------------------------------------------------------------------
+# format version 2: the global planner's mode and window
+
+
+def _four(name='tiny_four'):
+    return mission_from_dict({
+        'name': name,
+        'grid': {'radius_m': 20.0, 'rings': 2, 'bearings': 3},
+        'covariance_space': {'n_lambda': 3, 'n_alpha': 2, 'n_theta': 3,
+                             'kappa_lambda': 6.0, 'kappa_alpha': 3.0},
+        'planner': {'rho': 0.02, 'gamma_local': 0.9, 'gamma_global': 0.99},
+        'robot': {'start': [-30.0, 0.0]},
+        'targets': [{'name': f't{i}', 'prior_mean': [60.0 * i, 10.0 * (i % 2)],
+                     'prior_cov': [[100.0, 0.0], [0.0, 100.0]]} for i in range(4)],
+    }, name)
+
+
+@pytest.fixture(scope='module')
+def approx_policy():
+    return precompute(_four(), global_mode='approx', window=2)
+
+
+def test_an_exact_policy_holds_every_target_as_its_window(policy):
+    a = policy.arrays
+    m = policy.mission.n_targets
+    assert str(a['global_mode']) == 'exact' and int(a['window_size']) == m
+    np.testing.assert_array_equal(a['window_targets'], np.arange(m))
+    assert int(a['tail_target']) == -1
+
+
+def test_approx_round_trip(approx_policy, tmp_path):
+    path = save_policy(approx_policy, tmp_path / 'approx.npz')
+    loaded = load_policy(path, expected=approx_policy.mission)
+    assert sorted(loaded.arrays) == sorted(approx_policy.arrays)
+    for name, arr in approx_policy.arrays.items():
+        np.testing.assert_array_equal(loaded.arrays[name], arr, err_msg=name)
+    a = loaded.arrays
+    assert str(a['global_mode']) == 'approx' and int(a['window_size']) == 2
+    # two window targets and the tail: a DP over 3 targets
+    n_e, k1 = a['entry_views'].size, a['trajectory_view'].shape[-1]
+    assert a['global_value'].shape == (8, 3, n_e, k1)
+    assert a['window_targets'].shape == (2,)
+    assert 0 <= int(a['tail_target']) < 4
+    assert int(a['tail_target']) not in a['window_targets'].tolist()
+
+
+def test_a_version_1_file_loads_as_an_exact_policy(saved, policy):
+    data = _raw(saved)
+    for name in ('global_mode', 'window_size', 'window_targets', 'tail_target'):
+        data.pop(name)
+    data['format_version'] = np.array(1, dtype=np.int64)
+    with open(saved, 'wb') as fh:
+        np.savez(fh, **data)
+    loaded = load_policy(saved, expected=policy.mission)
+    for name, arr in policy.arrays.items():
+        np.testing.assert_array_equal(loaded.arrays[name], arr, err_msg=name)
+
+
+def test_a_version_1_file_with_version_2_arrays_refused(saved):
+    _rewrite(saved, format_version=np.array(1, dtype=np.int64))
+    _refused(saved, 'unexpected', 'version 1')
+
+
+@pytest.mark.parametrize('value', ['bogus', 3])
+def test_a_bad_global_mode_refused(saved, value):
+    _rewrite(saved, global_mode=np.array(value))
+    _refused(saved, 'global_mode')
+
+
+def test_an_exact_policy_with_a_partial_window_refused(saved, policy):
+    # two targets: a window of one with the other as its tail is not an exact policy
+    a = policy.arrays
+    _rewrite(saved, window_targets=np.array([0], dtype=np.int64),
+             tail_target=np.array(1, dtype=np.int64), window_size=np.array(1, dtype=np.int64))
+    _refused(saved, 'exact', 'window')
+    assert a['global_value'].shape[1] == 2
+
+
+@pytest.mark.parametrize('change, words', [
+    ({'window_targets': np.array([3, 1], dtype=np.int64)}, ('window_targets', 'increasing')),
+    ({'window_targets': np.array([1, 1], dtype=np.int64)}, ('window_targets', 'increasing')),
+    ({'window_size': np.array(1, dtype=np.int64)}, ('window_targets',)),
+    ({'window_size': np.array(0, dtype=np.int64)}, ('window_size',)),
+    ({'window_size': np.array(17, dtype=np.int64)}, ('window_size',)),
+    ({'window_targets': np.array([0, 4], dtype=np.int64)}, ('window_targets', 'outside')),
+])
+def test_a_bad_approx_window_refused(approx_policy, tmp_path, change, words):
+    path = save_policy(approx_policy, tmp_path / 'approx.npz')
+    _rewrite(path, **change)
+    _refused(path, *words)
+
+
+def test_an_approx_tail_inside_its_window_refused(approx_policy, tmp_path):
+    path = save_policy(approx_policy, tmp_path / 'approx.npz')
+    first = int(approx_policy.arrays['window_targets'][0])
+    _rewrite(path, tail_target=np.array(first, dtype=np.int64))
+    _refused(path, 'tail_target')

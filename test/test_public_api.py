@@ -14,7 +14,7 @@ import numpy as np
 
 SIGNATURES = {
     'load_mission': ['name_or_path'],
-    'precompute': ['mission', 'progress', 'workers'],
+    'precompute': ['mission', 'progress', 'workers', 'global_mode', 'max_memory', 'window'],
     'save_policy': ['policy', 'path'],
     'load_policy': ['path', 'expected'],
     'cached_policy': ['mission', 'log'],
@@ -27,6 +27,7 @@ SIGNATURES = {
 }
 # Parameters added after the first release are keyword-only, so positional calls keep working.
 KEYWORD_ONLY = {'draw_truths': ['mode'],
+                'precompute': ['global_mode', 'max_memory', 'window'],
                 'run_mission': ['detections', 'clutter_rate', 'association', 'world']}
 TYPES = ('Action', 'Mission', 'MissionError', 'MissionResult', 'Planner', 'Policy',
          'PolicyFileError', 'TargetResult')

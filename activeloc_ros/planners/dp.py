@@ -7,17 +7,26 @@ state; the global policy, read at the step of the current trajectory whose predi
 covariance best matches the live one, decides when to switch (README, "Online execution").
 While the current target's belief is a sample set the step waits; after a miss of such a
 target the search phase of :class:`~activeloc_ros.planners.base.Planner` takes over.
+
+An approximate policy (``global_mode`` approx, :mod:`activeloc_ros.solver.window_dp`) holds
+the global DP of one window of targets (and the tail standing for the rest): the global
+state indexes the window's bitmask, and on every switch the window of the target switched
+to is solved again (:meth:`DPPlanner.resolve_seconds` records how long each took). An exact
+policy's window is every target and is never solved again.
 """
 
 from dataclasses import dataclass
 from typing import Callable, List, Optional, Sequence, Tuple
 
-from activeloc_ros.persistence import StateReader
+from activeloc_ros.persistence import StateError, StateReader
 from activeloc_ros.planners.base import (
     Action, CLOSED, Estimate, facing, FAILED, OPEN, Planner,
 )
 from activeloc_ros.solver.covspace import CovarianceSet
 from activeloc_ros.solver.policy import Policy
+from activeloc_ros.solver.window_dp import (
+    choose_window, solve_window, tables_from_arrays, window_mask,
+)
 from activeloc_ros.world.world import LAZY_MARGIN_M, LAZY_REACH
 import numpy as np
 
@@ -94,6 +103,15 @@ class DPPlanner(Planner):
         self.global_policy = a['global_policy']
         m = mission.n_targets
         self.v = (1 << m) - 1
+        # The global DP's window: every target (exact), or the one solved last (approx).
+        self.approx = str(a.get('global_mode', 'exact')) == 'approx'
+        self.window_size = int(a.get('window_size', m))
+        self.window = [int(t) for t in a.get('window_targets', range(m))]
+        self.tail = int(a.get('tail_target', -1))
+        self._index = {t: b for b, t in enumerate(self.window)}
+        self.tables = tables_from_arrays(a, self.rho, self.gamma_global) if self.approx \
+            else None
+        self.resolve_seconds: List[float] = []  # each window solved online, in seconds
         self.current: Optional[Tuple[int, int]] = None  # (target i, entry j)
         self.step = 0
         self.horizon = policy.horizon
@@ -135,30 +153,76 @@ class DPPlanner(Planner):
         Among obstacles the targets are read in the order of an upper bound, -rho times the
         straight line to the nearest entry plus gamma max_j V(v', i', j, 0), until none left
         can beat the best one read (d is at least the straight line): the far targets'
-        path lengths are seldom needed.
+        path lengths are seldom needed. An approximate policy reads its window's targets
+        and its tail (whose target is the one gone to).
         """
-        others = [i2 for i2 in range(len(self.targets)) if i2 != exclude]
+        vw = self._mask(v_after)
+        others = [(i2, self._slot(i2)) for i2 in self._candidates() if i2 != exclude]
         order, bound = others, None
         if self.world is not None:
             bound = {}
-            for i2 in others:
+            for i2, b in others:
                 loc = self.locals[self.target_local[i2]]
                 pts = np.asarray(estimates[i2][0]) + loc.views[self.entry_views]
                 near = float(np.min(np.linalg.norm(pts - position, axis=1)))
                 bound[i2] = -self.rho * near + self.gamma_global * float(
-                    np.max(self.global_value[v_after, i2, :, 0]))
-            order = sorted(others, key=lambda i2: -bound[i2])
+                    np.max(self.global_value[vw, b, :, 0]))
+            order = sorted(others, key=lambda c: -bound[c[0]])
         best = (-np.inf, None, None)
-        for i2 in order:
+        for i2, b in order:
             if bound is not None and bound[i2] <= best[0]:
                 break
             j2, d = self._entry_choice(i2, estimates[i2][0], position)
             if not np.isfinite(d):
                 continue  # no allowed view of i2 can be reached from here
-            q = -self.rho * d + self.gamma_global * self.global_value[v_after, i2, j2, 0]
+            q = -self.rho * d + self.gamma_global * self.global_value[vw, b, j2, 0]
             if q > best[0] or (q == best[0] and best[1] is not None and i2 < best[1]):
                 best = (q, i2, j2)
         return best
+
+    # --- the global DP's window ------------------------------------------------------
+    def _candidates(self) -> List[int]:
+        """Return the targets a switch may go to: the window's (and the tail's target)."""
+        if not self.approx:
+            return list(range(len(self.targets)))
+        return self.window + ([self.tail] if self.tail >= 0 else [])
+
+    def _slot(self, target: int) -> int:
+        """Return target's index in the global DP (the tail's is the window's size)."""
+        if not self.approx:
+            return target
+        return self._index[target] if target in self._index else len(self.window)
+
+    def _mask(self, v: int) -> int:
+        """Return the global DP's visitation vector of the open targets v."""
+        return window_mask(v, self.window, self.tail >= 0) if self.approx else v
+
+    def _open(self) -> List[int]:
+        return [t for t in range(len(self.targets)) if (self.v >> t) & 1]
+
+    def _resolve(self, target: int, entry: int) -> None:
+        """
+        Solve the window of `target` entered at `entry` (approx), unless it is the same.
+
+        The window: target and the open targets nearest to that entry (prior-centred, as
+        the policy's tables), and the tail for the open ones outside it.
+        """
+        tables = self.tables
+        tables.world = self.world
+        window, tail = choose_window(tables, self._open(), tables.entry_positions[target, entry],
+                                     self.window_size, current=target)
+        if set(window) <= set(self.window) and tail == self.tail:
+            return  # its DP already holds every state of these targets, with the same tail
+        self._set_window(window, tail)
+
+    def _set_window(self, window: List[int], tail: int) -> None:
+        """Solve the global DP of `window` with `tail` and read it from now on."""
+        outside = sorted(set(self._open()) - set(window))
+        sol = solve_window(self.tables, window, tail, outside)
+        self.resolve_seconds.append(sol.seconds)
+        self.window, self.tail = [int(t) for t in sol.targets], int(tail)
+        self._index = {t: b for b, t in enumerate(self.window)}
+        self.global_value, self.global_policy = sol.value, sol.policy
 
     def matched_step(self, target: int, entry: int, cov) -> int:
         """
@@ -232,6 +296,8 @@ class DPPlanner(Planner):
         self.current = (target, j)
         self.step = 0
         self.stuck = 0
+        if self.approx:
+            self._resolve(target, j)  # the robot is stopped: it switches now
         # From the entry state, go straight to the local policy's first view: the entry
         # is only a waypoint, and skipping it never lengthens the path.
         return self._local_action(target, int(self.entry_views[j]), estimates, position)
@@ -281,14 +347,40 @@ class DPPlanner(Planner):
             self.stuck = 0
         else:
             self._match_step(i, j, estimates[i][1])
-        u = int(self.global_policy[self.v, i, j, self.step])
+        slot = self._slot(i)
+        u = int(self.global_policy[self._mask(self.v), slot, j, self.step])
         if u == 0:
+            if self.approx and set(self._open()) - set(self.window):
+                return self._stop_window(i, position, estimates)
             self.done_reason = 'global policy: null action (mission complete)'
             return None
-        if u == i + 1:
+        if u == slot + 1:
             view = self.nearest_view(i, estimates[i][0], position)
             return self._local_action(i, view, estimates, position)
-        return self._switch_to(u - 1, position, estimates, clear=i)
+        target = u - 1 if not self.approx else \
+            (self.window[u - 1] if u - 1 < len(self.window) else self.tail)
+        return self._switch_to(target, position, estimates, clear=i)
+
+    def _stop_window(self, i: int, position, estimates) -> Optional[Action]:
+        """
+        Approx: the window's DP stops at target i while targets outside it are open.
+
+        Target i is closed (going on there is worth nothing), the window of the open
+        targets nearest to the robot is solved, and the start rule picks the next target
+        (the mission ends if that is worth nothing).
+        """
+        self.v &= ~(1 << i)
+        if self.targets[i].status == OPEN:
+            self.targets[i].status = CLOSED
+        tables = self.tables
+        tables.world = self.world
+        window, tail = choose_window(tables, self._open(), position, self.window_size)
+        self._set_window(window, tail)
+        q, i2, _ = self._best_switch(self.v, position, estimates, exclude=i)
+        if i2 is None or q <= 0.0:
+            self.done_reason = 'global policy: null action (mission complete)'
+            return None
+        return self._switch_to(i2, position, estimates, clear=None)
 
     def _match_step(self, i: int, j: int, cov) -> None:
         # The step whose predicted covariance matches the live one, never backwards. The
@@ -318,9 +410,17 @@ class DPPlanner(Planner):
 
     # --- crash-safe state -----------------------------------------------------------
     def _own_state(self) -> dict:
-        """Return v (the open targets' bits), the current (target, entry), step and stuck."""
-        return {'v': self.v, 'current': None if self.current is None else list(self.current),
-                'step': self.step, 'stuck': self.stuck}
+        """
+        Return v (the open targets' bits), the current (target, entry), step and stuck.
+
+        Approx: also the window's targets and the tail's target (its DP is solved again on
+        restore: the same window, tail and open targets give the same solution).
+        """
+        own = {'v': self.v, 'current': None if self.current is None else list(self.current),
+               'step': self.step, 'stuck': self.stuck}
+        if self.approx:
+            own.update(window=list(self.window), tail=self.tail)
+        return own
 
     def _restore_own(self, reader: StateReader) -> Callable[[], None]:
         m = len(self.targets)
@@ -333,7 +433,21 @@ class DPPlanner(Planner):
                                              len(self.entry_views) - 1))
         step = reader.integer('step', 0, self.horizon)
         stuck = reader.integer('stuck', 0, STUCK_LIMIT - 1)
+        window = None
+        if self.approx:
+            items = reader.items('window', max_length=self.window_size)
+            window = [StateReader.check_int(t, reader.path(f'window[{n}]'), 0, m - 1)
+                      for n, t in enumerate(items)]
+            if not window or window != sorted(set(window)):
+                raise StateError(f'{reader.path("window")}: must be 1..{self.window_size} '
+                                 'distinct targets in increasing order')
+            tail = reader.integer('tail', -1, m - 1)
+            if tail in window:
+                raise StateError(f'{reader.path("tail")}: {tail} must be -1 or a target '
+                                 'outside the window')
 
         def apply() -> None:
             self.v, self.current, self.step, self.stuck = v, current, step, stuck
+            if window is not None and (window != self.window or tail != self.tail):
+                self._set_window(window, tail)
         return apply

@@ -16,12 +16,20 @@ from activeloc_ros.mission.config import load_mission_text
 from activeloc_ros.mission.model import Mission
 from activeloc_ros.persistence import atomic_write
 from activeloc_ros.solver.policy import Policy
+from activeloc_ros.solver.window_dp import MAX_WINDOW
 import numpy as np
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""Version 2 added the global planner's mode and window (`global_mode`, `window_size`,
+`window_targets`, `tail_target`); a version 1 file is an exact policy and still loads."""
+READABLE_VERSIONS = (1, 2)
+
+GLOBAL_MODES = ('exact', 'approx')
 
 # name: (dtype kind, shape spec); shape letters are resolved from the mission/arrays:
-# G local problems, V views, C covariances, E entries, M targets, K1 = K + 1, S = 2^M.
+# G local problems, V views, C covariances, E entries, M targets, K1 = K + 1; the global
+# DP's window: WT targets (window_targets), WD = WT + 1 with a tail (tail_target >= 0),
+# else WT, S = 2^WD (exact: WT = WD = M).
 SCHEMA = {
     'views': ('f', ('G', 'V', 2)),
     'covariances': ('f', ('G', 'C', 2, 2)),
@@ -36,11 +44,14 @@ SCHEMA = {
     'trajectory_view': ('i', ('M', 'E', 'K1')),
     'trajectory_cov': ('i', ('M', 'E', 'K1')),
     'trajectory_steps': ('i', ('M', 'E')),
-    'global_value': ('f', ('S', 'M', 'E', 'K1')),
-    'global_policy': ('i', ('S', 'M', 'E', 'K1')),
+    'global_value': ('f', ('S', 'WD', 'E', 'K1')),
+    'global_policy': ('i', ('S', 'WD', 'E', 'K1')),
     'value_at_start': ('f', ()),
     'start_target': ('i', ()),
     'start_entry': ('i', ()),
+    'window_size': ('i', ()),
+    'window_targets': ('i', ('WT',)),
+    'tail_target': ('i', ()),
 }
 
 # Integer arrays and the exclusive upper bound of their values.
@@ -53,9 +64,10 @@ RANGES = {
     'trajectory_view': 'V',
     'trajectory_cov': 'C',
     'trajectory_steps': 'K1',
-    'global_policy': 'M1',
+    'global_policy': 'WD1',
     'start_target': 'M',
     'start_entry': 'E',
+    'window_targets': 'M',
 }
 
 
@@ -72,6 +84,7 @@ def save_policy(policy: Policy, path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = dict(policy.arrays)
+    payload.setdefault('global_mode', np.array('exact'))
     payload['format_version'] = np.array(FORMAT_VERSION, dtype=np.int64)
     payload['mission_yaml'] = np.array(policy.mission.canonical_yaml)
     payload['mission_sha256'] = np.array(policy.mission.sha256)
@@ -128,13 +141,23 @@ def load_policy(path, expected: Mission = None) -> Policy:
         raise PolicyFileError(f'{path}: missing entry format_version')
     if version.shape != () or version.dtype.kind not in 'iu':
         raise PolicyFileError(f'{path}: format_version must be an integer scalar')
-    if int(version) != FORMAT_VERSION:
+    if int(version) not in READABLE_VERSIONS:
         raise PolicyFileError(f'{path}: format_version is {int(version)}, this build reads '
-                              f'version {FORMAT_VERSION}; re-run activeloc precompute')
+                              f'versions {", ".join(map(str, READABLE_VERSIONS))}; re-run '
+                              'activeloc precompute')
     text = _text(path, arrays, 'mission_yaml')
     sha = _text(path, arrays, 'mission_sha256')
     arrays.pop('mission_yaml')
     arrays.pop('mission_sha256')
+    if int(version) == 1:
+        mode = 'exact'
+        for name in ('global_mode',) + V2_ARRAYS:
+            if name in arrays:
+                raise PolicyFileError(f'{path}: unexpected arrays [{name!r}] in a version 1 '
+                                      'file')
+    else:
+        mode = _text(path, arrays, 'global_mode')
+        arrays.pop('global_mode')
     if hashlib.sha256(text.encode('utf-8')).hexdigest() != sha:
         raise PolicyFileError(f'{path}: embedded mission does not match its sha256 '
                               '(file edited or corrupt)')
@@ -149,12 +172,33 @@ def load_policy(path, expected: Mission = None) -> Policy:
                                     base_dir=str(path.parent))
     except ValueError as exc:
         raise PolicyFileError(f'{path}: embedded mission is invalid: {exc}') from None
+    if int(version) == 1:  # an exact policy: its window is every target
+        m = mission.n_targets
+        arrays.update(window_size=np.array(m, dtype=np.int64),
+                      window_targets=np.arange(m, dtype=np.int64),
+                      tail_target=np.array(-1, dtype=np.int64))
+    arrays['global_mode'] = np.array(mode)
     validate_arrays(arrays, mission, str(path))
     return Policy(mission=expected or mission, arrays=arrays)
 
 
+V2_ARRAYS = ('window_size', 'window_targets', 'tail_target')
+
+
 def validate_arrays(arrays: dict, mission: Mission, where: str = 'policy') -> None:
-    """Check names, dtypes, shapes, finiteness and index ranges; raise PolicyFileError."""
+    """
+    Check names, dtypes, shapes, finiteness and index ranges; raise PolicyFileError.
+
+    `arrays` holds ``global_mode`` (a text scalar) beside the arrays of SCHEMA.
+    """
+    arrays = dict(arrays)
+    mode = arrays.pop('global_mode', None)
+    if mode is None:
+        raise PolicyFileError(f"{where}: missing arrays ['global_mode']")
+    if mode.shape != () or mode.dtype.kind != 'U' or str(mode[()]) not in GLOBAL_MODES:
+        raise PolicyFileError(f'{where}: global_mode must be one of {", ".join(GLOBAL_MODES)},'
+                              f' got {mode!r}')
+    mode = str(mode[()])
     missing = sorted(set(SCHEMA) - set(arrays))
     if missing:
         raise PolicyFileError(f'{where}: missing arrays {missing}')
@@ -164,8 +208,13 @@ def validate_arrays(arrays: dict, mission: Mission, where: str = 'policy') -> No
     m = mission.n_targets
     grid = mission.grid
     views = arrays['views']
+    targets, tail = arrays['window_targets'], arrays['tail_target']
+    n_window = targets.shape[0] if targets.ndim == 1 else -1
+    n_dp = n_window + (1 if tail.shape == () and tail.dtype.kind in 'iu' and int(tail) >= 0
+                       else 0)
     dims = {
-        'M': m, 'S': 1 << m, 'M1': m + 1,
+        'M': m, 'WT': n_window, 'WD': n_dp, 'WD1': n_dp + 1,
+        'S': 1 << n_dp if n_dp >= 0 else -1,
         'V': grid.n_views, 'E': grid.bearings, 'C': mission.cov_space.size,
         'G': views.shape[0] if views.ndim == 3 else -1,
         'K1': arrays['trajectory_view'].shape[-1] if arrays['trajectory_view'].ndim == 3
@@ -190,3 +239,25 @@ def validate_arrays(arrays: dict, mission: Mission, where: str = 'policy') -> No
                                   f' outside [0, {hi - 1}]')
     if dims['G'] < 1 or dims['K1'] < 1:
         raise PolicyFileError(f'{where}: empty local problems or trajectories')
+    _check_window(arrays, mode, m, where)
+
+
+def _check_window(arrays: dict, mode: str, m: int, where: str) -> None:
+    """Check the global DP's window: every target for exact, a valid window for approx."""
+    targets = arrays['window_targets']
+    tail = int(arrays['tail_target'])
+    size = int(arrays['window_size'])
+    if mode == 'exact':
+        if size != m or not np.array_equal(targets, np.arange(m)) or tail != -1:
+            raise PolicyFileError(f"{where}: an exact policy's window must be every target "
+                                  f'(window_size {m}, window_targets 0..{m - 1}, tail_target '
+                                  '-1)')
+        return
+    if not 1 <= size <= MAX_WINDOW:
+        raise PolicyFileError(f'{where}: window_size is {size}, outside [1, {MAX_WINDOW}]')
+    if targets.size < 1 or targets.size > size or np.any(np.diff(targets) <= 0):
+        raise PolicyFileError(f'{where}: window_targets must be 1..{size} distinct targets in '
+                              'increasing order')
+    if not -1 <= tail < m or tail in targets.tolist():
+        raise PolicyFileError(f'{where}: tail_target {tail} must be -1 or a target outside '
+                              'the window')

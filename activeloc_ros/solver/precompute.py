@@ -15,9 +15,15 @@ from typing import Callable, List, Optional
 from activeloc_ros.mission.model import GridConfig, Mission
 from activeloc_ros.solver.global_dp import GlobalInputs, solve_global, start_decision
 from activeloc_ros.solver.local_dp import LocalProblem, LocalSolution, solve_local
+from activeloc_ros.solver.memory import (
+    budget_bytes, current_rss_bytes, format_size, global_dp_bytes, MemoryBudgetError,
+)
 from activeloc_ros.solver.policy import Policy
 from activeloc_ros.solver.switch_costs import switch_lengths
 from activeloc_ros.solver.trajectories import entry_trajectories
+from activeloc_ros.solver.window_dp import (
+    check_window, choose_window, DEFAULT_WINDOW, MissionTables, solve_window,
+)
 from activeloc_ros.world.world import World
 import numpy as np
 
@@ -46,13 +52,40 @@ def solve_locals(mission: Mission, grids: List[GridConfig], workers: Optional[in
         return list(pool.map(_solve_one, jobs))
 
 
+GLOBAL_MODES = ('exact', 'approx', 'auto')
+"""The global planners of precompute: the exact DP, the receding window, or by memory."""
+
+
+def check_global_mode(mode) -> str:
+    """Return `mode` if it is one of GLOBAL_MODES; ValueError naming it otherwise."""
+    if not isinstance(mode, str) or mode not in GLOBAL_MODES:
+        raise ValueError(f'global mode must be one of {", ".join(GLOBAL_MODES)}, got {mode!r}')
+    return mode
+
+
 def precompute(mission: Mission, progress: Optional[Callable[[str, float], None]] = None,
-               workers: Optional[int] = None) -> Policy:
+               workers: Optional[int] = None, *, global_mode: str = 'auto',
+               max_memory=None, window: Optional[int] = None) -> Policy:
     """
     Solve a mission into a Policy.
 
+    The global planner: ``'exact'`` solves the exact global DP over all 2^M visitation
+    vectors, and fails at once (MemoryBudgetError, before the global solve) when its
+    estimated memory (solver.memory) is over the budget; ``'approx'`` solves the receding
+    window of solver.window_dp (its first window here, the others online in the DP planner);
+    ``'auto'`` (the default) is exact within the budget, approximate beyond it.
+
     :param progress: optional callback(stage, fraction in [0, 1]).
+    :param global_mode: 'exact', 'approx' or 'auto'.
+    :param max_memory: the budget: bytes (int) or a size ('4GB', '512MB'); None: half of
+        this machine's memory (or of a cgroup or ulimit limit below it).
+    :param window: targets of one window (approx; default DEFAULT_WINDOW).
+    :raises ValueError: a bad mode, memory size or window size, naming it.
+    :raises MemoryBudgetError: 'exact' over the budget, with the estimate and the budget.
     """
+    mode = check_global_mode(global_mode)
+    budget = budget_bytes(max_memory)
+    window = DEFAULT_WINDOW if window is None else check_window(window)
     t_start = time.perf_counter()
     report = progress or (lambda stage, frac: None)
     m = mission.n_targets
@@ -97,13 +130,29 @@ def precompute(mission: Mission, progress: Optional[Callable[[str, float], None]
         traces=traces[target_local[:, None, None], traj_cov],
         entry_positions=centres[:, None, :] + views[target_local][:, entry_views],
         rho=mission.planner.rho, gamma=mission.planner.gamma_global)
-    inputs = _among_obstacles(inputs, mission, centres, views[target_local])
+    world = World.from_mission(mission)
+    memory = exact_memory(m, n_e, horizon + 1, None, world is not None)  # solve_global's threads
+    memory['budget_bytes'] = budget
+    memory['exact_fits'] = memory['exact_bytes'] <= budget
+    if mode == 'auto':
+        mode = 'exact' if memory['exact_fits'] else 'approx'
+    elif mode == 'exact' and not memory['exact_fits']:
+        raise MemoryBudgetError(over_budget_text(m, memory))
     t1 = time.perf_counter()
-    n_global = (1 << m) * m * n_e * (horizon + 1)
     report('global', 0.0)
-    glob = solve_global(inputs, progress=lambda done: report('global', done / n_global))
+    if mode == 'exact':
+        glob, start, extra = _solve_exact(mission, inputs, centres, views[target_local], report,
+                                          memory)
+    else:
+        tables = MissionTables(
+            positions=inputs.positions, traces=inputs.traces,
+            entry_positions=inputs.entry_positions, centres=centres,
+            grid_views=centres[:, None, :] + views[target_local], rho=inputs.rho,
+            gamma=inputs.gamma, world=world)
+        glob, start, extra = _solve_first_window(mission, tables, window)
+        report('global', 1.0)
     t_global = time.perf_counter() - t1
-    v_start, first, first_entry = start_decision(inputs, glob.value, mission.robot.start)
+    v_start, first, first_entry = start
     arrays = {
         'views': views,
         'covariances': covs,
@@ -124,6 +173,7 @@ def precompute(mission: Mission, progress: Optional[Callable[[str, float], None]
         'start_target': np.array(first, dtype=np.int64),
         'start_entry': np.array(first_entry, dtype=np.int64),
     }
+    arrays.update(extra)
     stats = {
         'targets': m,
         'local': {
@@ -137,15 +187,84 @@ def precompute(mission: Mission, progress: Optional[Callable[[str, float], None]
             'K': [int(s.max()) for s in steps],
         },
         'global': {
-            'states': n_global,
-            'actions': m + 1,
+            'mode': mode,
+            'states': int(glob.value.size),
+            'actions': glob.value.shape[1] + 1,
             'iterations': glob.iterations,
             'seconds': t_global,
+            'window': int(extra['window_size']),
+            'tail': bool(extra['tail_target'] >= 0),
         },
+        'memory': memory,
         'value_at_start': v_start,
         'total_seconds': time.perf_counter() - t_start,
     }
     return Policy(mission=mission, arrays=arrays, stats=stats)
+
+
+def exact_memory(m: int, n_e: int, n_steps: int, workers: Optional[int],
+                 obstacles: bool) -> dict:
+    """
+    Return the exact global DP's estimated memory (bytes) before it is solved.
+
+    ``global_dp_bytes``: what solve_global allocates; ``switch_lengths_bytes``: among
+    obstacles, the path-length table and its straight-line twin; ``process_bytes``: what
+    this process holds now (resident); ``exact_bytes``: their sum; ``states``.
+    """
+    est = global_dp_bytes(m, n_e, n_steps, workers, obstacles)
+    sources = m * n_e * n_steps + 1
+    lengths = 2 * sources * m * n_e * 8 if obstacles else 0
+    process = current_rss_bytes()
+    return {'states': est.states, 'global_dp_bytes': est.peak, 'switch_lengths_bytes': lengths,
+            'process_bytes': process, 'exact_bytes': est.peak + lengths + process}
+
+
+def over_budget_text(m: int, memory: dict) -> str:
+    """Return why an exact solve is refused: its estimate against the budget."""
+    return (f'the exact global DP of {m} targets ({memory["states"]:,} states) needs an '
+            f'estimated {format_size(memory["exact_bytes"])} (global DP '
+            f'{format_size(memory["global_dp_bytes"] + memory["switch_lengths_bytes"])} + '
+            f'this process {format_size(memory["process_bytes"])}), over the memory budget '
+            f'of {format_size(memory["budget_bytes"])}; use the approximate planner '
+            '(global mode approx or auto) or a larger budget (max memory)')
+
+
+def _solve_exact(mission, inputs, centres, grid_views, report, memory):
+    """Solve the exact global DP: (GlobalSolution, start rule, extra arrays)."""
+    m, n_e, n_k = inputs.shape
+    try:
+        inputs = _among_obstacles(inputs, mission, centres, grid_views)
+        n_global = (1 << m) * m * n_e * n_k
+        glob = solve_global(inputs, progress=lambda done: report('global', done / n_global))
+    except MemoryError:
+        raise MemoryBudgetError(
+            f'the exact global DP of {m} targets ran out of memory (estimated '
+            f'{format_size(memory["exact_bytes"])}, budget {format_size(memory["budget_bytes"])}'
+            '); use the approximate planner (global mode approx or auto) or a smaller budget'
+            ) from None
+    start = start_decision(inputs, glob.value, mission.robot.start)
+    return glob, start, {
+        'global_mode': np.array('exact'),
+        'window_size': np.array(m, dtype=np.int64),
+        'window_targets': np.arange(m, dtype=np.int64),
+        'tail_target': np.array(-1, dtype=np.int64),
+    }
+
+
+def _solve_first_window(mission, tables: MissionTables, window: int):
+    """Solve the window from the robot's start: (WindowSolution, start rule, extra arrays)."""
+    m = mission.n_targets
+    start = np.asarray(mission.robot.start, dtype=float)
+    targets, tail = choose_window(tables, range(m), start, window)
+    outside = sorted(set(range(m)) - set(targets))
+    sol = solve_window(tables, targets, tail, outside, start=start)
+    rule = (sol.value_at_start, sol.target_of(sol.start_index), sol.start_entry)
+    return sol, rule, {
+        'global_mode': np.array('approx'),
+        'window_size': np.array(window, dtype=np.int64),
+        'window_targets': sol.targets.astype(np.int64),
+        'tail_target': np.array(tail, dtype=np.int64),
+    }
 
 
 def _among_obstacles(inputs: GlobalInputs, mission: Mission, centres, grid_views):
