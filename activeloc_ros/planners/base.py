@@ -211,8 +211,12 @@ class Planner:
         return [] if self.last is None else [self.last.position]
 
     def grid_positions(self, target: int, centre) -> np.ndarray:
-        """Return the world positions (V, 2) of target's views around `centre`."""
-        raise NotImplementedError
+        """
+        Return the world positions (V, 2) of target's views around `centre` (for display).
+
+        A planner without a view grid (one from another package, say) shows none: (0, 2).
+        """
+        return np.zeros((0, 2))
 
     # --- crash-safe state (activeloc_ros.persistence) -------------------------------------
     def state(self) -> dict:
