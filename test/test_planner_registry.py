@@ -124,3 +124,8 @@ def test_the_planner_node_offers_an_entry_point_planner(example, tmp_path):
             assert node.get_parameter('budget_s').value == 1.0
         finally:
             node.destroy_node()
+
+
+def test_a_planner_without_a_view_grid_shows_none():
+    from activeloc_ros.planners.base import Planner
+    assert Planner(2).grid_positions(1, [0.0, 0.0]).shape == (0, 2)

@@ -424,9 +424,13 @@ def main(mission_arg, seeds: int, noise: str, planners: List[str], out: Path, *,
         if compute else ''
     (out / 'planners.json').write_text(json.dumps(report, indent=1) + '\n')
     (out / 'planners.md').write_text(f'{header(report)}\n\n{table}\n\n{verdicts}{compute}\n')
+    written = ['planners.json', 'planners.md', 'planners.jsonl']
+    if budgets:
+        from activeloc_ros.bench.budget_figure import budget_figure
+        budget_figure(report, out / 'budgets.png')
+        written.append('budgets.png')
     print(header(report))
     print(table)
     print(verdicts + compute)
-    print(f'wrote {out}/planners.json, {out}/planners.md and {out}/planners.jsonl',
-          file=sys.stderr)
+    print(f"wrote {', '.join(f'{out}/{name}' for name in written)}", file=sys.stderr)
     return 0
