@@ -73,8 +73,9 @@ planner:
   ros__parameters:
     mission: hex10                 # read-only: must be the mission the policy was solved for
     policy_file: ''                # read-only: .npz from `activeloc precompute`; '' = solve at start
-    planner: dp                    # read-only: dp | greedy | nearest | random
+    planner: dp                    # read-only: dp | greedy | nearest | random | arvi | an entry-point planner's name
     seed: 0                        # read-only, seed of the random baseline
+    budget_s: 1.0                  # read-only [0.001, 600] s of wall clock per arvi decision
     goal_tolerance_m: 0.25         # [1e-4, 10] m arrival tolerance (Nav2's default)
     yaw_tolerance_rad: 0.25        # [1e-4, 3.2] rad arrival heading tolerance (Nav2's default)
     goal_stall_s: 2.0              # [0.01, 600] s standing still outside the tolerance: send again
