@@ -341,7 +341,12 @@ def _four(name='tiny_four'):
 
 @pytest.fixture(scope='module')
 def approx_policy():
-    return precompute(_four(), global_mode='approx', window=2)
+    from activeloc_ros.solver import window_dp
+    saved, window_dp.USE_TAIL = window_dp.USE_TAIL, True  # the tail's arrays too
+    try:
+        return precompute(_four(), global_mode='approx', window=2)
+    finally:
+        window_dp.USE_TAIL = saved
 
 
 def test_an_exact_policy_holds_every_target_as_its_window(policy):

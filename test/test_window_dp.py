@@ -149,7 +149,10 @@ def five():
     return mission, precompute(mission, global_mode='exact')
 
 
-def test_the_window_is_the_open_targets_nearest_by_their_nearest_entry(five):
+@pytest.mark.parametrize('use_tail', [False, True])
+def test_the_window_is_the_open_targets_nearest_by_their_nearest_entry(five, use_tail,
+                                                                       monkeypatch):
+    monkeypatch.setattr(window_dp, 'USE_TAIL', use_tail)
     mission, policy = five
     ref = Ref(policy)
     tables = window_dp.tables_from_arrays(policy.arrays, ref.rho, ref.gamma)
@@ -165,7 +168,7 @@ def test_the_window_is_the_open_targets_nearest_by_their_nearest_entry(five):
         take = size - (current is not None)
         expected = sorted(([current] if current is not None else []) + others[:take])
         assert window == expected
-        assert tail == (others[take] if len(others) > take else -1)
+        assert tail == (others[take] if len(others) > take and use_tail else -1)
 
 
 def test_the_tail_is_the_base_policy_by_plain_loops(five):
@@ -182,7 +185,9 @@ def test_the_tail_is_the_base_policy_by_plain_loops(five):
 
 
 @pytest.mark.parametrize('rho, gamma', [(0.01, 0.99), (0.05, 0.9999), (0.2, 0.95)])
-def test_a_windows_start_value_is_the_best_plan_over_it_and_its_tail(rho, gamma):
+def test_a_windows_start_value_is_the_best_plan_over_it_and_its_tail(rho, gamma,
+                                                                     monkeypatch):
+    monkeypatch.setattr(window_dp, 'USE_TAIL', True)
     mission = tiny(FIVE, FIVE_COVS, rho=rho, gamma=gamma, name='five_v')
     for size in (1, 2, 3):
         policy = precompute(mission, global_mode='approx', window=size)
@@ -195,14 +200,33 @@ def test_a_windows_start_value_is_the_best_plan_over_it_and_its_tail(rho, gamma)
         assert policy.stats['value_at_start'] == pytest.approx(best, rel=1e-9, abs=1e-9)
 
 
-def test_without_the_tail_a_window_ignores_the_rest(five, monkeypatch):
+@pytest.mark.parametrize('size', [1, 2, 3])
+def test_without_the_tail_a_window_ignores_the_rest(five, size):
     mission, _ = five
-    monkeypatch.setattr(window_dp, 'USE_TAIL', False)
-    policy = precompute(mission, global_mode='approx', window=2)
+    assert not window_dp.USE_TAIL  # the default (measured, solver.window_dp)
+    policy = precompute(mission, global_mode='approx', window=size)
     assert int(policy.arrays['tail_target']) == -1
     ref = Ref(policy)
     best = ref.best_start(policy.arrays['window_targets'].tolist(), -1, None)
     assert policy.stats['value_at_start'] == pytest.approx(best, rel=1e-9, abs=1e-9)
+
+
+@pytest.mark.parametrize('mission', [tiny(FIVE, FIVE_COVS, name='five_r'), make_hex_mission(8)],
+                         ids=lambda m: m.name)
+def test_the_exact_plan_followed_in_the_model_is_worth_the_value_at_start(mission):
+    policy = precompute(mission, global_mode='exact')
+    tables = window_dp.tables_from_arrays(policy.arrays, mission.planner.rho,
+                                          mission.planner.gamma_global)
+    exact = window_dp.rollout(tables, mission.robot.start, mission.n_targets)
+    assert exact.value == pytest.approx(policy.stats['value_at_start'], rel=1e-12)
+    assert exact.solves == 1 and sorted(exact.order) == list(range(mission.n_targets))
+    # no plan is worth more than the exact one; a window's may be worth as much
+    for size in (2, 4):
+        window = window_dp.rollout(tables, mission.robot.start, size)
+        assert window.value <= exact.value + 1e-9
+        assert window.solves >= 2
+    # H of the exact plan by plain loops: the travel along the order, the traces reached
+    assert exact.distance > 0.0 and exact.objective > 0.0
 
 
 @pytest.mark.parametrize('mission', [
@@ -251,10 +275,13 @@ def test_a_bad_window_size_is_refused_naming_it(bad):
     assert repr(bad) in str(info.value)
 
 
-@pytest.fixture(scope='module')
-def hex12_approx():
+@pytest.fixture(scope='module', params=[False, True], ids=['no_tail', 'tail'])
+def hex12_approx(request):
     mission = make_hex_mission(12)
-    return mission, precompute(mission, global_mode='approx', window=4)
+    saved = window_dp.USE_TAIL
+    window_dp.USE_TAIL = request.param
+    yield mission, precompute(mission, global_mode='approx', window=4)
+    window_dp.USE_TAIL = saved
 
 
 @pytest.mark.parametrize('seed, noise', [(0, 'gaussian'), (2, 'pixel')])

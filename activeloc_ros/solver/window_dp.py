@@ -6,15 +6,29 @@ over a window instead: the current target and the W - 1 open targets nearest to 
 robot enters it (by the nearest entry, straight line or the map's path length), with the same
 local trajectories, rewards and switch rule, re-solved whenever the robot switches to a
 target (the robot is stopped then). The DP planner reads the window's policy exactly as it
-reads the exact one, its global state indexing the window's bitmask.
+reads the exact one, its global state indexing the window's bitmask; when the window's DP
+stops while open targets remain outside it, the window around the robot is solved and the
+start rule decides whether to go on.
 
-The rest of the mission, the open targets outside the window, enters the window's DP as one
-more target, the tail: entered at the entries of the outside target nearest to the window's
-centre, it pays once, at its first step, the value T_j of a base policy over the outside
-targets from that entry j (nearest first: each target entered at its nearest entry and
-followed along its local trajectory for the number of steps that maximises its own
-discounted return, a target whose switch and return do not pay being skipped), and nothing
-after. Without it a window ignores everything beyond itself (zero value for leaving it).
+Optionally (USE_TAIL) the open targets outside the window enter its DP as one more target,
+the tail: entered at the entries of the outside target nearest to the window's centre, it
+pays once, at its first step, the value T_j of a base policy over the outside targets from
+that entry j (nearest first: each target entered at its nearest entry and followed along
+its local trajectory for the number of steps that maximises its own discounted return, a
+target whose switch and return do not pay being skipped), and ends the mission. Without it
+a window ignores everything beyond itself (zero value for leaving it).
+
+The choice, by measurement (:func:`rollout`: each plan followed in the DP's own model, so
+without the closed loop's noise; hex lattices M = 5..14 and random layouts M = 6..12 seeds
+0-4, 45 missions, each window smaller than M): the plan's H against the exact plan's, mean
+(worst) over the missions, without the tail: W = 4 +1.7 % (+9.8 %), W = 6 +1.1 % (+13.1 %),
+W = 8 -0.0 % (+4.9 %), W = 10 -0.1 % (+3.5 %, 71 % of the plans the exact one); with the
+tail: W = 4 +2.4 % (+21.6 %), 6 +0.8 % (+17.7 %), 8 +0.6 % (+10.0 %), 10 +0.6 % (+7.4 %).
+A tail at one point bends the window's tour towards it (a variant with an exit at each of
+the E outside targets nearest the window was worse still, W = 4: +3.5 % (+30 %)), and the
+closed loop agreed (hex M = 5..14, seeds 0-4, both noise modes: the tail's mean H gap was
+larger at every W). One window solve took 0.07 s at W = 8 and 0.11 s at W = 10 (mean, one
+thread, a busy 2-core machine), within the 0.5 s a switch may take: W = 10, no tail.
 
 A window as large as the mission holds every target in index order and has no tail: its DP
 is the exact global DP itself, input for input.
@@ -28,11 +42,11 @@ from activeloc_ros.solver.global_dp import GlobalInputs, solve_global, start_dec
 from activeloc_ros.solver.switch_costs import switch_lengths
 import numpy as np
 
-#: The window size `auto` and `approx` use unless told otherwise (README, "Performance").
-DEFAULT_WINDOW = 8
+#: The window size `auto` and `approx` use unless told otherwise (module docstring).
+DEFAULT_WINDOW = 10
 
-#: Whether a window's DP has the tail (the measured choice, README "Performance").
-USE_TAIL = True
+#: Whether a window's DP has the tail (measured worse: module docstring).
+USE_TAIL = False
 
 #: Largest window accepted: the DP of a window of W targets has 2^W W E (K + 1) states.
 MAX_WINDOW = 16
@@ -153,21 +167,34 @@ def tail_values(tables: MissionTables, tail: int, outside: Sequence[int]) -> np.
     Target `tail` first, for gain_steps from that entry, then the other `outside` targets
     nearest first (module docstring); a switch is one step, as in the global DP.
     """
-    rho, gamma = tables.rho, tables.gamma
     n_e = tables.entry_positions.shape[1]
-    rest = np.asarray([t for t in outside if t != tail], dtype=np.int64)
-    steps = tables.gain_steps[tail]
-    value = tables.gain[tail].copy()
-    t = steps.astype(float)  # steps taken since entering `tail`, per chain (E,)
-    pos = tables.positions[tail, np.arange(n_e), steps]  # (E, 2)
+    return chain_values(tables, np.full(n_e, tail), np.arange(n_e), outside)
+
+
+def chain_values(tables: MissionTables, firsts, entries, outside: Sequence[int]) -> np.ndarray:
+    """
+    Return the base policy's discounted return (C,) of chains starting at firsts[c] (C,).
+
+    Chain c enters target firsts[c] at entry entries[c] and follows it for gain_steps,
+    then the other `outside` targets nearest first, each entered at its nearest entry and
+    skipped (without moving) if its switch and return do not pay.
+    """
+    rho, gamma = tables.rho, tables.gamma
+    firsts = np.asarray(firsts, dtype=np.int64)
+    entries = np.asarray(entries, dtype=np.int64)
+    rest = np.asarray(sorted({int(t) for t in outside}), dtype=np.int64)
+    steps = tables.gain_steps[firsts, entries]
+    value = tables.gain[firsts, entries].copy()
+    t = steps.astype(float)  # steps taken since entering the first target, per chain
+    pos = tables.positions[firsts, entries, steps]  # (C, 2)
     if rest.size == 0:
         return value
-    entries = tables.entry_positions[rest]  # (R, E, 2)
-    left = np.ones((n_e, rest.size), dtype=bool)
-    chains = np.arange(n_e)
+    points = tables.entry_positions[rest]  # (R, E, 2)
+    left = rest[None, :] != firsts[:, None]  # (C, R)
+    chains = np.arange(firsts.size)
     for _ in range(rest.size):
         # Nearest entry of every target left, from each chain's position (straight line).
-        d_all = np.linalg.norm(entries[None] - pos[:, None, None, :], axis=-1)  # (E, R, E)
+        d_all = np.linalg.norm(points[None] - pos[:, None, None, :], axis=-1)  # (C, R, E)
         j_near = np.argmin(d_all, axis=-1)
         d = np.take_along_axis(d_all, j_near[..., None], -1)[..., 0]
         d = np.where(left, d, np.inf)
@@ -187,6 +214,12 @@ def tail_values(tables: MissionTables, tail: int, outside: Sequence[int]) -> np.
     return value
 
 
+def tail_exits(tables: MissionTables, tail: int):
+    """Return the tail's exits: (targets (E,), entries (E,)), every entry of `tail`."""
+    n_e = tables.entry_positions.shape[1]
+    return np.full(n_e, int(tail), dtype=np.int64), np.arange(n_e, dtype=np.int64)
+
+
 @dataclass
 class WindowSolution:
     """
@@ -196,6 +229,7 @@ class WindowSolution:
     is then not in the DP); value, policy (2^W', W', E, K + 1) with W' = W (+ 1 with a
     tail, its index W); actions 0 = null, b + 1 = u of window index b; states, seconds.
     value_at_start, start_index (window index), start_entry: the start rule from `start`.
+    exits (E,) and exit_points (E, 2): the tail's targets and points by entry (with a tail).
     """
 
     targets: np.ndarray
@@ -208,36 +242,47 @@ class WindowSolution:
     value_at_start: float = float('nan')
     start_index: int = -1
     start_entry: int = -1
+    exits: Optional[np.ndarray] = None
+    exit_points: Optional[np.ndarray] = None
 
     @property
     def size(self) -> int:
         """Return W' (window targets, + 1 for the tail)."""
         return self.value.shape[1]
 
-    def target_of(self, index: int) -> int:
-        """Return the mission target of window index `index` (the tail's target for W)."""
-        return int(self.targets[index]) if index < len(self.targets) else int(self.tail)
+    def target_of(self, index: int, entry: Optional[int] = None) -> int:
+        """Return the target of window index `index` (the tail's: its exit `entry`'s)."""
+        if index < len(self.targets):
+            return int(self.targets[index])
+        return int(self.tail if entry is None or self.exits is None else self.exits[entry])
+
+    def exit_from(self, position) -> int:
+        """Return the tail's exit nearest to position (first on ties), as a switch takes."""
+        d = np.linalg.norm(self.exit_points - np.asarray(position, dtype=float), axis=-1)
+        return int(np.argmin(d))
 
 
 def tail_trajectory(tables: MissionTables, tail: int, outside: Sequence[int]):
     """
-    Return the tail's positions (E, K + 1, 2) and traces (E, K + 1) in the window's DP.
+    Return the tail's entries (E, 2), positions (E, K + 1, 2) and traces (E, K + 1).
 
-    From entry j its first step pays T_j (tail_values) and ends the mission: it leads to a
-    point so far away (FAR) that no switch from there pays, and the step's trace drop pays
-    that distance back, (1 - rho) sqrt(tr_0 - tr_1) - rho FAR = T_j with tr_1 = 0 (eq. 17).
-    A T_j <= 0 is a step that never pays (tr_0 = 0).
+    Its entries are its exits (tail_exits). From exit j its first step pays T_j (the base
+    policy from that exit, chain_values) and ends the mission: it leads to a point so far
+    away (FAR) that no switch from there pays, and the step's trace drop pays that distance
+    back, (1 - rho) sqrt(tr_0 - tr_1) - rho FAR = T_j with tr_1 = 0 (eq. 17). A T_j <= 0 is
+    a step that never pays (tr_0 = 0).
     """
     n_k = tables.traces.shape[-1]
-    entries = tables.entry_positions[tail]
+    targets, entries = tail_exits(tables, tail)
+    points = tables.entry_positions[targets, entries]
     far = tail_distance(tables)
-    positions = np.repeat(entries[:, None, :], n_k, axis=1)
+    positions = np.repeat(points[:, None, :], n_k, axis=1)
     positions[:, 1:, 0] += far
-    t_j = tail_values(tables, tail, outside)
-    traces = np.zeros((entries.shape[0], n_k))
+    t_j = chain_values(tables, targets, entries, outside)
+    traces = np.zeros((points.shape[0], n_k))
     traces[:, 0] = np.where(t_j > 0.0, np.square((t_j + tables.rho * far) / (1.0 - tables.rho)),
                             0.0)
-    return positions, traces
+    return points, positions, traces
 
 
 def tail_distance(tables: MissionTables) -> float:
@@ -256,10 +301,12 @@ def window_inputs(tables: MissionTables, targets: Sequence[int], tail: int,
     idx = np.asarray(list(targets) + ([tail] if tail >= 0 else []), dtype=np.int64)
     positions = tables.positions[idx].copy()
     traces = tables.traces[idx].copy()
+    entry_positions = tables.entry_positions[idx].copy()
     if tail >= 0 and tables.rho > 0.0:
-        positions[-1], traces[-1] = tail_trajectory(tables, tail, outside)
+        entry_positions[-1], positions[-1], traces[-1] = tail_trajectory(tables, tail,
+                                                                         outside)
     inputs = GlobalInputs(positions=positions, traces=traces,
-                          entry_positions=tables.entry_positions[idx], rho=tables.rho,
+                          entry_positions=entry_positions, rho=tables.rho,
                           gamma=tables.gamma)
     if tables.world is None:
         return inputs
@@ -290,6 +337,9 @@ def solve_window(tables: MissionTables, targets: Sequence[int], tail: int,
     glob = solve_global(inputs, workers=workers)
     sol = WindowSolution(targets=targets, tail=int(tail), value=glob.value, policy=glob.policy,
                          states=int(glob.value.size), seconds=0.0, iterations=glob.iterations)
+    if tail >= 0:
+        sol.exits = tail_exits(tables, tail)[0]
+        sol.exit_points = inputs.entry_positions[-1]
     if start is not None:
         sol.value_at_start, sol.start_index, sol.start_entry = start_decision(
             inputs, glob.value, start)
@@ -305,3 +355,125 @@ def window_mask(v: int, targets: Sequence[int], tail: bool) -> int:
     if tail:
         w |= 1 << len(targets)
     return w
+
+
+@dataclass
+class Rollout:
+    """
+    A plan followed in the global DP's own model (no noise): what it is worth.
+
+    value: its discounted return from the start (the exact DP's value at start is the most
+    any plan gets); objective: H = (1 - rho) sum_i sqrt(tr Sigma_i) + rho distance, with
+    each target's trace where its trajectory stopped (the prior's if never visited);
+    distance (m); order: the targets in the order visited; solves: windows solved.
+    """
+
+    value: float
+    objective: float
+    distance: float
+    order: list
+    solves: int
+
+
+def rollout(tables: MissionTables, start, size: int, max_steps: int = 100000) -> Rollout:
+    """
+    Follow the receding-window policy of `size` targets in the DP's model (no noise).
+
+    With `size` >= M the window is every target: the exact DP's plan. The DP planner's
+    rules, on prior-centred grids: the start rule, the window's policy read at (open
+    targets, current target, entry, step), one picture a step along the trajectory, a
+    switch entering the target switched to at its nearest entry and solving its window, the
+    window's stop with targets open outside it solving the robot's window and applying the
+    start rule again.
+    """
+    rho, gamma = tables.rho, tables.gamma
+    m = tables.n_targets
+    n_k = tables.traces.shape[-1]
+    r_open = open_rewards(tables.positions, tables.traces, rho)
+    start = np.asarray(start, dtype=float)
+    v = (1 << m) - 1
+    final = tables.traces[:, 0, 0].copy()  # traces where each target stands
+    state = {'sol': None, 'solves': 0}
+
+    def open_set():
+        return [t for t in range(m) if (v >> t) & 1]
+
+    def solve(window, tail):
+        outside = sorted(set(open_set()) - set(window))
+        state['sol'] = solve_window(tables, window, tail, outside)
+        state['solves'] += 1
+
+    def best_switch(pos, exclude):
+        sol = state['sol']
+        vw = window_mask(v, sol.targets, sol.tail >= 0)
+        best = (-np.inf, None, None, None)
+        cands = [(int(t), b) for b, t in enumerate(sol.targets)]
+        if sol.tail >= 0:
+            cands.append((sol.tail, len(sol.targets)))
+        for t, b in cands:
+            if t == exclude:
+                continue
+            points = tables.entry_positions[t] if b < len(sol.targets) else sol.exit_points
+            d = np.linalg.norm(points - pos, axis=-1)
+            j = int(np.argmin(d))
+            if b == len(sol.targets):
+                t = int(sol.exits[j])
+            q = -rho * d[j] + gamma * sol.value[vw, b, j, 0]
+            if q > best[0] or (q == best[0] and best[1] is not None and t < best[1]):
+                best = (q, t, j, float(d[j]))
+        return best
+
+    def enter(target, pos):
+        d = np.linalg.norm(tables.entry_positions[target] - pos, axis=-1)
+        j = int(np.argmin(d))
+        sol = state['sol']
+        window, tail = choose_window(tables, open_set(), tables.entry_positions[target, j],
+                                     size, current=target)
+        if not (set(window) <= set(sol.targets.tolist()) and tail == sol.tail):
+            solve(window, tail)
+        return j, float(d[j])
+
+    window, tail = choose_window(tables, range(m), start, size)
+    solve(window, tail)
+    q, i, _, _ = best_switch(start, -1)
+    value, distance, t, order = 0.0, 0.0, 0, []
+    if i is None or q <= 0.0:
+        return Rollout(0.0, float((1 - rho) * np.sum(np.sqrt(final))), 0.0, [], 1)
+    j, d = enter(i, start)
+    value += -rho * d
+    distance += d
+    t, k = 1, 0
+    order.append(i)
+    for _ in range(max_steps):
+        sol = state['sol']
+        slot = int(np.searchsorted(sol.targets, i)) if i in sol.targets else len(sol.targets)
+        u = int(sol.policy[window_mask(v, sol.targets, sol.tail >= 0), slot, j, k])
+        pos = tables.positions[i, j, k]
+        if u == slot + 1:  # continue: one more picture along the trajectory
+            value += gamma ** t * r_open[i, j, k]
+            distance += float(np.linalg.norm(tables.positions[i, j, min(k + 1, n_k - 1)] - pos))
+            k = min(k + 1, n_k - 1)
+            final[i] = tables.traces[i, j, k]
+            t += 1
+            continue
+        if u == 0:
+            if not set(open_set()) - set(sol.targets.tolist()):
+                break
+            v &= ~(1 << i)
+            window, tail = choose_window(tables, open_set(), pos, size)
+            solve(window, tail)
+            q, dest, _, _ = best_switch(pos, i)
+            if dest is None or q <= 0.0:
+                break
+        else:
+            dest = sol.target_of(u - 1, sol.exit_from(pos) if u - 1 == len(sol.targets)
+                                 else None)
+            v &= ~(1 << i)
+        jd, d = enter(dest, pos)
+        value += gamma ** t * (-rho * d)
+        distance += d
+        t += 1
+        i, j, k = dest, jd, 0
+        order.append(i)
+    objective = (1.0 - rho) * float(np.sum(np.sqrt(np.maximum(final, 0.0)))) + rho * distance
+    return Rollout(float(value), objective, distance, order, state['solves'])
