@@ -206,7 +206,7 @@ def _bad_pickle(tmp, good, arrays):
 
 
 def _bad_version(tmp, good, arrays):
-    return _save_npz(tmp / 'version.npz', dict(arrays, format_version=np.array(2)))
+    return _save_npz(tmp / 'version.npz', dict(arrays, format_version=np.array(99)))
 
 
 def _bad_hash(tmp, good, arrays):
@@ -240,7 +240,7 @@ BAD_POLICIES = {
     'truncated': (_bad_truncated, 'not an .npz policy file'),
     'random_bytes': (_bad_random, 'not an .npz policy file'),
     'object_array_pickle': (_bad_pickle, 'object (pickled) arrays'),
-    'wrong_format_version': (_bad_version, 'format_version is 2'),
+    'wrong_format_version': (_bad_version, 'format_version is 99'),
     'wrong_mission_hash': (_bad_hash, 'policy was computed for mission sha256'),
     'wrong_shape': (_bad_shape, 'views has shape'),
     'nan_valued': (_bad_nan, 'local_value contains non-finite values'),
