@@ -46,11 +46,18 @@ estimate or cloud is late, that outcome; without the kf's status, a sensor hit f
 new estimate is a measurement). The sensor's error ``no robot pose`` says nothing about
 visibility: the request is repeated every 0.1 s instead, within the same timeout.
 
+A planner that solves part of its policy online (the DP planner with an approximate policy:
+it solves the window of each target it switches to) decides in a worker thread, so that the
+node's executor goes on serving the other callbacks meanwhile; the robot stands still (the
+last observation is done, no goal is out) until the decision is back, which a guard
+condition hands to the executor. Other planners decide in the timer's callback.
+
 Every time (timeouts, the settle and stall times, the retry period, pose staleness) is the
 node clock's, so ``use_sim_time`` with ``/clock`` drives them; the state machine itself is
 polled by a steady timer at ``tick_hz``, which does not wait for ``/clock``.
 """
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 import math
 import time
@@ -153,9 +160,18 @@ class MissionRun:
                                     self._on_diagnostics)
         self.timer = node.create_timer(1.0 / node.get_parameter('tick_hz').value, self._tick,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # Decisions that may solve a window of the global DP run in a worker (docstring).
+        self.worker, self.deciding, self.decided = None, None, None
+        if getattr(planner, 'approx', False):
+            self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix='planner')
+            self.decided = node.create_guard_condition(self._on_decided)
 
     def destroy(self) -> None:
         """Drop the publishers, subscriptions and timer (cleanup)."""
+        if self.worker is not None:
+            self.worker.shutdown(wait=True)  # a decision under way ends first
+            self.node.destroy_guard_condition(self.decided)
+            self.worker, self.deciding = None, None
         self.node.destroy_timer(self.timer)
         self.inputs.destroy()
         for pub in (self.goal_pub, self.observe_pub, self.path_pub, self.markers_pub):
@@ -260,7 +276,8 @@ class MissionRun:
         """Take a valid RobotPose (the node's RobotPoseInput callback)."""
         now = self._now()
         self.inputs.take_pose(pose, now)
-        if self.state.decisions == 0 and self.state.phase == PlannerState.WAITING:
+        if self.state.decisions == 0 and self.state.phase == PlannerState.WAITING and \
+                self.deciding is None:
             # Before the first decision: ready for it where the robot stands (a cached
             # tree makes this a look-up from the second pose in the same cell on).
             self.planner.prepare(self.inputs.pose.centre)
@@ -406,6 +423,8 @@ class MissionRun:
             self._publish_state(reason)
 
     def _try_decide(self, now: float) -> None:
+        if self.deciding is not None:
+            return  # the worker is deciding
         if not self.active:
             self._blocked('inactive')
             return
@@ -414,10 +433,29 @@ class MissionRun:
             self._blocked(reason)
             return
         self._last_block = ''
+        inputs = (self.inputs.pose.centre.copy(), list(self.inputs.estimates),
+                  list(self.inputs.clouds))
+        if self.worker is None:
+            self._decided(*self._decide(*inputs), now)
+            return
+        self.deciding = self.worker.submit(self._decide, *inputs)
+        self.deciding.add_done_callback(lambda _: self.decided.trigger())
+
+    def _decide(self, position, estimates, clouds):
+        """Return the planner's next action and the seconds it took."""
         tic = time.perf_counter()
-        action = self.planner.next_action(self.inputs.pose.centre, self.inputs.estimates,
-                                          self.inputs.clouds)
-        self.state.latencies.append(time.perf_counter() - tic)
+        action = self.planner.next_action(position, estimates, clouds)
+        return action, time.perf_counter() - tic
+
+    def _on_decided(self) -> None:
+        """Take the worker's decision (guard condition callback, in the executor)."""
+        future, self.deciding = self.deciding, None
+        if future is not None and self.worker is not None:
+            self._decided(*future.result(), self._now())
+
+    def _decided(self, action, seconds: float, now: float) -> None:
+        """Act on a decision (taken in `seconds`): drive to its view, or end the mission."""
+        self.state.latencies.append(seconds)
         self.state.decisions += 1
         if action is None:
             self.state.phase = PlannerState.COMPLETE
@@ -433,6 +471,9 @@ class MissionRun:
         self.state.goal_attempts = 0
         self.state.phase = PlannerState.DRIVING
         self.save()  # before the goal goes out: a restart sends it again
+        if not self.active:  # deactivated while the worker decided: sent on activate
+            self.resume = True
+            return
         stamp = self._send_goal(now)
         self._publish_path(stamp)
         self._publish_markers()
