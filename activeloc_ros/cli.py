@@ -113,7 +113,7 @@ def _add_global_arguments(parser: argparse.ArgumentParser):
                              '(default: half of physical memory, or of a cgroup or ulimit '
                              'limit below it)')
     parser.add_argument('--window', type=str, default=None, metavar='W',
-                        help='targets in one window of the approximate planner (default 10)')
+                        help='targets in one window of the approximate planner (default 8)')
 
 
 def _global_options(args) -> dict:

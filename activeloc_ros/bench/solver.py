@@ -83,13 +83,18 @@ HEADER = ('|  M | mode | local states | local s | global states | global s | swe
           '|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|')
 
 
+def _count(x: float) -> str:
+    """Return a count with thousands separators, or in e-notation beyond 10^12."""
+    return f'{x:,.0f}' if x < 1e12 else f'{x:.2e}'
+
+
 def format_row(r: dict) -> str:
     """Return one markdown table row."""
     mode = r['mode'] if r['mode'] == 'exact' else f"approx W={r['window']}"
     return (f"| {r['M']:2d} | {mode} | {r['local_states']:,} | {r['local_seconds']:.3f} | "
             f"{r['global_states']:,} | {r['global_seconds']:.3f} | {r['global_iterations']} | "
             f"{r['median_total_seconds']:.3f} | {r['peak_rss_mb']:.0f} | "
-            f"{r['exact_states']:,} | {r['exact_estimate_mb']:,.0f} |")
+            f"{_count(r['exact_states'])} | {_count(r['exact_estimate_mb'])} |")
 
 
 def main(ms: List[int], repeats: int, out: Path, layout: str = 'hex',

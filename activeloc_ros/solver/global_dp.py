@@ -100,7 +100,9 @@ def solve_global(inp: GlobalInputs, progress: Optional[Callable[[int], None]] = 
     Solve the global DP exactly and return values and policy.
 
     :param progress: optional callback receiving the number of states finished.
-    :param workers: threads sharing the targets of a level (default: up to 4, by cores).
+    :param workers: threads sharing the targets of a level (default: up to 4, by cores);
+        1 runs them in this thread, in the same order (no pool: a small DP, such as a
+        window of solver.window_dp, is solved without handing each target to a thread).
     """
     m, n_e, n_k = inp.shape
     gamma = inp.gamma
@@ -146,7 +148,9 @@ def solve_global(inp: GlobalInputs, progress: Optional[Callable[[int], None]] = 
         policy[v, i] = act
 
     done = 0
-    pool = ThreadPoolExecutor(max_workers=workers or min(4, os.cpu_count() or 1))
+    n_threads = workers or min(4, os.cpu_count() or 1)
+    pool = ThreadPoolExecutor(max_workers=n_threads) if n_threads > 1 else None
+    mapper = map if pool is None else pool.map
 
     def open_target(i, vs):
         v = vs[(vs >> i) & 1 == 1]
@@ -166,7 +170,7 @@ def solve_global(inp: GlobalInputs, progress: Optional[Callable[[int], None]] = 
             # Open targets: their switches clear bit i and land one level down (solved).
             # They write disjoint slices and read only lower levels, so they run in threads
             # (numpy releases the GIL in the gathers and reductions that dominate).
-            list(pool.map(open_target, range(m), [vs] * m))
+            list(mapper(open_target, range(m), [vs] * m))
             sweeps += 1
             # Closed targets: switching keeps v; sweep from the lower bound 0 to the fixed
             # point. Concurrent reads of other closed targets' k = 0 values see lower bounds
@@ -176,7 +180,7 @@ def solve_global(inp: GlobalInputs, progress: Optional[Callable[[int], None]] = 
             closed = [(i, v) for i, v in closed if v.size]
             for _ in range(max_sweeps):
                 sweeps += 1
-                if max(pool.map(closed_target, closed), default=0.0) <= 0.0:
+                if max(mapper(closed_target, closed), default=0.0) <= 0.0:
                     break
             else:
                 raise RuntimeError(f'global DP level {n} did not converge in {max_sweeps} '
@@ -185,7 +189,8 @@ def solve_global(inp: GlobalInputs, progress: Optional[Callable[[int], None]] = 
             if progress is not None:
                 progress(done)
     finally:
-        pool.shutdown()
+        if pool is not None:
+            pool.shutdown()
     return GlobalSolution(value=value, policy=policy, iterations=sweeps,
                           switch_entry=j_star, switch_dist=d_sw,
                           reward_open=r_open, reward_closed=r_closed)

@@ -27,8 +27,10 @@ tail: W = 4 +2.4 % (+21.6 %), 6 +0.8 % (+17.7 %), 8 +0.6 % (+10.0 %), 10 +0.6 % 
 A tail at one point bends the window's tour towards it (a variant with an exit at each of
 the E outside targets nearest the window was worse still, W = 4: +3.5 % (+30 %)), and the
 closed loop agreed (hex M = 5..14, seeds 0-4, both noise modes: the tail's mean H gap was
-larger at every W). One window solve took 0.07 s at W = 8 and 0.11 s at W = 10 (mean, one
-thread, a busy 2-core machine), within the 0.5 s a switch may take: W = 10, no tail.
+larger at every W). W = 8 rather than 10: on 100 random targets (seed 0, pixel noise, the
+direct loop, a 2-core machine busy with other jobs) a re-solve took p99 0.12 s at W = 8
+(0.09 s CPU) against 0.40 s at W = 10 (0.27 s CPU, the slowest 0.49 s), too near the 0.5 s
+a switch may take, for plans within 0.1 % of each other: W = 8, no tail.
 
 A window as large as the mission holds every target in index order and has no tail: its DP
 is the exact global DP itself, input for input.
@@ -43,7 +45,7 @@ from activeloc_ros.solver.switch_costs import switch_lengths
 import numpy as np
 
 #: The window size `auto` and `approx` use unless told otherwise (module docstring).
-DEFAULT_WINDOW = 10
+DEFAULT_WINDOW = 8
 
 #: Whether a window's DP has the tail (measured worse: module docstring).
 USE_TAIL = False
