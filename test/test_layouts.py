@@ -99,7 +99,8 @@ def test_bad_arguments_are_named():
 
 
 @pytest.mark.parametrize('text, expected', [('preset', None), ('random:1', 1),
-                                            ('random:6', 6), ('random:20', 20), ('random:200', 200)])
+                                            ('random:6', 6), ('random:20', 20),
+                                            ('random:200', 200)])
 def test_parse_layout(text, expected):
     assert parse_layout(text) == expected
 

@@ -133,7 +133,7 @@ def test_hex_lattice_prefixes_are_compact():
 
 def test_make_hex_mission_rejects_too_many_targets():
     with pytest.raises(MissionError, match='targets'):
-        scenarios.make_hex_mission(21)
+        scenarios.make_hex_mission(config.MAX_TARGETS + 1)
 
 
 # --- canonical YAML and sha256 ---------------------------------------------------------------

@@ -525,7 +525,7 @@ class _Search:
         and costs (n_k, V_k), the candidates (parent, view, J, g) with finite J). `fast`:
         only the best candidate of each view (lowest J, then parent).
         """
-        t, rho = self.tree, self.rho
+        t = self.tree
         tables, costs = [], []
         steps = []  # per target, what observing it adds to J, by covariance and view
         for k in range(t.m):  # every distinct covariance of k by every view of k
