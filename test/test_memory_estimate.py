@@ -219,3 +219,15 @@ def test_the_cli_writes_an_approximate_policy(tmp_path, capsys):
     assert stats['global']['mode'] == 'approx' and stats['global']['window'] == 2
     assert math.isfinite(stats['value_at_start'])
     assert stats['memory']['states'] == 2 ** 4 * 4 * 3 * (max(stats['local']['K']) + 1)
+
+
+def test_a_ulimit_lowers_the_default_budget():
+    import resource
+    import subprocess
+    import sys
+    limit = 6 * 2 ** 30
+    code = 'from activeloc_ros.solver.memory import budget_bytes; print(budget_bytes())'
+    out = subprocess.run(
+        [sys.executable, '-c', code], capture_output=True, text=True, check=True, timeout=60,
+        preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_AS, (limit, limit)))
+    assert int(out.stdout) == min(limit, memory.limit_bytes()) // 2

@@ -381,3 +381,23 @@ def test_cached_policy_solves_a_large_mission_approximately(tmp_path, monkeypatc
     again = al.cached_policy(mission, log=logs.append)
     for name, arr in first.arrays.items():
         np.testing.assert_array_equal(again.arrays[name], arr, err_msg=name)
+
+
+def test_a_window_solved_in_another_process_is_the_same(hex12_approx):
+    mission, policy = hex12_approx
+    tables = window_dp.tables_from_arrays(policy.arrays, mission.planner.rho,
+                                          mission.planner.gamma_global)
+    solver = window_dp.ProcessWindowSolver()
+    try:
+        for current in (0, 5, 11):
+            window, tail = window_dp.choose_window(
+                tables, range(12), tables.entry_positions[current, 0], 4, current=current)
+            outside = sorted(set(range(12)) - set(window))
+            here = window_dp.solve_window(tables, window, tail, outside)
+            there = solver(tables, window, tail, outside)
+            np.testing.assert_array_equal(there.value, here.value)
+            np.testing.assert_array_equal(there.policy, here.policy)
+            np.testing.assert_array_equal(there.targets, here.targets)
+            assert there.tail == here.tail
+    finally:
+        solver.close()

@@ -50,7 +50,9 @@ A planner that solves part of its policy online (the DP planner with an approxim
 it solves the window of each target it switches to) decides in a worker thread, so that the
 node's executor goes on serving the other callbacks meanwhile; the robot stands still (the
 last observation is done, no goal is out) until the decision is back, which a guard
-condition hands to the executor. Other planners decide in the timer's callback.
+condition hands to the executor. Its windows are solved in a process of their own
+(:class:`~activeloc_ros.solver.window_dp.ProcessWindowSolver`: in a thread they would wait
+for the executor's GIL). Other planners decide in the timer's callback.
 
 Every time (timeouts, the settle and stall times, the retry period, pose staleness) is the
 node clock's, so ``use_sim_time`` with ``/clock`` drives them; the state machine itself is
@@ -78,6 +80,7 @@ from activeloc_ros.nodes.markers import mission_markers
 from activeloc_ros.nodes.planner_inputs import PlannerInputs
 from activeloc_ros.persistence import restored_or_fresh, saved_or_logged
 from activeloc_ros.planners.base import Action, FAILED
+from activeloc_ros.solver.window_dp import ProcessWindowSolver, solve_window
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
@@ -161,17 +164,20 @@ class MissionRun:
         self.timer = node.create_timer(1.0 / node.get_parameter('tick_hz').value, self._tick,
                                        clock=Clock(clock_type=ClockType.STEADY_TIME))
         # Decisions that may solve a window of the global DP run in a worker (docstring).
-        self.worker, self.deciding, self.decided = None, None, None
+        self.worker, self.deciding, self.decided, self.solver = None, None, None, None
         if getattr(planner, 'approx', False):
             self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix='planner')
             self.decided = node.create_guard_condition(self._on_decided)
+            self.solver = planner.window_solver = ProcessWindowSolver()
 
     def destroy(self) -> None:
         """Drop the publishers, subscriptions and timer (cleanup)."""
         if self.worker is not None:
             self.worker.shutdown(wait=True)  # a decision under way ends first
             self.node.destroy_guard_condition(self.decided)
-            self.worker, self.deciding = None, None
+            self.solver.close()
+            self.planner.window_solver = solve_window
+            self.worker, self.deciding, self.solver = None, None, None
         self.node.destroy_timer(self.timer)
         self.inputs.destroy()
         for pub in (self.goal_pub, self.observe_pub, self.path_pub, self.markers_pub):

@@ -16,6 +16,7 @@ policy's window is every target and is never solved again.
 """
 
 from dataclasses import dataclass
+import time
 from typing import Callable, List, Optional, Sequence, Tuple
 
 from activeloc_ros.persistence import StateError, StateReader
@@ -112,6 +113,9 @@ class DPPlanner(Planner):
         self.tables = tables_from_arrays(a, self.rho, self.gamma_global) if self.approx \
             else None
         self.resolve_seconds: List[float] = []  # each window solved online, in seconds
+        # solve_window(tables, targets, tail, outside), or one of the same call elsewhere
+        # (window_dp.ProcessWindowSolver: the planner node's, out of its GIL)
+        self.window_solver = solve_window
         self.current: Optional[Tuple[int, int]] = None  # (target i, entry j)
         self.step = 0
         self.horizon = policy.horizon
@@ -218,8 +222,9 @@ class DPPlanner(Planner):
     def _set_window(self, window: List[int], tail: int) -> None:
         """Solve the global DP of `window` with `tail` and read it from now on."""
         outside = sorted(set(self._open()) - set(window))
-        sol = solve_window(self.tables, window, tail, outside)
-        self.resolve_seconds.append(sol.seconds)
+        tic = time.perf_counter()
+        sol = self.window_solver(self.tables, window, tail, outside)
+        self.resolve_seconds.append(time.perf_counter() - tic)
         self.window, self.tail = [int(t) for t in sol.targets], int(tail)
         self._index = {t: b for b, t in enumerate(self.window)}
         self.global_value, self.global_policy = sol.value, sol.policy

@@ -479,3 +479,40 @@ def rollout(tables: MissionTables, start, size: int, max_steps: int = 100000) ->
         order.append(i)
     objective = (1.0 - rho) * float(np.sum(np.sqrt(np.maximum(final, 0.0)))) + rho * distance
     return Rollout(float(value), objective, distance, order, state['solves'])
+
+
+class ProcessWindowSolver:
+    """
+    Solve windows in a process of their own: :func:`solve_window` without this one's GIL.
+
+    In a process whose other threads keep the interpreter busy (the planner node's
+    executor), a window solved in a thread waits for the GIL after every numpy call that
+    released it: measured 5-8 times slower beside one busy Python thread, and up to 40 times
+    in ``activeloc sim`` with 100 targets. Call it like solve_window(tables, targets, tail,
+    outside); tables with a world are solved here (the map is not sent to the process).
+    The process is spawned (not forked: the caller may run DDS threads) when this is built
+    and warmed up by importing the solver; close() ends it.
+    """
+
+    def __init__(self):
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+        self.pool = ProcessPoolExecutor(max_workers=1,
+                                        mp_context=multiprocessing.get_context('spawn'))
+        self._warm = self.pool.submit(_warm_up)
+
+    def __call__(self, tables: MissionTables, targets, tail: int, outside) -> WindowSolution:
+        """Return solve_window(tables, targets, tail, outside), solved in the process."""
+        if tables.world is not None:
+            return solve_window(tables, targets, tail, outside)
+        return self.pool.submit(solve_window, tables, list(targets), int(tail),
+                                list(outside)).result()
+
+    def close(self) -> None:
+        """End the process (after a solve under way)."""
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _warm_up() -> bool:
+    """Import the solver in the solving process (ProcessWindowSolver)."""
+    return solve_window is not None
