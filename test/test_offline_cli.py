@@ -194,3 +194,22 @@ def test_bench_estimators_report_names_its_truth_mode(tmp_path, monkeypatch):
     assert report['results'][0]['summary']['targets'] == 4
     with pytest.raises(ValueError, match="'offset:x'"):
         bench_estimators.run(str(path), seeds=1, truths='offset:x', progress=False)
+
+
+def test_bench_solver_rows_say_which_global_mode_ran():
+    from activeloc_ros.bench import solver as bench_solver
+    exact = bench_solver._measure(3, 'hex')
+    assert exact['mode'] == 'exact' and exact['global_states'] == exact['exact_states']
+    approx = bench_solver._measure(4, 'random', max_memory=10 ** 6, window=2)
+    assert approx['mode'] == 'approx' and approx['window'] == 2
+    assert approx['global_states'] == 2 ** 2 * 2 * 10 * (approx['K'] + 1)
+    assert approx['exact_states'] == 2 ** 4 * 4 * 10 * (approx['K'] + 1)
+    assert '| approx W=2 |' in bench_solver.format_row(dict(approx, median_total_seconds=1.0))
+    with pytest.raises(ValueError, match="'grid'"):
+        bench_solver.bench_mission(3, 'grid')
+
+
+def test_bench_solver_takes_up_to_the_target_limit(capsys):
+    assert cli._parse_range('2-4,100,200') == [2, 3, 4, 100, 200]
+    with pytest.raises(cli.MissionError, match='1..200'):
+        cli._parse_range('201')
