@@ -172,7 +172,7 @@ def make_hex_mission(m: int, seed: int = 0, rho: float = 5e-4,
     starts START_OFFSET_M outside the lattice's bounding box on the -x side, at the box's
     mid-height, with yaw 0. The mission is named ``hex<m>`` and validated like a file.
 
-    :param m: number of targets (1..20).
+    :param m: number of targets (1..MAX_TARGETS, 200).
     :param seed: seed of the true-position draw.
     :param rho: the planner's objective weight.
     :param base: mission whose non-target settings are copied.
