@@ -99,6 +99,14 @@ class GridPaths:
         offset = np.linalg.norm(points - self.map.cell_to_world(cells), axis=-1)
         return node, offset
 
+    def _source(self, source):
+        """Return a source point (2,) checked, its node (-1: not free) and |point - centre|."""
+        src = as_points('source', source)
+        if src.shape != (2,):
+            raise ValueError(f'source must have shape (2,), got {src.shape}')
+        (node,), (offset,) = self._ends(src[None])
+        return src, int(node), float(offset)
+
     def _tree(self, node, limit=math.inf, cached_only=False):
         """
         Return (lengths (N,), predecessors (N,)) from a node, complete within `limit` m.
@@ -135,14 +143,11 @@ class GridPaths:
             line knows it is at least the limit). None: the whole map.
         :return: (...,) lengths.
         """
-        src = as_points('source', source)
-        if src.shape != (2,):
-            raise ValueError(f'source must have shape (2,), got {src.shape}')
+        src, src_node, src_offset = self._source(source)
         tgt = as_points('targets', targets)
         shape = tgt.shape[:-1]
         tgt = tgt.reshape(-1, 2)
         out = np.full(len(tgt), np.inf)
-        (src_node,), (src_offset,) = self._ends(src[None])
         if src_node < 0:
             return out.reshape(shape)
         node, offset = self._ends(tgt)
@@ -162,13 +167,10 @@ class GridPaths:
         :param source: (2,) world point.
         :return: whether the source is free (a tree is cached for it).
         """
-        src = as_points('source', source)
-        if src.shape != (2,):
-            raise ValueError(f'source must have shape (2,), got {src.shape}')
-        (node,), _ = self._ends(src[None])
+        _, node, _ = self._source(source)
         if node < 0:
             return False
-        self._tree(int(node))
+        self._tree(node)
         return True
 
     def connected(self, source, targets) -> np.ndarray:
