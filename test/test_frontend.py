@@ -148,22 +148,74 @@ def test_invalid_detections_are_labelled_and_never_fused():
     assert report.labels.tolist() == [INVALID] and not report.targets[0].measured
 
 
-def test_a_filter_sure_of_the_wrong_place_re_opens_after_five_pictures():
+def refuted_after(p_detects, nats=math.log(1e3)):
+    """Return the 1-based picture whose misses first reach `nats` against the filter."""
+    total = 0.0
+    for n, p in enumerate(p_detects, start=1):
+        total += -math.log(1.0 - p)  # a miss is 1 / (1 - P_D) likelier elsewhere
+        if total >= nats:
+            return n
+    return None
+
+
+def test_a_filter_sure_of_the_wrong_place_re_opens_when_its_misses_refute_it():
     # The truth is 1 m aside of a filter with sigma 1 cm, 25 m away in pixel noise (P_D
-    # about 0.6, so a miss is plausible): its detections fall outside the gate and are
-    # labelled clutter; the fifth such picture in a row re-opens the search.
+    # about 0.6, so one miss is plausible): its detections fall outside the gate and are
+    # labelled clutter. The search re-opens at the picture whose misses are 1000 times
+    # likelier if the target is not where the filter says.
     belief = TargetBelief([25.0, 0.0], 1e-4 * np.eye(2), SENSOR, 'pixel', 'world', seed=1)
     front = StereoFrontEnd(SENSOR, clutter_rate=1.0)
     assert 0.5 < belief.detection_probability(C, H) < 0.9
-    phases = []
-    for _ in range(5):
+    phases, p_detects = [], []
+    while belief.phase == FILTER and len(phases) < 30:
+        p_detects.append(belief.detection_probability(C, H))
         report = front.process([belief], image([[25.0, 1.0]]), C, H)
         assert report.labels.tolist() == [CLUTTER]
         phases.append(belief.phase)
-    assert phases == [FILTER] * 4 + [SEARCH]
+    n = refuted_after(p_detects)
+    assert n is not None and n >= 5  # one picture at P_D 0.6 refutes nothing
+    assert phases == [FILTER] * (n - 1) + [SEARCH]
     assert report.targets[0].update.reinitialised and belief.n_reopened == 1
     report = front.process([belief], image([[25.0, 1.0]]), C, H)
     assert report.labels.tolist() == [0]  # the re-opened search takes it
+
+
+@pytest.mark.parametrize('clutter', [True, False])
+def test_empty_pictures_refute_a_filter_too_and_a_detection_starts_again(clutter):
+    # A miss is as unlikely under the filter whether the picture held clutter or nothing;
+    # its own detection sets the count back to zero.
+    belief = TargetBelief([25.0, 0.0], 1e-4 * np.eye(2), SENSOR, 'pixel', 'world', seed=1)
+    front = StereoFrontEnd(SENSOR, clutter_rate=1.0)
+    empty = image([[25.0, 9.0]]) if clutter else np.empty((0, 3))
+    p_detects = []
+    for _ in range(3):
+        p_detects.append(belief.detection_probability(C, H))
+        front.process([belief], empty, C, H)
+    report = front.process([belief], image([[25.0, 0.0]]), C, H)
+    assert report.targets[0].measured and belief.miss_evidence == 0.0
+    for k in range(30):
+        p_detects.append(belief.detection_probability(C, H))
+        front.process([belief], empty, C, H)
+        if belief.phase == SEARCH:
+            break
+    assert refuted_after(p_detects[:3]) is None
+    assert k + 1 == refuted_after(p_detects[3:])
+
+
+def test_a_miss_beside_a_neighbour_taking_the_detection_is_no_evidence():
+    # Two filters 15 cm apart (each at its prior's mean, so rule 6 re-opens neither), one
+    # detection inside both gates: the nearer takes it, and the other's miss is no
+    # evidence against it (the object it sees is there); an empty picture is.
+    a = TargetBelief([25.0, 0.0], 0.01 * np.eye(2), SENSOR, 'pixel', 'world', seed=1)
+    b = TargetBelief([25.0, 0.15], 0.01 * np.eye(2), SENSOR, 'pixel', 'world', seed=2)
+    b.miss_evidence = 5.0
+    front = StereoFrontEnd(SENSOR, clutter_rate=1.0)
+    report = front.process([a, b], image([[25.0, 0.0]]), C, H)
+    assert report.labels.tolist() == [0] and not report.outcome(1).measured
+    assert (a.phase, b.phase) == (FILTER, FILTER) and b.miss_evidence == 5.0
+    p_b = b.detection_probability(C, H)
+    front.process([a, b], np.empty((0, 3)), C, H)
+    assert b.miss_evidence == pytest.approx(5.0 - math.log(1.0 - p_b))
 
 
 def test_of_two_filters_on_one_object_the_less_likely_one_re_opens():

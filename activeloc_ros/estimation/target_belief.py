@@ -68,6 +68,11 @@ GH_POINTS = 12
 MISS_CONTRADICTION = 1e-3
 """A miss less likely than this under the filter's Gaussian re-opens the search."""
 
+MISS_EVIDENCE_NATS = math.log(1e3)
+"""Evidence against a tight belief, sum of -log(1 - P_D) over the pictures it missed since its
+last detection, at which its search re-opens: a right filter misses so many with probability
+at most 10^-3 (:meth:`TargetBelief.note_picture`)."""
+
 REOPEN_SIGMA_M = 5.0
 """Least spread (m) of a re-opened search: a contradicted filter is wrong by more than its P
 (the innermost view ring of the presets is 3.6 m from the estimate)."""
@@ -148,7 +153,7 @@ class TargetBelief:
         self.dropout = check_dropout(dropout)
         self.n_negative = 0
         self.n_reopened = 0
-        self.unexplained = 0  # pictures in a row a tight belief missed beside clutter
+        self.miss_evidence = 0.0  # nats against a tight belief since its last detection
         self._seed = seed
         self._n_samples = n_samples
         self._tight_trace = tight_trace
@@ -214,7 +219,7 @@ class TargetBelief:
         Return the belief's state as a JSON tree: its phase, the sample set or the filter.
 
         ``{"type": "target_belief", <configuration>, "phase": "search" | "filter",
-        "n_negative", "n_reopened", "unexplained" (:meth:`note_picture`), "prior_mean",
+        "n_negative", "n_reopened", "miss_evidence" (:meth:`note_picture`), "prior_mean",
         "prior_cov" (what :meth:`reopen` starts from), "samples": SampleBelief.state() | null,
         "filter": StaticTargetKF.state() | PixelStereoFilter.state() | null}``.
         """
@@ -224,7 +229,7 @@ class TargetBelief:
             'dropout': self.dropout, 'seed': self._seed, 'n_samples': self._n_samples,
             'tight_trace': self._tight_trace, 'phase': self.phase,
             'n_negative': self.n_negative, 'n_reopened': self.n_reopened,
-            'unexplained': self.unexplained, 'prior_mean': self.prior[0].tolist(),
+            'miss_evidence': self.miss_evidence, 'prior_mean': self.prior[0].tolist(),
             'prior_cov': self.prior[1].tolist(),
             'samples': None if self.samples is None else self.samples.state(),
             'filter': None if self.filter is None else self.filter.state(),
@@ -248,7 +253,9 @@ class TargetBelief:
         phase = r.text('phase', (SEARCH, FILTER))
         n_negative, n_reopened = r.integer('n_negative', 0), r.integer('n_reopened', 0)
         prior = (r.numbers('prior_mean', (2,)), state_cov(r, 'prior_cov'))
-        unexplained = r.integer('unexplained', 0)
+        miss_evidence = r.number('miss_evidence')
+        if miss_evidence < 0.0:
+            raise StateError(f'{r.path("miss_evidence")}: {miss_evidence} is negative')
         if r.is_null('samples') == (phase == SEARCH) or \
                 r.is_null('filter') == (phase == FILTER):
             raise StateError(f'{where}: a {phase!r} belief holds '
@@ -265,7 +272,7 @@ class TargetBelief:
             target_filter.restore(r.raw('filter'), r.path('filter'))
         self.samples, self.filter = samples, target_filter
         self.n_negative, self.n_reopened = n_negative, n_reopened
-        self.prior, self.unexplained = prior, unexplained
+        self.prior, self.miss_evidence = prior, miss_evidence
 
     # --- association (activeloc_ros.perception) --------------------------------------
     def detection_probability(self, centre, heading) -> float:
@@ -332,28 +339,34 @@ class TargetBelief:
         return BeliefUpdate(NEGATIVE, f'search re-opened from the prior: {why}',
                             reinitialised=True)
 
-    def note_picture(self, missed_beside_clutter: bool) -> Optional[BeliefUpdate]:
+    def note_picture(self, missed: bool, p_detect: float) -> Optional[BeliefUpdate]:
         """
-        Count the pictures in a row that a tight belief in view missed while clutter was seen.
+        Weigh a tight belief's misses against it; re-open its search when they refute it.
 
         A filter sure of the wrong place labels its own target's detections clutter (they
-        fall outside its gate) and takes each picture as a miss it could have had; the
-        measurement path's lock-out recovery never sees a rejection. After
-        ``max_rejections`` such pictures in a row (a fused detection, a miss without clutter
-        or a search starts the count again) the search re-opens around the filter, as a
-        contradicted miss does: N(x, REINIT_INFLATION P + REOPEN_SIGMA_M^2 I). Returns that
-        update, or None.
+        fall outside its gate) and takes each picture as a miss, and a filter at the edge of
+        the sensor's range drifts away from the camera with every miss (each one moves its
+        mean to E[x | miss]) until it gates clutter: the measurement path's lock-out
+        recovery never sees a rejection. A miss of probability P_D under the filter is
+        1 / (1 - P_D) times likelier if the target is not where the filter says, so the
+        evidence against it is the sum of -log(1 - P_D) over its misses since its last
+        detection (a fused detection, or a search, starts it again at 0). At
+        MISS_EVIDENCE_NATS the search re-opens around the filter, as a contradicted miss
+        does: N(x, REINIT_INFLATION P + REOPEN_SIGMA_M^2 I). Returns that update, or None.
+
+        :param missed: the picture counted as a miss of this target (it was in view).
+        :param p_detect: the picture's P_D under the belief before the picture, in [0, 1].
         """
-        if self.samples is not None or not missed_beside_clutter:
-            self.unexplained = 0
+        if self.samples is not None or not missed:
+            self.miss_evidence = 0.0
             return None
-        self.unexplained += 1
-        if self.max_rejections is None or self.unexplained < self.max_rejections:
+        self.miss_evidence -= math.log1p(-min(max(float(p_detect), 0.0), 1.0 - 1e-12))
+        if self.max_rejections is None or self.miss_evidence < MISS_EVIDENCE_NATS:
             return None
-        self.unexplained = 0
+        evidence, self.miss_evidence = self.miss_evidence, 0.0
         self._reopen_around_filter()
-        return BeliefUpdate(NEGATIVE, f'missed {self.max_rejections} pictures in a row beside '
-                            f'clutter: search re-opened', reinitialised=True)
+        return BeliefUpdate(NEGATIVE, f'misses {evidence:.1f} nats less likely under the '
+                            f'filter than elsewhere: search re-opened', reinitialised=True)
 
     def associate(self, centre, heading, beta_miss: float, detections,
                   pose_cov=None, choice: Optional[int] = None) -> BeliefUpdate:

@@ -59,9 +59,6 @@ ASSOCIATIONS = ('jpda', 'gnn')
 P_D_MIN = 1e-3
 """A target whose belief gives the picture a smaller detection probability is not in view."""
 
-LOST_P_D = 0.5
-"""A tight target missed beside clutter counts towards re-opening when P_D was at least this."""
-
 CLUTTER_RATE_MIN = 1e-6
 """Floor of the clutter rate in the scores: a detection outside every gate is always clutter."""
 
@@ -249,15 +246,16 @@ class StereoFrontEnd:
             detection = None if choice == 0 else choice - 1
             outcomes.append(TargetOutcome(i, float(p_detect[row]), float(beta[row, 0]),
                                           dict(dets), detection, update))
-        clutter_seen = bool(np.any(labels == CLUTTER))
-        for outcome in outcomes:
+        for row, outcome in enumerate(outcomes):
             belief = beliefs[outcome.index]
             duplicate = self._duplicate_of(beliefs, outcome.index, in_view)
             if duplicate is not None:
                 outcome.update = belief.reopen(f'it sat on the object of target {duplicate}')
                 continue
-            lost = belief.note_picture(outcome.detection is None and clutter_seen and
-                                       outcome.p_detect >= LOST_P_D)
+            if any(labels[j] not in (outcome.index, CLUTTER)
+                   for j in np.flatnonzero(np.isfinite(log_ratio[row]))):
+                continue  # another target took a detection in its gate: rule 6's case
+            lost = belief.note_picture(outcome.detection is None, outcome.p_detect)
             if lost is not None:
                 outcome.update = lost
         return PictureReport(outcomes, labels, points, invalid, fallbacks)
