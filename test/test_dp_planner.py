@@ -145,3 +145,51 @@ def test_a_switch_closes_the_target_it_leaves(policy):
         action = planner.next_action(action.position, estimates)
     assert planner.targets[first].status == CLOSED
     assert planner.v & (1 << first) == 0
+
+
+def cloud(estimate, n=64, seed=0):
+    """Return a sample belief (samples (n, 2), weights (n,)) drawn from a Gaussian."""
+    x, P = estimate
+    samples = np.random.default_rng(seed).multivariate_normal(x, P, size=n)
+    return samples, np.full(n, 1.0 / n)
+
+
+def test_a_closed_target_whose_tight_belief_becomes_a_search_is_open_again(policy):
+    # The front end re-opens beliefs of targets the planner has left (two estimates on one
+    # object, misses that refute a filter): closed, its object would never be found.
+    planner = DPPlanner(policy)
+    estimates = priors(policy)
+    action = planner.next_action(np.array(policy.mission.robot.start), estimates)
+    first = action.target
+    while action is not None and action.target == first:
+        planner.report(True)
+        action = planner.next_action(action.position, estimates)
+    assert planner.targets[first].status == CLOSED and planner.targets[first].tight
+    beliefs = [None] * len(estimates)
+    beliefs[first] = cloud(estimates[first])
+    planner.report(True)
+    action = planner.next_action(action.position, estimates, beliefs)
+    assert planner.targets[first].status == 'open'
+    assert planner.v & (1 << first)
+    visited = set()
+    for _ in range(500):
+        if action is None:
+            break
+        visited.add(action.target)
+        planner.report(True)
+        action = planner.next_action(action.position, estimates)
+    assert first in visited  # looked at again before the mission ends
+
+
+def test_a_target_closed_while_searching_stays_closed(policy):
+    # Left wide on purpose (its log says it was not tight when last decided on): a belief
+    # still searching is no news, and the planner does not come back for it.
+    planner = DPPlanner(policy)
+    estimates = priors(policy)
+    planner.next_action(np.array(policy.mission.robot.start), estimates)
+    planner.targets[1].status, planner.targets[1].tight = CLOSED, False
+    planner.v &= ~(1 << 1)
+    beliefs = [None, cloud(estimates[1]), None]
+    planner.report(True)
+    planner.next_action(np.array(policy.mission.robot.start), estimates, beliefs)
+    assert planner.targets[1].status == CLOSED and planner.v & (1 << 1) == 0

@@ -48,6 +48,8 @@ class TargetLog:
     misses: int = 0
     consecutive_misses: int = 0
     reason: str = ''
+    tight: bool = False
+    """The target's belief was tight (a filter) at the last decision."""
 
 
 Belief = Optional[Tuple[np.ndarray, np.ndarray]]  # (samples (N, 2), weights (N,)) or None
@@ -103,6 +105,7 @@ class Planner:
             return None
         position = np.asarray(robot_position, dtype=float)
         self.beliefs = list(beliefs) if beliefs is not None else [None] * len(self.targets)
+        self._reopen_lost_targets()
         action = self._search_step(position, estimates)
         if action is None:
             action = self._decide(position, estimates)
@@ -111,6 +114,28 @@ class Planner:
             self.done_reason = self.done_reason or 'policy stops'
         self.last = action
         return action
+
+    def _reopen_lost_targets(self) -> None:
+        """
+        Open again every closed target whose tight belief has become a search since.
+
+        The front end updates every target in view, so a belief can re-open after the
+        planner has left it (rule 6, two estimates on one object; rule 7, misses that
+        refute the filter): closed, it would never be looked at again and its object never
+        found (seen on a close layout at one false detection per picture: a target left
+        with a 10 m belief at the mission's end). A target closed while still searching is
+        not opened again by this (the policy left it wide on purpose).
+        """
+        for i, log in enumerate(self.targets):
+            tight = not self.searching(i)
+            if log.status == CLOSED and log.tight and not tight:
+                log.status = OPEN
+                log.consecutive_misses = 0
+                self._reopen(i)
+            log.tight = tight
+
+    def _reopen(self, target: int) -> None:
+        """Put a target closed before back among the open ones (a subclass's own records)."""
 
     def searching(self, target: int) -> bool:
         """Return True while target's belief is a sample set (not yet tight)."""
@@ -264,7 +289,7 @@ class Planner:
                 status=t.text('status', (OPEN, CLOSED, FAILED)),
                 measurements=t.integer('measurements', 0), misses=misses,
                 consecutive_misses=t.integer('consecutive_misses', 0, misses),
-                reason=t.text('reason')))
+                reason=t.text('reason'), tight=t.flag('tight')))
         last = None
         if not r.is_null('last'):
             a = r.sub('last')

@@ -201,6 +201,9 @@ class DPPlanner(Planner):
         """Return the global DP's visitation vector of the open targets v."""
         return window_mask(v, self.window, self.tail >= 0) if self.approx else v
 
+    def _reopen(self, target: int) -> None:
+        self.v |= 1 << target
+
     def _open(self) -> List[int]:
         return [t for t in range(len(self.targets)) if (self.v >> t) & 1]
 
