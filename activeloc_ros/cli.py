@@ -362,6 +362,41 @@ def _register_bench(subparsers):
                           help='output folder (default: bench/frontend)')
     frontend.set_defaults(func=_cmd_bench_frontend)
 
+    gap = commands.add_parser(
+        'gap', help='the approximate global planner against the exact one, mission by mission',
+        description='On missions the exact DP solves (hex lattices, one per M, on SEEDS truth '
+                    'seeds; random layouts, SEEDS per M, each on its own seed; truths from the '
+                    'whole prior, the same for every plan), run the exact plan, the receding '
+                    'window (W = min(WINDOW, M - 1)) and a control (the exact DP with rho x '
+                    "(1 + EPS)) in the direct loop and follow each in the DP's noise-free "
+                    'model; report per mission H, the gap to exact, identical decisions and '
+                    'localized targets, and the mean gap (95 % CI), summed H, worst mission '
+                    'and identical share (gap.jsonl, gap.json, gap.md).')
+    gap.add_argument('--hex', default='4-14', metavar='RANGE|none',
+                     help='hex lattice M values, e.g. "4-14" or "6,10" (default: 4-14)')
+    gap.add_argument('--random', default='6-12', metavar='RANGE|none',
+                     help='random layout M values (default: 6-12)')
+    gap.add_argument('--seeds', type=int, default=10,
+                     help='truth seeds per hex M and layouts per random M (default: 10)')
+    gap.add_argument('--noise', choices=('gaussian', 'pixel', 'both'), default='both',
+                     help='noise mode(s) (default: both)')
+    gap.add_argument('--window', type=int, default=None, metavar='W',
+                     help='window of the approximate planner, used as min(W, M - 1) '
+                          '(default: 8)')
+    gap.add_argument('--no-cap', action='store_true',
+                     help='use W as given, not min(W, M - 1) (W >= M is the exact DP)')
+    gap.add_argument('--control', type=float, default=1e-3, metavar='EPS',
+                     help='the control: exact with rho x (1 + EPS); 0: no control '
+                          '(default: 1e-3)')
+    gap.add_argument('--model-only', action='store_true',
+                     help='only follow the plans in the model (no closed loop)')
+    gap.add_argument('--quick', action='store_true',
+                     help='a few small missions (hex 3-4, random 4, 2 seeds) instead of the '
+                          'ranges, for a smoke run')
+    gap.add_argument('-o', '--out', default='bench/gap', metavar='DIR',
+                     help='output folder for gap.jsonl/.json/.md (default: bench/gap)')
+    gap.set_defaults(func=_cmd_bench_gap)
+
     figures = commands.add_parser(
         'figures', help="regenerate the paper's figures (PNG)",
         description='Regenerate Fig. 1-4 of the paper with this package (DP planner, direct '
@@ -485,6 +520,40 @@ def _cmd_bench_figures(args) -> int:
     from activeloc_ros.bench import figures
     figures.main(Path(args.outdir), seeds=_positive_seeds(args.seeds))
     return EXIT_OK
+
+
+def _cmd_bench_gap(args) -> int:
+    from pathlib import Path
+    import math
+    from activeloc_ros.bench import gap
+    from activeloc_ros.solver.window_dp import check_window, DEFAULT_WINDOW
+
+    def ms(option, text):
+        if text.strip().lower() == 'none':
+            return []
+        values = _parse_range(text)
+        try:
+            return [gap.check_m(m) for m in values]
+        except ValueError as exc:
+            raise MissionError(option, '', str(exc)) from None
+
+    if args.quick:
+        hex_ms, random_ms, seeds = gap.QUICK['hex'], gap.QUICK['random'], gap.QUICK['seeds']
+    else:
+        hex_ms, random_ms = ms('--hex', args.hex), ms('--random', args.random)
+        seeds = _positive_seeds(args.seeds)
+    if not hex_ms and not random_ms:
+        raise MissionError('--hex/--random', '', 'no missions: both are none')
+    try:
+        window = check_window(DEFAULT_WINDOW if args.window is None else args.window)
+    except ValueError as exc:
+        raise MissionError('--window', '', str(exc)) from None
+    if not (math.isfinite(args.control) and 0.0 <= args.control < 1.0):
+        raise MissionError('--control', '', f'must be in [0, 1), got {args.control!r}')
+    noises = list(gap.NOISES) if args.noise == 'both' else [args.noise]
+    return gap.main(Path(args.out), hex_ms=list(hex_ms), random_ms=list(random_ms),
+                    seeds=seeds, noises=noises, window=window, control=args.control,
+                    cap=not args.no_cap, model_only=args.model_only)
 
 
 def _cmd_bench_solver(args) -> int:
