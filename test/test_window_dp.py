@@ -229,6 +229,39 @@ def test_the_exact_plan_followed_in_the_model_is_worth_the_value_at_start(missio
     assert exact.distance > 0.0 and exact.objective > 0.0
 
 
+@pytest.mark.parametrize('size', [2, 5])
+def test_a_plan_scored_with_another_rho_is_its_legs_by_plain_loops(five, size):
+    mission, policy = five
+    ref = Ref(policy)
+    tables = window_dp.tables_from_arrays(policy.arrays, ref.rho, ref.gamma)
+    own = window_dp.rollout(tables, mission.robot.start, size)
+    for score in (None, 0.03, 0.0):
+        plan = window_dp.rollout(tables, mission.robot.start, size, score_rho=score)
+        assert plan.legs == own.legs and plan.order == [leg[0] for leg in plan.legs]
+        rho = ref.rho if score is None else score
+        # the legs by plain loops: each entered at its nearest entry, its steps' rewards
+        value, t, pos, dist = 0.0, 0, ref.start, 0.0
+        final = [ref.tr[i][0][0] for i in range(ref.m)]
+        for i, j, steps, d in plan.legs:
+            assert (j, d) == (ref.nearest_entry(i, pos)[0],
+                              pytest.approx(ref.nearest_entry(i, pos)[1], rel=1e-12))
+            value += ref.gamma ** t * (-rho * d)
+            dist += d
+            t += 1
+            for k in range(steps):
+                gain = math.sqrt(max(0.0, ref.tr[i][j][k] - ref.tr[i][j][k + 1]))
+                step = math.dist(ref.pos[i][j][k], ref.pos[i][j][k + 1])
+                value += ref.gamma ** t * ((1.0 - rho) * gain - rho * step)
+                dist += step
+                t += 1
+            pos, final[i] = ref.pos[i][j][steps], ref.tr[i][j][steps]
+        assert plan.value == pytest.approx(value, rel=1e-12, abs=1e-12)
+        assert plan.distance == pytest.approx(dist, rel=1e-12)
+        assert plan.traces == pytest.approx(final, rel=1e-12)
+        assert plan.objective == pytest.approx(
+            (1.0 - rho) * sum(math.sqrt(x) for x in final) + rho * dist, rel=1e-12)
+
+
 @pytest.mark.parametrize('mission', [
     tiny(FIVE, FIVE_COVS, name='five_full'),
     tiny(FIVE[:3], FIVE_COVS[:3], rho=0.2, gamma=0.9999, name='three_full'),

@@ -32,11 +32,26 @@ direct loop, a 2-core machine busy with other jobs) a re-solve took p99 0.12 s a
 (0.09 s CPU) against 0.40 s at W = 10 (0.27 s CPU, the slowest 0.49 s), too near the 0.5 s
 a switch may take, for plans within 0.1 % of each other: W = 8, no tail.
 
+Tried for the worst mission, by ``activeloc bench gap --model-only`` (hex M = 4..14 and 10
+random layouts per M = 6..12, 81 layouts, W = min(8, M - 1); the nearest window above: mean
+-0.17 %, worst +4.88 % (hex11: the first window's plan starts at another target and leaves
+two near the start for the end), 72 % of the plans the exact one), mean (worst): windows of
+the next W - 1 targets along a nearest-neighbour + 2-opt tour +1.28 % (+21.4 %), of a
+nearest-first chain from the entry +2.25 % (+20.2 %), of the targets nearest the current
+grid's centre -0.06 % (+8.1 %), nearest with a pull towards the open targets' centroid
+-0.14 % (+6.1 %), with the open targets near the closed ones counted as near -0.21 %
+(+4.6 %); a rollout at each switch (every candidate valued by the window's plan from it,
+followed to its end, plus the nearest-first base policy over the 1, 3 or 16 outside targets
+nearest the window) +1.4 to +2.2 % (+14.5 to +37.6 %: it bends the tour as the tail does);
+the tail's value scaled by 0.25 or 0.5 +0.75 % (+14.8 %). A first window of 10 targets
+(then 8) gave -0.18 % (+4.60 %), but a policy file and the planner's state hold at most W
+targets in a window. None was taken: the nearest window stays.
+
 A window as large as the mission holds every target in index order and has no tail: its DP
 is the exact global DP itself, input for input.
 """
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 import time
 from typing import Optional, Sequence
 
@@ -367,7 +382,9 @@ class Rollout:
     value: its discounted return from the start (the exact DP's value at start is the most
     any plan gets); objective: H = (1 - rho) sum_i sqrt(tr Sigma_i) + rho distance, with
     each target's trace where its trajectory stopped (the prior's if never visited);
-    distance (m); order: the targets in the order visited; solves: windows solved.
+    distance (m); order: the targets in the order visited; solves: windows solved; legs:
+    per visit (target, entry, steps taken, switch distance), in order; traces (M,): each
+    target's trace at the end.
     """
 
     value: float
@@ -375,9 +392,12 @@ class Rollout:
     distance: float
     order: list
     solves: int
+    legs: list = field(default_factory=list)
+    traces: list = field(default_factory=list)
 
 
-def rollout(tables: MissionTables, start, size: int, max_steps: int = 100000) -> Rollout:
+def rollout(tables: MissionTables, start, size: int, max_steps: int = 100000,
+            score_rho: Optional[float] = None) -> Rollout:
     """
     Follow the receding-window policy of `size` targets in the DP's model (no noise).
 
@@ -387,11 +407,16 @@ def rollout(tables: MissionTables, start, size: int, max_steps: int = 100000) ->
     switch entering the target switched to at its nearest entry and solving its window, the
     window's stop with targets open outside it solving the robot's window and applying the
     start rule again.
+
+    :param score_rho: the rho the value and objective are scored with (default: the
+        tables' own, which the decisions use): a plan decided with another driving weight
+        (bench gap's control) scored in the mission's objective.
     """
     rho, gamma = tables.rho, tables.gamma
+    rho_s = rho if score_rho is None else float(score_rho)
     m = tables.n_targets
     n_k = tables.traces.shape[-1]
-    r_open = open_rewards(tables.positions, tables.traces, rho)
+    r_open = open_rewards(tables.positions, tables.traces, rho_s)
     start = np.asarray(start, dtype=float)
     v = (1 << m) - 1
     final = tables.traces[:, 0, 0].copy()  # traces where each target stands
@@ -438,14 +463,16 @@ def rollout(tables: MissionTables, start, size: int, max_steps: int = 100000) ->
     window, tail = choose_window(tables, range(m), start, size)
     solve(window, tail)
     q, i, _, _ = best_switch(start, -1)
-    value, distance, t, order = 0.0, 0.0, 0, []
+    value, distance, t, order, legs = 0.0, 0.0, 0, [], []
     if i is None or q <= 0.0:
-        return Rollout(0.0, float((1 - rho) * np.sum(np.sqrt(final))), 0.0, [], 1)
+        return Rollout(0.0, float((1 - rho_s) * np.sum(np.sqrt(final))), 0.0, [], 1, [],
+                       final.tolist())
     j, d = enter(i, start)
-    value += -rho * d
+    value += -rho_s * d
     distance += d
     t, k = 1, 0
     order.append(i)
+    legs.append([i, j, 0, d])
     for _ in range(max_steps):
         sol = state['sol']
         slot = int(np.searchsorted(sol.targets, i)) if i in sol.targets else len(sol.targets)
@@ -456,6 +483,7 @@ def rollout(tables: MissionTables, start, size: int, max_steps: int = 100000) ->
             distance += float(np.linalg.norm(tables.positions[i, j, min(k + 1, n_k - 1)] - pos))
             k = min(k + 1, n_k - 1)
             final[i] = tables.traces[i, j, k]
+            legs[-1][2] += 1
             t += 1
             continue
         if u == 0:
@@ -472,13 +500,16 @@ def rollout(tables: MissionTables, start, size: int, max_steps: int = 100000) ->
                                  else None)
             v &= ~(1 << i)
         jd, d = enter(dest, pos)
-        value += gamma ** t * (-rho * d)
+        value += gamma ** t * (-rho_s * d)
         distance += d
         t += 1
         i, j, k = dest, jd, 0
         order.append(i)
-    objective = (1.0 - rho) * float(np.sum(np.sqrt(np.maximum(final, 0.0)))) + rho * distance
-    return Rollout(float(value), objective, distance, order, state['solves'])
+        legs.append([i, j, 0, d])
+    objective = (1.0 - rho_s) * float(np.sum(np.sqrt(np.maximum(final, 0.0)))) \
+        + rho_s * distance
+    return Rollout(float(value), objective, distance, order, state['solves'],
+                   [tuple(leg) for leg in legs], final.tolist())
 
 
 class ProcessWindowSolver:
