@@ -182,6 +182,23 @@ def test_greedy_skips_targets_no_longer_open(mission, ref):
     assert planner.next_action(position, estimates) is None
 
 
+def test_greedy_takes_a_closed_target_again_once_its_tight_belief_re_opened(mission, ref):
+    # Closed while tight (its log says so), then its belief is a search again: it is open,
+    # and the greedy choice is among both targets; without that news it stays closed.
+    rng = np.random.default_rng(3)
+    estimates = [random_estimate(rng, t.prior_mean) for t in mission.targets]
+    position = np.array(mission.targets[0].prior_mean)
+    samples = rng.normal(mission.targets[0].prior_mean, 5.0, size=(32, 2))
+    for reopened in (False, True):
+        planner = GreedyPlanner(mission)
+        planner.targets[0].status, planner.targets[0].tight = CLOSED, True
+        beliefs = [(samples, np.full(32, 1.0 / 32)) if reopened else None, None]
+        action = planner.next_action(position, estimates, beliefs)
+        assert planner.targets[0].status == (OPEN if reopened else CLOSED)
+        assert (action.target, action.view) == \
+            ref.greedy(position, estimates, [0, 1] if reopened else [1])
+
+
 @pytest.mark.parametrize('kind', ['greedy', 'nearest', 'random'])
 def test_a_miss_of_a_searched_target_takes_the_search_view(mission, kind):
     rng = np.random.default_rng(11)

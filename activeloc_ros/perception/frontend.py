@@ -30,12 +30,14 @@ taken from and that pose's covariance) and the beliefs of all targets
    prior makes that point the less likely of the two (``TargetBelief.reopen``). Measured on
    close layouts: without it two estimates settled on one object and its neighbour was
    never found.
-7. A tight belief that misses ``max_rejections`` pictures in a row (P_D >= LOST_P_D) while
-   the picture had clutter re-opens its search around itself
-   (``TargetBelief.note_picture``): a filter sure of the wrong place calls its own target's
-   detections clutter, so the filter's lock-out recovery (which counts gate rejections)
-   never fires (measured on hex10 at one false detection per picture: one target took 39
-   such pictures and failed).
+7. A tight belief whose misses refute it re-opens its search around itself
+   (``TargetBelief.note_picture``: the sum of -log(1 - P_D) over its misses since its last
+   detection reaches MISS_EVIDENCE_NATS); a picture where another target took a detection
+   inside its gate is no evidence (rule 6's case). A filter sure of the wrong place calls its
+   own target's detections clutter, so the filter's lock-out recovery (which counts gate
+   rejections) never fires, and a filter at the sensor's range edge drifts away with every
+   miss until it gates clutter (measured on a close layout at one false detection per
+   picture: one target took 40 such pictures and failed).
 
 A target that is not in view is not touched. The kf node and the direct loop run this same
 code, so a mission over DDS and in one process agree.
