@@ -160,6 +160,15 @@ class DetectionCounts:
     calibration_n / calibration_hits (CALIBRATION_BINS,): the association probabilities
     beta_ij of every (target in view, detection) pair by tenth, and how often the detection
     was that target's.
+
+    The ``tracked_`` counts score the hard decisions against what each filter followed at
+    the time (the object nearest its estimate before the picture) instead of the names: a
+    filter that took a detection of the object it followed was right, whatever that object
+    is called at the end; clutter a filter took, another object's detection, and a followed
+    object's detection left to clutter or to another target were wrong. With no appearance,
+    names in close layouts are the priors' guess (README, "Evidence"); these counts are the
+    association's own errors, the renames apart (as multi-object tracking scores
+    mismatches apart from identity switches).
     """
 
     pictures: int = 0
@@ -171,6 +180,9 @@ class DetectionCounts:
     final: List[int] = field(default_factory=list)
     """Every detection's label under the mission's final beliefs (StereoFrontEnd.labels), in
     the order of records: the association a smoother gives it with all the evidence."""
+    tracked: List[Tuple[bool, bool]] = field(default_factory=list)
+    """Every detection as (hard decision, wrong) against the objects the filters followed
+    at the time, in the order of records."""
 
     def _columns(self):
         """Return (truth, label, hard, truth is a target, label is wrong) arrays (N,)."""
@@ -245,17 +257,36 @@ class DetectionCounts:
             raise ValueError(f'{len(final)} final labels for {len(truth)} detections')
         return int(np.sum(np.where(truth >= 0, final != truth, final >= 0)))
 
-    def add(self, truth_labels, report, tight) -> None:
+    @property
+    def tracked_hard(self) -> int:
+        """Return the hard decisions scored against the objects followed at the time."""
+        return sum(hard for hard, _ in self.tracked)
+
+    @property
+    def tracked_wrong(self) -> int:
+        """Return those of them that were wrong."""
+        return sum(hard and wrong for hard, wrong in self.tracked)
+
+    def add(self, truth_labels, report, tight, follows=None) -> None:
         """
         Count one picture: its true labels (N,) against the front end's PictureReport.
 
         :param tight: per target, whether its belief was tight before the picture.
+        :param follows: per target, the object (truth index) its filter followed before the
+            picture, -1 while searching; None: the ``tracked_`` counts are not kept.
         """
         truth, got = np.asarray(truth_labels), np.asarray(report.labels)
         self.pictures += 1
         # a hard decision: the true target's belief was tight; clutter: the labelled one's
         self.records += [(int(t), int(g), bool(tight[t]) if t >= 0 else
                           (g >= 0 and bool(tight[g]))) for t, g in zip(truth, got)]
+        if follows is not None:
+            for t, g in zip(truth, got):
+                followers = [k for k, o in enumerate(follows) if t >= 0 and o == t]
+                if g >= 0 and follows[g] >= 0:  # a filter took it
+                    self.tracked.append((True, follows[g] != t))
+                else:  # left to clutter or to a search: wrong if a filter followed it
+                    self.tracked.append((bool(followers), bool(followers)))
         self.fallbacks += int(report.fallbacks)
         for outcome in report.targets:
             for j, beta in outcome.betas.items():
@@ -443,9 +474,11 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
                                        clutter_rng, noise, dropout, clutter_rate,
                                        (centre, heading), world=world)
             tight = [f.phase == FILTER for f in filters]
+            follows = [int(np.argmin(np.sum((truths - f.x) ** 2, axis=1))) if t else -1
+                       for f, t in zip(filters, tight)]
             report = frontend.process(filters, picture.detections, centre, heading,
                                       pose_cov, requested=i)
-            counts.add(picture.labels, report, tight)
+            counts.add(picture.labels, report, tight, follows)
             shown.append((picture.detections, centre, heading, pose_cov))
             for outcome in report.targets:
                 measured[outcome.index] += outcome.measured

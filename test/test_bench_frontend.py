@@ -34,6 +34,25 @@ def test_relabelling_finds_the_object_each_estimate_holds():
         frontend.rescored(records, final[:5], sigma)
 
 
+def test_hard_decisions_are_scored_against_the_objects_followed_at_the_time():
+    from types import SimpleNamespace
+    from activeloc_ros.direct_loop import DetectionCounts
+    counts = DetectionCounts()
+    # Filters 0 and 1 follow objects 1 and 0 (renamed), target 2 searches. Six detections:
+    # object 1's to its follower 0 (right), object 0's to clutter (wrong: filter 1 followed
+    # it), clutter to filter 1 (wrong), object 2's to the search (no filter followed it: not
+    # a hard decision), clutter to clutter and clutter to the search (neither).
+    truth = [1, 0, -1, 2, -1, -1]
+    labels = [0, -1, 1, 2, -1, 2]
+    report = SimpleNamespace(labels=np.array(labels), fallbacks=0, targets=[])
+    counts.add(truth, report, [True, True, False], [1, 0, -1])
+    assert counts.tracked == [(True, False), (True, True), (True, True), (False, False),
+                              (False, False), (False, False)]
+    assert (counts.tracked_hard, counts.tracked_wrong) == (3, 2)
+    # By name, object 1's detection to target 0 is wrong too: 3 of the 3 hard decisions.
+    assert counts.tight_wrong == 3
+
+
 def test_ambiguous_targets_are_those_the_priors_would_name_otherwise():
     data = mission_to_dict(load_mission('hex10'))
     data['targets'] = data['targets'][:2]

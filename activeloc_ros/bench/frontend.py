@@ -29,7 +29,9 @@ one layout per seed). Reported per configuration, over every target of every see
   clutter), over those decisions and over all detections; the labels of searching beliefs
   (those fuse the association's mixture: a label commits nothing); the labels under the
   mission's final beliefs (``StereoFrontEnd.labels``); and the calibration of the
-  association probabilities beta.
+  association probabilities beta;
+* the hard decisions scored against the object each filter followed at the time instead
+  (``DetectionCounts.tracked_wrong``: the association's errors, the renames apart).
 """
 
 import json
@@ -151,7 +153,7 @@ def summarize(rows: List[dict], counts: List[dict]) -> dict:
         'pictures_mean': float(np.mean([c['steps'] for c in counts])),
     }
     keys = ('targets', 'clutter', 'swapped', 'lost', 'false', 'tight_targets',
-            'tight_clutter', 'tight_wrong', 'fallbacks')
+            'tight_clutter', 'tight_wrong', 'fallbacks', 'tracked_hard', 'tracked_wrong')
     det = {k: int(sum(c['detections'][k] for c in counts if c['detections'])) for k in keys}
     if any(c['detections'] for c in counts):
         total = det['targets'] + det['clutter']
@@ -172,6 +174,9 @@ def summarize(rows: List[dict], counts: List[dict]) -> dict:
             if searching else math.nan,
             'mis_associated_set_final': sets['final_wrong'] / total if total else math.nan,
             'mis_decided_set': sets['tight_wrong'] / total if total else math.nan,
+            'mis_decided_tracked': det['tracked_wrong'] / total if total else math.nan,
+            'mis_associated_tracked': det['tracked_wrong'] / det['tracked_hard']
+            if det['tracked_hard'] else math.nan,
             'detections': det, 'mis_associated': wrong / total if total else math.nan,
             'mis_associated_tight': det['tight_wrong'] / tight if tight else math.nan,
             'mis_associated_search': (wrong - det['tight_wrong']) / (total - tight)
@@ -222,7 +227,7 @@ def run(mission_arg: str, seeds: int, layouts: Sequence[str] = DEFAULT_LAYOUTS,
                                    **{k: getattr(d, k) for k in (
                                        'targets', 'clutter', 'swapped', 'lost', 'false',
                                        'tight_targets', 'tight_clutter', 'tight_wrong',
-                                       'fallbacks')},
+                                       'fallbacks', 'tracked_hard', 'tracked_wrong')},
                                    'calibration_n': list(d.calibration_n),
                                    'calibration_hits': list(d.calibration_hits),
                                    'set': rescored(d.records, d.final, sigma)}})
@@ -245,12 +250,14 @@ COLUMNS = (
     ('renamed', 'renamed (ambiguous)'), ('H_mean', 'H'), ('pictures_mean', 'pictures'),
     ('mis_associated_set_tight', 'mis-assoc. hard'),
     ('mis_decided_set', 'hard wrong / all'),
+    ('mis_decided_tracked', 'hard wrong / all, followed'),
     ('mis_associated_set_search', 'labels searching'),
     ('mis_associated_set_final', 'final labels wrong'),
 )
 PERCENT = ('beyond_999', 'beyond_999_set', 'mis_associated', 'mis_associated_tight',
            'mis_associated_search', 'mis_associated_set', 'mis_associated_set_tight',
-           'mis_associated_set_search', 'mis_associated_set_final', 'mis_decided_set')
+           'mis_associated_set_search', 'mis_associated_set_final', 'mis_decided_set',
+           'mis_decided_tracked', 'mis_associated_tracked')
 
 
 def _cell(summary: dict, key: str) -> str:
