@@ -135,7 +135,8 @@ def test_nothing_worth_a_picture_ends_the_mission(policy):
     assert planner.done_reason == f'target {i} failed and nothing else is worth a visit'
 
 
-def test_a_switch_closes_the_target_it_leaves(policy):
+def first_switch(policy):
+    """Return (planner, estimates, first target, the action after the first switch)."""
     planner = DPPlanner(policy)
     estimates = priors(policy)
     action = planner.next_action(np.array(policy.mission.robot.start), estimates)
@@ -143,6 +144,11 @@ def test_a_switch_closes_the_target_it_leaves(policy):
     while action is not None and action.target == first:
         planner.report(True)
         action = planner.next_action(action.position, estimates)
+    return planner, estimates, first, action
+
+
+def test_a_switch_closes_the_target_it_leaves(policy):
+    planner, _, first, _ = first_switch(policy)
     assert planner.targets[first].status == CLOSED
     assert planner.v & (1 << first) == 0
 
@@ -157,13 +163,7 @@ def cloud(estimate, n=64, seed=0):
 def test_a_closed_target_whose_tight_belief_becomes_a_search_is_open_again(policy):
     # The front end re-opens beliefs of targets the planner has left (two estimates on one
     # object, misses that refute a filter): closed, its object would never be found.
-    planner = DPPlanner(policy)
-    estimates = priors(policy)
-    action = planner.next_action(np.array(policy.mission.robot.start), estimates)
-    first = action.target
-    while action is not None and action.target == first:
-        planner.report(True)
-        action = planner.next_action(action.position, estimates)
+    planner, estimates, first, action = first_switch(policy)
     assert planner.targets[first].status == CLOSED and planner.targets[first].tight
     beliefs = [None] * len(estimates)
     beliefs[first] = cloud(estimates[first])
