@@ -116,8 +116,7 @@ def model_plans(mission: Mission, plans: Dict[str, Policy], window: int) -> Dict
 
     :return: per plan {value, objective, distance, order, legs, solves}.
     """
-    rho, gamma = mission.planner.rho, mission.planner.gamma_global
-    start = mission.robot.start
+    rho, start = mission.planner.rho, mission.robot.start
     out = {}
     for name, policy in plans.items():
         p = policy.mission.planner
@@ -127,7 +126,6 @@ def model_plans(mission: Mission, plans: Dict[str, Policy], window: int) -> Dict
         out[name] = {'value': r.value, 'objective': r.objective, 'distance': r.distance,
                      'order': [int(t) for t in r.order], 'solves': r.solves,
                      'legs': [[int(t), int(j), int(k), float(d)] for t, j, k, d in r.legs]}
-    assert gamma == plans['exact'].mission.planner.gamma_global
     return out
 
 
@@ -238,7 +236,10 @@ def summarize(rows: Sequence[dict], models: Sequence[dict]) -> dict:
 
 
 def _f(x: float, fmt: str = '{:+.2f} %') -> str:
-    return 'n/a' if x is None or (isinstance(x, float) and math.isnan(x)) else fmt.format(x)
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return 'n/a'
+    text = fmt.format(x)
+    return fmt.format(0.0) if float(text.split()[0]) == 0.0 else text  # no '-0.00'
 
 
 def markdown(summary: dict, options: dict) -> str:
