@@ -15,28 +15,11 @@ import math
 import activeloc_ros as al
 from activeloc_ros.bench import gap
 from activeloc_ros.cli import main as cli_main
-from activeloc_ros.mission.config import mission_from_dict
 from activeloc_ros.mission.scenarios import make_hex_mission
 import numpy as np
 import pytest
 from scipy import stats
-
-ISO = [[100.0, 0.0], [0.0, 100.0]]
-
-
-def tiny(means, covs, rho=0.01, gamma=0.99, start=(-40.0, 5.0), name='gap_tiny'):
-    """Build a mission on a 2 x 3 grid with a 19-member covariance set."""
-    return mission_from_dict({
-        'name': name,
-        'grid': {'radius_m': 20.0, 'rings': 2, 'bearings': 3},
-        'covariance_space': {'n_lambda': 3, 'n_alpha': 2, 'n_theta': 3,
-                             'kappa_lambda': 6.0, 'kappa_alpha': 3.0},
-        'planner': {'rho': rho, 'gamma_local': 0.9, 'gamma_global': gamma},
-        'robot': {'start': list(start)},
-        'targets': [{'name': f't{i}', 'prior_mean': list(m), 'prior_cov': c}
-                    for i, (m, c) in enumerate(zip(means, covs))],
-    }, name)
-
+from tiny_missions import ISO, tiny
 
 FOUR = [[0.0, 0.0], [70.0, 10.0], [30.0, -90.0], [150.0, 40.0]]
 FOUR_COVS = [ISO, [[10.0, 0.0], [0.0, 10.0]], [[300.0, 50.0], [50.0, 40.0]], ISO]

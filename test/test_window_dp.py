@@ -13,7 +13,6 @@ import json
 import math
 
 import activeloc_ros as al
-from activeloc_ros.mission.config import mission_from_dict
 from activeloc_ros.mission.layouts import random_layout_mission
 from activeloc_ros.mission.scenarios import make_hex_mission
 from activeloc_ros.planners.dp import DPPlanner
@@ -22,24 +21,7 @@ from activeloc_ros.solver.policy_file import load_policy, save_policy
 from activeloc_ros.solver.precompute import precompute
 import numpy as np
 import pytest
-
-ISO = [[100.0, 0.0], [0.0, 100.0]]
-
-
-def tiny(means, covs=None, rho=0.01, gamma=0.99, start=(-40.0, 5.0), name='win'):
-    """Build a mission on a 2 x 3 grid with a 19-member covariance set."""
-    covs = covs or [ISO] * len(means)
-    return mission_from_dict({
-        'name': name,
-        'grid': {'radius_m': 20.0, 'rings': 2, 'bearings': 3},
-        'covariance_space': {'n_lambda': 3, 'n_alpha': 2, 'n_theta': 3,
-                             'kappa_lambda': 6.0, 'kappa_alpha': 3.0},
-        'planner': {'rho': rho, 'gamma_local': 0.9, 'gamma_global': gamma},
-        'robot': {'start': list(start)},
-        'targets': [{'name': f't{i}', 'prior_mean': list(m), 'prior_cov': c}
-                    for i, (m, c) in enumerate(zip(means, covs))],
-    }, name)
-
+from tiny_missions import ISO, tiny
 
 FIVE = [[0.0, 0.0], [70.0, 10.0], [30.0, -90.0], [150.0, 40.0], [-60.0, 80.0]]
 FIVE_COVS = [ISO, [[10.0, 0.0], [0.0, 10.0]], [[300.0, 50.0], [50.0, 40.0]], ISO,
