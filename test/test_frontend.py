@@ -164,6 +164,7 @@ def test_a_filter_sure_of_the_wrong_place_re_opens_when_its_misses_refute_it():
     # labelled clutter. The search re-opens at the picture whose misses are 1000 times
     # likelier if the target is not where the filter says.
     belief = TargetBelief([25.0, 0.0], 1e-4 * np.eye(2), SENSOR, 'pixel', 'world', seed=1)
+    belief.prior = (np.array([25.0, 0.0]), 100.0 * np.eye(2))  # a 10 m prior, a sure filter
     front = StereoFrontEnd(SENSOR, clutter_rate=1.0)
     assert 0.5 < belief.detection_probability(C, H) < 0.9
     phases, p_detects = [], []
@@ -178,6 +179,23 @@ def test_a_filter_sure_of_the_wrong_place_re_opens_when_its_misses_refute_it():
     assert report.targets[0].update.reinitialised and belief.n_reopened == 1
     report = front.process([belief], image([[25.0, 1.0]]), C, H)
     assert report.labels.tolist() == [0]  # the re-opened search takes it
+
+
+def test_a_search_re_opened_around_a_filter_stays_within_the_prior():
+    # The filter 70 m (7 sigma) from its prior's mean: the search restarts at the product
+    # N(x, 10 P + 25 I) N(x0, P0), by the isotropic formula here, not at the filter.
+    belief = TargetBelief([70.0, 0.0], 1e-4 * np.eye(2), SENSOR, 'pixel', 'world', seed=1)
+    belief.prior = (np.zeros(2), 100.0 * np.eye(2))
+    update = belief.note_picture(True, 1.0 - 1e-4)  # one miss at P_D 0.9999: 9.2 nats
+    assert update.reinitialised and belief.phase == SEARCH
+    s2 = 10.0 * 1e-4 + 25.0
+    w = (1.0 / s2) / (1.0 / s2 + 1.0 / 100.0)
+    samples, weights = belief.cloud()
+    mean = weights @ samples
+    sd = math.sqrt(1.0 / (1.0 / s2 + 1.0 / 100.0))
+    assert np.all(np.abs(mean - [w * 70.0, 0.0]) < 4.0 * sd / math.sqrt(len(samples)))
+    assert np.sqrt(np.diag(np.cov(samples.T, aweights=weights))) == \
+        pytest.approx([sd, sd], rel=0.15)
 
 
 @pytest.mark.parametrize('clutter', [True, False])

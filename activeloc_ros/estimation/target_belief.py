@@ -11,8 +11,8 @@ filter's Gaussian N(x, P) times (1 - p_d), moment-matched on a Gauss-Hermite rul
 (GH_POINTS^2 nodes). The filter holds the belief only while it is tight: if the miss was
 nearly impossible under it (probability below MISS_CONTRADICTION: it is over-confident), or
 the moment match is no longer tight (tr P >= tight_trace), the search re-opens: a sample
-belief of N(x, REINIT_INFLATION P + REOPEN_SIGMA_M^2 I) (x, P before the miss) takes the
-miss. Without it a robot standing next to a target it could not see (too close, or beside
+belief of N(x, REINIT_INFLATION P + REOPEN_SIGMA_M^2 I) (x, P before the miss) times the
+target's prior takes the miss. Without it a robot standing next to a target it could not see (too close, or beside
 the field of view) retried the same view until max_misses, each miss pushing the Gaussian
 further away (seen on hex10: 26 m off, tr P = 5400 m^2).
 
@@ -352,7 +352,7 @@ class TargetBelief:
         evidence against it is the sum of -log(1 - P_D) over its misses since its last
         detection (a fused detection, or a search, starts it again at 0). At
         MISS_EVIDENCE_NATS the search re-opens around the filter, as a contradicted miss
-        does: N(x, REINIT_INFLATION P + REOPEN_SIGMA_M^2 I). Returns that update, or None.
+        does (:meth:`_reopen_around_filter`). Returns that update, or None.
 
         :param missed: the picture counted as a miss of this target (it was in view).
         :param p_detect: the picture's P_D under the belief before the picture, in [0, 1].
@@ -489,10 +489,23 @@ class TargetBelief:
                                           self.dropout, world=self._world)
 
     def _reopen_around_filter(self) -> None:
-        """Re-open the search at N(x, REINIT_INFLATION P + REOPEN_SIGMA_M^2 I) of the filter."""
+        """
+        Re-open the search around the filter, within the target's prior.
+
+        The search starts at N(x, S) times the prior N(x0, P0) (a Gaussian), S =
+        REINIT_INFLATION P + REOPEN_SIGMA_M^2 I: near where the filter was, but never
+        forgetting the prior. Centred on the filter alone, a belief re-opened again and
+        again walked away from its prior: on hex10 at one false detection per picture one
+        ended 70 m (7 sigma) from its prior's mean, on its neighbour's object.
+        """
         x, P = self.filter.x, self.filter.P
+        x0, P0 = self.prior
+        S_inv = np.linalg.inv(REINIT_INFLATION * P + REOPEN_SIGMA_M ** 2 * np.eye(2))
+        P0_inv = np.linalg.inv(P0)
+        P_new = np.linalg.inv(S_inv + P0_inv)  # (S^-1 + P0^-1)^-1
+        x_new = P_new @ (S_inv @ x + P0_inv @ x0)  # P_new (S^-1 x + P0^-1 x0)
         self.n_reopened += 1
-        self._new_samples(x, REINIT_INFLATION * P + REOPEN_SIGMA_M ** 2 * np.eye(2))
+        self._new_samples(x_new, 0.5 * (P_new + P_new.T))
 
     def _hand_over_if_tight(self, result: str) -> BeliefUpdate:
         """Hand the samples over to the filter if they are tight; the update of `result`."""
