@@ -34,6 +34,14 @@ def test_relabelling_finds_the_object_each_estimate_holds():
         frontend.rescored(records, final[:5], sigma)
 
 
+def test_relabelling_leaves_a_truth_to_the_estimate_on_it_when_nees_is_capped():
+    # Estimates 0 and 1 are sure (1 mm) and far from truths 1 and 0 alike (NEES capped):
+    # the distance decides, estimate 2 keeps the truth it sits on.
+    truths = np.array([[0.0, 0.0], [100.0, 0.0], [200.0, 0.0]])
+    result = _result([[90.0, 30.0], [5.0, 40.0], [200.0, 0.0]], sd=1e-3)
+    assert frontend.relabelling(result, truths) == [1, 0, 2]
+
+
 def test_hard_decisions_are_scored_against_the_objects_followed_at_the_time():
     from types import SimpleNamespace
     from activeloc_ros.direct_loop import DetectionCounts

@@ -86,15 +86,17 @@ def relabelling(result, truths) -> List[int]:
     """
     Return sigma: the truth each target's final estimate is of, by least total NEES.
 
-    linear_sum_assignment on NEES(estimate_i, truth_j) (capped at 1e9): the objects the
-    mission localized, whatever their names. sigma(i) != i is a target localized under
-    another's name.
+    linear_sum_assignment on NEES(estimate_i, truth_j) (capped at 1e9) plus the distance in
+    metres: the objects the mission localized, whatever their names. sigma(i) != i is a
+    target localized under another's name. The distance breaks the ties of the cap: a
+    sure estimate far from every truth (NEES capped for all) does not take the truth
+    another estimate sits on.
     """
     cost = np.empty((len(result.targets), len(truths)))
     for i, t in enumerate(result.targets):
         d = np.asarray(truths) - np.asarray(t.final_estimate)
         cost[i] = np.minimum(np.einsum('ni,ij,nj->n', d, np.linalg.inv(t.covariance), d),
-                             1e9)
+                             1e9) + np.linalg.norm(d, axis=1)
     rows, cols = linear_sum_assignment(cost)
     sigma = [0] * len(rows)
     for r, c in zip(rows, cols):
