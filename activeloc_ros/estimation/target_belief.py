@@ -12,9 +12,9 @@ filter's Gaussian N(x, P) times (1 - p_d), moment-matched on a Gauss-Hermite rul
 nearly impossible under it (probability below MISS_CONTRADICTION: it is over-confident), or
 the moment match is no longer tight (tr P >= tight_trace), the search re-opens: a sample
 belief of N(x, REINIT_INFLATION P + REOPEN_SIGMA_M^2 I) (x, P before the miss) times the
-target's prior takes the miss. Without it a robot standing next to a target it could not see (too close, or beside
-the field of view) retried the same view until max_misses, each miss pushing the Gaussian
-further away (seen on hex10: 26 m off, tr P = 5400 m^2).
+target's prior takes the miss. Without it a robot standing next to a target it could not
+see (too close, or beside the field of view) retried the same view until max_misses, each
+miss pushing the Gaussian further away (seen on hex10: 26 m off, tr P = 5400 m^2).
 
 Rig pose uncertainty: ``detect(..., pose_cov=S)`` with S (3, 3) the covariance of the
 picture's rig pose over (c_x, c_y, h). The world KF fuses y with R = Q + J S J^T,
