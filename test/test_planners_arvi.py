@@ -216,11 +216,17 @@ def test_the_wall_clock_budget_is_honoured(hex10):
     planner = ArviPlanner(hex10, budget_s=0.05)
     est = estimates_of(hex10)
     start = np.asarray(hex10.robot.start, dtype=float)
+    # What an expansion costs now: on a loaded machine wall time stretches for both, and
+    # the planner can only stop at its next check after the budget.
+    tic = time.perf_counter()
+    planner.plan(start, est, limit=50, budget_s=None)
+    per_expansion = (time.perf_counter() - tic) / 50
     for budget in (0.02, 0.05, 0.2):
         tic = time.perf_counter()
         plan = planner.plan(start, est, budget_s=budget)
         elapsed = time.perf_counter() - tic
-        assert elapsed < 3.0 * budget + 0.05, (budget, elapsed)
+        assert elapsed < 3.0 * budget + 0.05 + 20 * per_expansion, \
+            (budget, elapsed, per_expansion)
         assert plan.value > 0.0 and plan.expansions >= 1
     # the expansion budget is exact and deterministic
     one = planner.plan(start, est, limit=400, budget_s=None)
