@@ -42,6 +42,15 @@ def test_relabelling_leaves_a_truth_to_the_estimate_on_it_when_nees_is_capped():
     assert frontend.relabelling(result, truths) == [1, 0, 2]
 
 
+def test_relabelling_does_not_rename_sure_estimates_to_spare_a_failure():
+    # Target 3 failed, sure of a point 3 m from truth 0; target 2 sits on truth 3. Truth 2
+    # is left to the failure, not passed round targets 0 and 1 (uncapped, the wrong pairs
+    # 3 -> 0, 0 -> 1, 1 -> 2 sum to NEES 3.2e5, less than 3 -> 2's 6.4e5).
+    truths = np.array([[0.0, 0.0], [20.0, 0.0], [40.0, 0.0], [60.0, 0.0]])
+    result = _result([[0.0, 0.05], [20.0, 0.05], [60.0, 0.02], [0.0, 3.0]], sd=0.05)
+    assert frontend.relabelling(result, truths) == [0, 1, 3, 2]
+
+
 def test_hard_decisions_are_scored_against_the_objects_followed_at_the_time():
     from types import SimpleNamespace
     from activeloc_ros.direct_loop import DetectionCounts

@@ -51,6 +51,8 @@ from scipy import stats
 from scipy.optimize import linear_sum_assignment
 
 LOST_ERROR_M = 1.0
+RELABEL_NEES_CAP = 1e3
+"""NEES beyond which an estimate is not of that truth at all (chi^2_2(0.999) is 13.8)."""
 CHI2_999 = float(stats.chi2.ppf(0.999, 2))
 DEFAULT_LAYOUTS = ('preset', 'close:6')
 DEFAULT_CLUTTER = (0.0, 1.0, 5.0)
@@ -86,17 +88,19 @@ def relabelling(result, truths) -> List[int]:
     """
     Return sigma: the truth each target's final estimate is of, by least total NEES.
 
-    linear_sum_assignment on NEES(estimate_i, truth_j) (capped at 1e9) plus the distance in
-    metres: the objects the mission localized, whatever their names. sigma(i) != i is a
-    target localized under another's name. The distance breaks the ties of the cap: a
-    sure estimate far from every truth (NEES capped for all) does not take the truth
-    another estimate sits on.
+    linear_sum_assignment on NEES(estimate_i, truth_j), capped at RELABEL_NEES_CAP, plus
+    the distance in metres: the objects the mission localized, whatever their names.
+    sigma(i) != i is a target localized under another's name. Beyond the cap an estimate
+    is of no object (each such pair costs the same, and the distance decides among them):
+    with NEES uncapped (or capped at 1e9) a sum of four wrong pairs of sure estimates, NEES
+    about 1e8 each, beat one pair at the cap, and hex10 seed 17 had four targets sitting on
+    their own truths scored 100-200 m off because one had failed.
     """
     cost = np.empty((len(result.targets), len(truths)))
     for i, t in enumerate(result.targets):
         d = np.asarray(truths) - np.asarray(t.final_estimate)
         cost[i] = np.minimum(np.einsum('ni,ij,nj->n', d, np.linalg.inv(t.covariance), d),
-                             1e9) + np.linalg.norm(d, axis=1)
+                             RELABEL_NEES_CAP) + np.linalg.norm(d, axis=1)
     rows, cols = linear_sum_assignment(cost)
     sigma = [0] * len(rows)
     for r, c in zip(rows, cols):
