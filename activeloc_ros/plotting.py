@@ -121,6 +121,13 @@ def draw_mission(ax, mission, result, title: str = ''):
     return occupancy
 
 
+def save_figure(fig, out_png) -> None:
+    """Lay out, write and close a matplotlib Figure."""
+    fig.tight_layout()
+    fig.savefig(out_png)
+    pyplot().close(fig)
+
+
 def plot_mission(mission, result, out_png) -> None:
     """Write a mission figure (like the paper's Fig. 3) to `out_png`."""
     plt = pyplot()
@@ -135,6 +142,4 @@ def plot_mission(mission, result, out_png) -> None:
         if np.any(occupancy.inflated & ~occupancy.obstacles):
             ax.fill([], [], color=str(MARGIN_GREY), label='robot radius margin')
     ax.legend(loc='best', fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out_png)
-    plt.close(fig)
+    save_figure(fig, out_png)

@@ -16,7 +16,7 @@ import time
 from activeloc_ros.direct_loop import draw_truths, run_mission
 from activeloc_ros.mission.layouts import random_layout_mission
 from activeloc_ros.planners.registry import make_planner
-from activeloc_ros.plotting import draw_mission, pyplot
+from activeloc_ros.plotting import draw_mission, pyplot, save_figure
 from activeloc_ros.solver.precompute import precompute
 
 
@@ -43,9 +43,7 @@ def main(argv=None) -> int:
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(9, 8), dpi=100)
     draw_mission(ax, mission, result)
-    fig.tight_layout()
-    fig.savefig(args.out)
-    plt.close(fig)
+    save_figure(fig, args.out)
     print(f'wrote {args.out}')
     return 0
 

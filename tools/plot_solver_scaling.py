@@ -16,7 +16,7 @@ rows that ran, where it would not fit.
 import argparse
 import json
 
-from activeloc_ros.plotting import pyplot
+from activeloc_ros.plotting import pyplot, save_figure
 
 
 def main(argv=None) -> int:
@@ -46,9 +46,7 @@ def main(argv=None) -> int:
         ax.grid(True, which='both', lw=0.3)
         ax.legend(fontsize=8)
     ax_m.set_ylim(50, 1e5)
-    fig.tight_layout()
-    fig.savefig(args.out)
-    plt.close(fig)
+    save_figure(fig, args.out)
     print(f'wrote {args.out}')
     return 0
 
