@@ -368,3 +368,59 @@ def conformance(rule: OnlineRule, steps) -> dict:
 
 __all__ = ['OnlineRule', 'Recorder', 'ReferenceProjection', 'STUCK_LIMIT', 'conformance',
            'major_angle', 'predicted_plan']
+
+
+class GlobalReference:
+    """Global problem data rebuilt from the mission and the policy's local trajectories."""
+
+    def __init__(self, policy):
+        mission = policy.mission
+        g = mission.grid
+        self.m = mission.n_targets
+        self.rho = mission.planner.rho
+        self.gamma = mission.planner.gamma_global
+        self.n_e = g.bearings
+        offsets = [(k * g.radius_m / g.rings * math.cos(2.0 * math.pi * b / g.bearings),
+                    k * g.radius_m / g.rings * math.sin(2.0 * math.pi * b / g.bearings))
+                   for k in range(1, g.rings + 1) for b in range(g.bearings)]
+        entry = [(g.rings - 1) * g.bearings + b for b in range(g.bearings)]
+        centres = [tuple(map(float, t.prior_mean)) for t in mission.targets]
+        # trace of R diag(lambda, alpha lambda) R^T = lambda (1 + alpha), from the model
+        cfg = mission.cov_space
+        beta = float(policy.arrays['local_beta'][0])
+        traces = [0.0]
+        for j_l in range(1, cfg.n_lambda + 1):
+            lam = beta * math.exp(cfg.kappa_lambda * (j_l - cfg.n_lambda) / cfg.n_lambda)
+            for j_a in range(1, cfg.n_alpha + 1):
+                alp = math.exp(cfg.kappa_alpha * (j_a - cfg.n_alpha) / cfg.n_alpha)
+                traces += [lam * (1.0 + alp)] * cfg.n_theta
+        tv = policy.arrays['trajectory_view']
+        tc = policy.arrays['trajectory_cov']
+        self.K = tv.shape[-1] - 1
+        self.pos = [[[(centres[i][0] + offsets[tv[i, j, k]][0],
+                       centres[i][1] + offsets[tv[i, j, k]][1])
+                      for k in range(self.K + 1)] for j in range(self.n_e)]
+                    for i in range(self.m)]
+        self.tr = [[[traces[tc[i, j, k]] for k in range(self.K + 1)] for j in range(self.n_e)]
+                   for i in range(self.m)]
+        self.entries = [[(centres[i][0] + offsets[entry[j]][0],
+                          centres[i][1] + offsets[entry[j]][1]) for j in range(self.n_e)]
+                        for i in range(self.m)]
+        self.start = tuple(map(float, mission.robot.start))
+
+    def nearest_entry(self, i, pos):
+        """Return (j*, distance): nearest entry of target i, first index on ties."""
+        best, best_d = 0, math.dist(pos, self.entries[i][0])
+        for j in range(1, self.n_e):
+            d = math.dist(pos, self.entries[i][j])
+            if d < best_d:
+                best, best_d = j, d
+        return best, best_d
+
+    def step_reward(self, i, j, k, is_open):
+        """Reward of continuing from step k to k + 1 (eq. 17; zero at k = K)."""
+        if k >= self.K:
+            return 0.0
+        move = math.dist(self.pos[i][j][k], self.pos[i][j][k + 1])
+        gain = math.sqrt(max(0.0, self.tr[i][j][k] - self.tr[i][j][k + 1])) if is_open else 0
+        return (1.0 - self.rho) * gain - self.rho * move

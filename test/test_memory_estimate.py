@@ -10,7 +10,7 @@ import time
 import tracemalloc
 
 from activeloc_ros import cli
-from activeloc_ros.mission.config import load_mission, mission_from_dict
+from activeloc_ros.mission.config import load_mission
 from activeloc_ros.mission.scenarios import make_hex_mission
 from activeloc_ros.solver import memory
 from activeloc_ros.solver.global_dp import solve_global
@@ -19,19 +19,12 @@ from activeloc_ros.solver.memory import (
 )
 from activeloc_ros.solver.precompute import global_inputs, precompute
 import pytest
+from tiny_missions import tiny as tiny_mission
 
 
 def tiny(m=3, name='mem_tiny'):
-    return mission_from_dict({
-        'name': name,
-        'grid': {'radius_m': 20.0, 'rings': 2, 'bearings': 3},
-        'covariance_space': {'n_lambda': 3, 'n_alpha': 2, 'n_theta': 3,
-                             'kappa_lambda': 6.0, 'kappa_alpha': 3.0},
-        'planner': {'rho': 0.02, 'gamma_local': 0.9, 'gamma_global': 0.99},
-        'robot': {'start': [-30.0, 0.0]},
-        'targets': [{'name': f't{i}', 'prior_mean': [60.0 * i, 0.0],
-                     'prior_cov': [[100.0, 0.0], [0.0, 100.0]]} for i in range(m)],
-    }, name)
+    return tiny_mission([[60.0 * i, 0.0] for i in range(m)], rho=0.02, start=(-30.0, 0.0),
+                        name=name)
 
 
 # ---------------------------------------------------------------------------------------------

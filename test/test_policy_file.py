@@ -9,6 +9,7 @@ from activeloc_ros.solver.policy_file import load_policy, PolicyFileError, save_
 from activeloc_ros.solver.precompute import precompute
 import numpy as np
 import pytest
+from tiny_missions import tiny
 
 
 def _mission(name='tiny_file', rho=0.02):
@@ -327,16 +328,8 @@ def test_start_target_out_of_range(saved, policy):
 
 
 def _four(name='tiny_four'):
-    return mission_from_dict({
-        'name': name,
-        'grid': {'radius_m': 20.0, 'rings': 2, 'bearings': 3},
-        'covariance_space': {'n_lambda': 3, 'n_alpha': 2, 'n_theta': 3,
-                             'kappa_lambda': 6.0, 'kappa_alpha': 3.0},
-        'planner': {'rho': 0.02, 'gamma_local': 0.9, 'gamma_global': 0.99},
-        'robot': {'start': [-30.0, 0.0]},
-        'targets': [{'name': f't{i}', 'prior_mean': [60.0 * i, 10.0 * (i % 2)],
-                     'prior_cov': [[100.0, 0.0], [0.0, 100.0]]} for i in range(4)],
-    }, name)
+    return tiny([[60.0 * i, 10.0 * (i % 2)] for i in range(4)], rho=0.02, start=(-30.0, 0.0),
+                name=name)
 
 
 @pytest.fixture(scope='module')

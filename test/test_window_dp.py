@@ -20,6 +20,7 @@ from activeloc_ros.solver import window_dp
 from activeloc_ros.solver.policy_file import load_policy, save_policy
 from activeloc_ros.solver.precompute import precompute
 import numpy as np
+from policy_reference import GlobalReference
 import pytest
 from tiny_missions import ISO, tiny
 
@@ -28,43 +29,12 @@ FIVE_COVS = [ISO, [[10.0, 0.0], [0.0, 10.0]], [[300.0, 50.0], [50.0, 40.0]], ISO
              [[60.0, 20.0], [20.0, 30.0]]]
 
 
-class Ref:
-    """The global problem's data by plain loops from a policy's arrays and its mission."""
-
-    def __init__(self, policy):
-        a = policy.arrays
-        mission = policy.mission
-        self.rho, self.gamma = mission.planner.rho, mission.planner.gamma_global
-        self.m = mission.n_targets
-        views = a['views'][0]
-        traces = [c[0][0] + c[1][1] for c in a['covariances'][0]]
-        centres = [tuple(map(float, t.prior_mean)) for t in mission.targets]
-        tv, tc = a['trajectory_view'], a['trajectory_cov']
-        self.n_e, self.K = tv.shape[1], tv.shape[2] - 1
-        self.pos = [[[(centres[i][0] + views[tv[i, j, k]][0],
-                       centres[i][1] + views[tv[i, j, k]][1])
-                      for k in range(self.K + 1)] for j in range(self.n_e)] for i in range(self.m)]
-        self.tr = [[[traces[tc[i, j, k]] for k in range(self.K + 1)] for j in range(self.n_e)]
-                   for i in range(self.m)]
-        self.entries = [[(centres[i][0] + views[e][0], centres[i][1] + views[e][1])
-                         for e in a['entry_views']] for i in range(self.m)]
-        self.start = tuple(map(float, mission.robot.start))
-
-    def nearest_entry(self, i, pos):
-        best, best_d = 0, math.dist(pos, self.entries[i][0])
-        for j in range(1, self.n_e):
-            d = math.dist(pos, self.entries[i][j])
-            if d < best_d:
-                best, best_d = j, d
-        return best, best_d
+class Ref(GlobalReference):
+    """The window's problem by plain loops over the rebuilt global data (GlobalReference)."""
 
     def reward(self, i, j, k):
         """Continuing at open target i from step k (eq. 17; nothing at k = K)."""
-        if k >= self.K:
-            return 0.0
-        gain = math.sqrt(max(0.0, self.tr[i][j][k] - self.tr[i][j][k + 1]))
-        return (1.0 - self.rho) * gain - self.rho * math.dist(self.pos[i][j][k],
-                                                              self.pos[i][j][k + 1])
+        return self.step_reward(i, j, k, True)
 
     def gain(self, i, j):
         """Return (best discounted return of target i alone from entry j, its steps)."""
