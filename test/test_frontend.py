@@ -2,6 +2,7 @@
 
 import math
 
+from activeloc_ros.estimation.detection import detection_probability
 from activeloc_ros.estimation.stereo import camera_to_world, StereoModel, world_to_camera
 from activeloc_ros.estimation.target_belief import FILTER, NEGATIVE, SEARCH, TargetBelief
 from activeloc_ros.mission.model import SensorConfig
@@ -9,6 +10,7 @@ from activeloc_ros.perception.frontend import (
     check_association, check_clutter_rate, StereoFrontEnd,
 )
 from activeloc_ros.perception.stereo_detections import CLUTTER, INVALID, StereoIntrinsics
+from activeloc_ros.persistence import decode_array, encode_array
 import numpy as np
 import pytest
 
@@ -128,6 +130,65 @@ def test_the_pixel_filter_scores_in_pixel_space():
     assert log_p == pytest.approx(want)
 
 
+ZMAX = STEREO.f * STEREO.b / STEREO.d_min  # the sensor's range on the optical axis
+
+
+def detection_density_on_a_grid(mode, x, P, y):
+    """Return the integral of 1[visible(x)] l(y | x) N(x; x, P) by a grid (per m^2 of y)."""
+    u, du = np.linspace(-12.0, 12.0, 1201, retstep=True)
+    v, dv = np.linspace(-1.5, 1.5, 601, retstep=True)
+    pts = np.stack(np.meshgrid(x[0] + u, x[1] + v, indexing='ij'), -1).reshape(-1, 2)
+    d = pts - x
+    prior = np.exp(-0.5 * np.einsum('ni,ij,nj->n', d, np.linalg.inv(P), d)) / \
+        (2.0 * math.pi * math.sqrt(np.linalg.det(P)))
+    visible = detection_probability(STEREO, pts, C, H, 'gaussian') > 0.0
+    if mode == 'gaussian':
+        Q, r = STEREO.world_cov(y, C, H), y - pts
+        like = np.exp(-0.5 * np.einsum('ni,ij,nj->n', r, np.linalg.inv(Q), r)) / \
+            (2.0 * math.pi * math.sqrt(np.linalg.det(Q)))
+    else:  # N(z; h(x), sigma^2 I) |det dz/dy|
+        r = STEREO.project(world_to_camera(y, C, H)) - STEREO.project(world_to_camera(pts, C, H))
+        like = np.exp(-0.5 * np.sum(r * r, 1) / STEREO.sigma ** 2) / \
+            (2.0 * math.pi * STEREO.sigma ** 2) * \
+            STEREO.f ** 2 * STEREO.b / world_to_camera(y, C, H)[1] ** 3
+    return float(np.sum(prior * visible * like) * du * dv)
+
+
+@pytest.mark.parametrize('mode, estimator, depth, var', [
+    ('gaussian', 'world', 0.0, 2.0), ('gaussian', 'world', -3.0, 2.0),
+    ('pixel', 'pixel', 0.0, 2.0), ('pixel', 'pixel', -3.0, 2.0),  # filters
+    ('gaussian', 'world', 2.0, 4.0), ('pixel', 'pixel', 2.0, 4.0),  # searches
+    ('pixel', 'pixel', 0.0, 4.0)])
+def test_a_belief_across_the_sensor_range_scores_only_its_visible_part(mode, estimator,
+                                                                       depth, var):
+    # One target, one detection inside the range: beta_1 / beta_0 = e / (kappa (1 - P_D)),
+    # e the density of a detection there, which only the belief's part in range can yield.
+    x, P = np.array([ZMAX + depth, 0.0]), np.diag([var, 0.04])
+    belief = TargetBelief(x, P, SENSOR, mode, estimator, gate=None, seed=0)
+    assert belief.phase == (FILTER if var < 4.0 else SEARCH)
+    y = np.array([ZMAX - 2.0, 0.05])
+    front = StereoFrontEnd(SENSOR, clutter_rate=1.0)
+    p_detect = belief.detection_probability(C, H)
+    outcome = front.process([belief], image([y]), C, H).outcome(0)
+    e = math.exp(front.log_clutter_density) * (1.0 - p_detect) * outcome.betas[0] / \
+        outcome.beta_miss
+    assert e == pytest.approx(detection_density_on_a_grid(mode, x, P, y), rel=0.1)
+
+
+def test_a_filter_past_the_sensor_range_calls_a_detection_along_its_ray_clutter():
+    # The traced case: a filter past the range (P_D 0.001) and a false detection 11 m nearer
+    # on its ray, inside its pixel gate. Scored by its whole predictive it took it (beta 0.85).
+    x = np.array([ZMAX + 4.5, 0.0])
+    belief = TargetBelief(x, np.diag([2.25, 0.7]), SENSOR, 'pixel', 'pixel', seed=0)
+    assert belief.phase == FILTER and 1e-3 < belief.detection_probability(C, H) < 0.01
+    front = StereoFrontEnd(SENSOR, clutter_rate=1.0)
+    report = front.process([belief], image([[30.0, 0.2]]), C, H)
+    outcome = report.outcome(0)
+    assert report.labels.tolist() == [CLUTTER] and not outcome.measured
+    assert outcome.betas[0] < 0.05
+    assert math.sqrt(belief.P[1, 1]) > 0.5  # fused, the bearing would leave 4 cm sideways
+
+
 @pytest.mark.parametrize('value', ['nearest', None, 3])
 def test_bad_association_names_are_refused(value):
     with pytest.raises(ValueError, match='association'):
@@ -245,3 +306,29 @@ def test_of_two_filters_on_one_object_the_less_likely_one_re_opens():
     assert report.labels.tolist() == [0]
     assert 'object of target 0' in report.outcome(1).update.reason
     np.testing.assert_allclose(b.x, [25.0, 3.0], atol=1.0)  # from its own prior again
+
+
+def test_a_filter_on_the_object_of_a_target_out_of_view_re_opens_too():
+    # The camera looks away from the object: only the requested target b is in view.
+    a = TargetBelief([25.0, 0.0], 0.5 * np.eye(2), SENSOR, 'pixel', 'world', seed=1)
+    b = TargetBelief([25.0, 3.0], 0.5 * np.eye(2), SENSOR, 'pixel', 'world', seed=2)
+    b.filter.x = np.array([25.02, 0.01])  # b's filter sits on a's object
+    report = StereoFrontEnd(SENSOR).process([a, b], np.zeros((0, 3)), C, math.pi, requested=1)
+    assert [t.index for t in report.targets] == [1]
+    assert (a.phase, b.phase) == (FILTER, SEARCH)
+    assert 'object of target 0' in report.outcome(1).update.reason
+
+
+def test_a_search_whose_every_sample_was_surely_seen_re_opens_from_its_prior():
+    belief = TargetBelief([15.0, 0.0], 100.0 * np.eye(2), SENSOR, 'gaussian', 'world', seed=3)
+    state = belief.state()  # a search that lost its support: every sample 20 m ahead
+    x = decode_array(state['samples']['x'])
+    state['samples']['x'] = encode_array([20.0, 0.0] + 0.01 * (x - x.mean(0)))
+    belief.restore(state)
+    report = StereoFrontEnd(SENSOR).process([belief], np.zeros((0, 3)), C, H)
+    update = report.outcome(0).update
+    assert update.reinitialised and 'searched out' in update.reason
+    samples, weights = belief.cloud()
+    assert belief.phase == SEARCH and np.sqrt(np.trace(belief.samples.cov)) > 5.0
+    seen = detection_probability(STEREO, samples, C, H, 'gaussian') > 0.0
+    assert float(weights @ seen) < 0.01  # the prior again, less what this picture saw

@@ -460,13 +460,21 @@ class SampleBelief:
         """
         Return (log p(y), Mahalanobis^2) of a detection y (2,) before it is fused; no change.
 
-        p(y) = sum_i w_i N(meas; predicted_i, S_i), the predictive density of the kernel
-        mixture that :meth:`detect` builds, as a density of the triangulated point y: in
-        pixel mode the density of z times |det dz/dy| = f^2 b / Z^3 at y, so that beliefs
-        of either mode and a clutter density per m^2 compare. Mahalanobis^2 is the least of
-        the kernels carrying weight (w_i >= KERNEL_WEIGHT_MIN max w): a detection is inside
-        the gate when some part of the belief could have produced it. A point behind the
-        camera gives (-inf, inf).
+        p(y) = sum_i w_i 1[visible(m_i)] N(meas; predicted_i, S_i), the density of a
+        detection at y of the kernel mixture that :meth:`detect` builds, without the kernels
+        whose Kalman step by y (mean m_i) ends where the picture cannot see: the integral
+        of 1[visible(x)] l(y | x) over kernel i is where its step puts it (by y at close
+        range, near its own mean where l is long along the ray). A belief across the view's
+        edge or the sensor's range would otherwise claim a detection for its unseen part;
+        the indicator at the samples instead drops kernels whose step lands in view, and
+        made a search that a picture missed (P_D 0.03) jump 16 m onto a detection that was
+        3 % likely to be its (close layout, one false detection per picture). As a density
+        of the triangulated point y: in pixel mode the
+        density of z times |det dz/dy| = f^2 b / Z^3 at y, so that beliefs of either mode
+        and a clutter density per m^2 compare. Mahalanobis^2 is the least of the visible
+        kernels carrying weight (w_i >= KERNEL_WEIGHT_MIN max w): a detection is inside the
+        gate when some part of the belief could have produced it. A point behind the
+        camera, or a picture that sees no sample, gives (-inf, inf).
         """
         y = check_vector('measurement', y)
         Q = check_cov('measurement covariance', Q)
@@ -475,13 +483,22 @@ class SampleBelief:
         cam = world_to_camera(y, centre, heading)
         if not cam[1] > MIN_DEPTH_M:
             return -math.inf, math.inf
-        _, log_pdf, _, _, maha = self._kernels(y, Q, centre, heading, pose_cov)
-        with np.errstate(divide='ignore'):
-            log_p = logsumexp(np.log(self._w) + log_pdf)  # log sum_i w_i N_i
+        _, log_pdf, means, _, maha = self._kernels(y, Q, centre, heading, pose_cov)
+        log_w = self._log_seen_weights(means, centre, heading)
+        log_p = logsumexp(log_w + log_pdf)  # log sum_i w_i 1[visible(m_i)] N_i
+        if not math.isfinite(log_p):
+            return -math.inf, math.inf
         if self.mode == 'pixel':  # p(y) = p(z) |det dz/dy|, |det dz/dy| = f^2 b / Z^3
             log_p += math.log(self.stereo.f ** 2 * self.stereo.b) - 3.0 * math.log(cam[1])
-        carrying = self._w >= KERNEL_WEIGHT_MIN * float(np.max(self._w))
+        carrying = log_w >= math.log(KERNEL_WEIGHT_MIN) + math.log(float(np.max(self._w)))
         return log_p, float(np.min(maha[carrying]))
+
+    def _log_seen_weights(self, means, centre, heading) -> np.ndarray:
+        """Return log (w_i 1[visible(m_i)]) (N,), m_i (N, 2) the kernels' posterior means."""
+        visible = detection_probability(self.stereo, means, centre, heading, 'gaussian',
+                                        world=self.world) > 0.0
+        return np.log(self._w, where=visible & (self._w > 0.0),
+                      out=np.full(self.n, -math.inf))
 
     def associate(self, centre, heading, beta_miss: float, detections,
                   pose_cov=None) -> float:
@@ -537,7 +554,6 @@ class SampleBelief:
         mu, Sk = self._kernel_means()
         branches = []  # (log a, Detection or None)
         comp_means, comp_covs, comp_logw = [], [], []
-        log_w = np.log(self._w, where=self._w > 0.0, out=np.full(self.n, -math.inf))
         if use_miss:
             with np.errstate(divide='ignore'):
                 log_mw = np.log(miss_w) - math.log(p_miss)
@@ -553,7 +569,8 @@ class SampleBelief:
                 raise
             except ValueError:
                 continue  # behind the camera: this detection cannot be the target's
-            log_post = log_w + log_pdf
+            # the density predictive() gives the front end
+            log_post = self._log_seen_weights(means, centre, heading) + log_pdf
             log_p = logsumexp(log_post)
             if not math.isfinite(log_p):
                 continue

@@ -66,7 +66,7 @@ GH_POINTS = 12
 """Gauss-Hermite nodes per axis of a miss's moment match after hand-over."""
 
 MISS_CONTRADICTION = 1e-3
-"""A miss less likely than this under the filter's Gaussian re-opens the search."""
+"""A miss less likely than this under the belief (filter or samples) re-opens the search."""
 
 MISS_EVIDENCE_NATS = math.log(1e3)
 """Evidence against a tight belief, sum of -log(1 - P_D) over the pictures it missed since its
@@ -327,6 +327,32 @@ class TargetBelief:
         log_p = -0.5 * m2 - 0.5 * math.log(float(np.linalg.det(S))) - math.log(2.0 * math.pi)
         return log_p + log_jac, m2
 
+    def detection_density(self, y, Q, centre, heading, pose_cov=None) -> Tuple[float, float]:
+        """
+        Return (log p(y, visible), Mahalanobis^2) of a detection y (2,), Q (2, 2); no change.
+
+        p(y, visible) = integral of 1[visible(x)] l(y | x) over the belief, the density (per
+        m^2) that the target is where the picture sees it and yields y there (dropout
+        apart): the sample set's visible kernels (SampleBelief.predictive), and for the
+        filter P(visible) p(y) with P(visible) on its Gauss-Hermite nodes and p(y) its
+        predictive (:meth:`predictive`): the textbook P_D N(y; y_hat, S) of JPDA, P_D
+        without the pixel-mode factor (a truncation of the measured disparity, not a
+        thinning). Measured against grid integration of a filter across the sensor's range
+        (README, "Detections, association and clutter"): within 3 % where P(visible) >= 0.5,
+        0.4 times the truth at P(visible) = 0.03 with the detection inside the range.
+        Mahalanobis^2 is :meth:`predictive`'s.
+        """
+        log_p, m2 = self.predictive(y, Q, centre, heading, pose_cov)
+        if self.samples is not None or not math.isfinite(log_p):
+            return log_p, m2
+        pts = self.filter.x + _NODES @ np.linalg.cholesky(self.filter.P).T  # x + L u
+        visible = detection_probability(self.stereo, pts, centre, heading, 'gaussian',
+                                        world=self._world) > 0.0
+        p_visible = float(_NODE_WEIGHTS @ visible)
+        if not p_visible > 0.0:
+            return -math.inf, m2
+        return log_p + math.log(p_visible), m2
+
     def reopen(self, why: str) -> BeliefUpdate:
         """
         Start the search again from the prior (a new sample stream): the belief was wrong.
@@ -398,8 +424,8 @@ class TargetBelief:
             raise
         except ValueError as err:
             if best == 0:
-                return BeliefUpdate(NEGATIVE, f'the picture was impossible under the belief '
-                                    f'({err})')
+                return self._reopen_searched_out(centre, heading, f'the picture was '
+                                                 f'impossible under the belief ({err})')
             y, Q, _ = detections[best - 1]
             return self._restart_from(y, Q, str(err))
         result = NEGATIVE if best == 0 else FUSED
@@ -477,10 +503,25 @@ class TargetBelief:
         self.n_negative += 1
         if self.samples is not None:
             probability = self.samples.miss(centre, heading)
-            if probability == 0.0:
-                return BeliefUpdate(NEGATIVE, 'the miss was impossible under the belief')
+            if probability < MISS_CONTRADICTION:
+                return self._reopen_searched_out(centre, heading, f'a miss of probability '
+                                                 f'{probability:.3g} under the belief')
             return BeliefUpdate(NEGATIVE)
         return self._filter_miss(centre, heading)
+
+    def _reopen_searched_out(self, centre, heading, why: str) -> BeliefUpdate:
+        """
+        Start the search again from the prior, with this miss: the samples were wrong.
+
+        A miss below MISS_CONTRADICTION under a search, as under a filter, says the belief
+        was wrong, and a sample set that sure has lost the target's support: a miss of P_D
+        0.998 had left a few samples 10 m away, which the next misses (each of probability
+        below 10^-3) could not move. Kept, the planner looked at them 60 times and gave the
+        target up (close layout, one false detection per picture).
+        """
+        update = self.reopen(f'{why}: searched out')
+        self.samples.miss(centre, heading)
+        return update
 
     def _node_detection(self, centre, heading):
         """Return the filter's Gauss-Hermite nodes (n, 2) and their p_d (n,) of a picture."""

@@ -3,9 +3,10 @@ Which detection of a picture is which target's: JPDA marginals, or a global near
 
 Inputs, for T targets in view and D detections of one picture:
 
-* log_ratio (T, D): log [e_ij / kappa_j], e_ij = (1 - dropout) p_i(y_j) the density that
-  target i produces detection j there (its belief's predictive density), kappa_j the clutter
-  density at y_j; -inf where j is outside target i's gate;
+* log_ratio (T, D): log [e_ij / kappa_j], e_ij = (1 - dropout) p_i(y_j, visible) the
+  density that target i produces detection j there (the part of its belief the picture sees:
+  TargetBelief.detection_density), kappa_j the clutter density at y_j; -inf where j is
+  outside target i's gate;
 * log_miss (T,): log (1 - P_D,i), the probability that the picture shows nothing of target i.
 
 An association event assigns each target at most one detection, each detection at most one

@@ -10,9 +10,14 @@ taken from and that pose's covariance) and the beliefs of all targets
    d_min (the model measures nothing there) is *invalid*: reported, never fused.
 2. Targets in view: P_D,i = E[p_d(x)] under target i's belief, at least P_D_MIN (and the
    requested target, whatever its P_D: the planner waits for its outcome).
-3. Gate and score each pair: the belief's predictive density p_i(y_j) and Mahalanobis^2
-   (:meth:`~activeloc_ros.estimation.target_belief.TargetBelief.predictive`); outside the
-   chi-square gate (``gate_probability``, 2 dof) the pair is impossible.
+3. Gate and score each pair: the density e_ij = (1 - dropout) p_i(y_j, visible) that
+   target i yields detection j there, and Mahalanobis^2
+   (:meth:`~activeloc_ros.estimation.target_belief.TargetBelief.detection_density`); outside
+   the chi-square gate (``gate_probability``, 2 dof) the pair is impossible. Only the part
+   of a belief the picture can see yields detections: scored with its whole predictive, a
+   filter 43 m out, past the sensor's range (P_D 0.001), took a false detection along its
+   ray with probability 0.72 (close layout, one false detection per picture) and drifted a
+   metre sideways with a 3 cm standard deviation.
    The clutter density is kappa = clutter_rate / area of the measurable region, per m^2 as
    the predictive densities are.
 4. Associate jointly (:mod:`.association`): ``jpda`` (default) gives each target the
@@ -26,10 +31,12 @@ taken from and that pose's covariance) and the beliefs of all targets
    picture counts as a measurement of a target or a miss. A target in view without any
    detection gets a miss (negative information).
 6. Two targets are two objects: a tight belief in view whose estimate is, within the gate,
-   the same point as another tight belief's re-opens its search from its prior, if its
-   prior makes that point the less likely of the two (``TargetBelief.reopen``). Measured on
-   close layouts: without it two estimates settled on one object and its neighbour was
-   never found.
+   the same point as another tight belief's (in view or not) re-opens its search from its
+   prior, if its prior makes that point the less likely of the two
+   (``TargetBelief.reopen``). Measured on close layouts: without it two estimates settled
+   on one object and its neighbour was never found; compared with the targets in view only,
+   a search that settled, out of the view of the object's holder, on an object another
+   target held ended the mission there (54 m from its own object).
 7. A tight belief whose misses refute it re-opens its search around itself
    (``TargetBelief.note_picture``: the sum of -log(1 - P_D) over its misses since its last
    detection reaches MISS_EVIDENCE_NATS); a picture where another target took a detection
@@ -250,7 +257,7 @@ class StereoFrontEnd:
                                           dict(dets), detection, update))
         for row, outcome in enumerate(outcomes):
             belief = beliefs[outcome.index]
-            duplicate = self._duplicate_of(beliefs, outcome.index, in_view)
+            duplicate = self._duplicate_of(beliefs, outcome.index)
             if duplicate is not None:
                 outcome.update = belief.reopen(f'it sat on the object of target {duplicate}')
                 continue
@@ -293,8 +300,8 @@ class StereoFrontEnd:
             if p_detect[row] <= 0.0:
                 continue
             for j in valid:
-                log_p, m2 = beliefs[i].predictive(points[j], covs[j], centre, heading,
-                                                  pose_cov)
+                log_p, m2 = beliefs[i].detection_density(points[j], covs[j], centre, heading,
+                                                         pose_cov)
                 if m2 <= self.gate and math.isfinite(log_p):
                     log_ratio[row, j] = log_drop + log_p - log_kappa  # log e_ij / kappa_j
         with np.errstate(divide='ignore'):
@@ -309,7 +316,7 @@ class StereoFrontEnd:
         return _Scores(points, covs, invalid, valid, in_view, p_detect, log_ratio, log_miss,
                        event, labels)
 
-    def _duplicate_of(self, beliefs, i: int, in_view) -> Optional[int]:
+    def _duplicate_of(self, beliefs, i: int) -> Optional[int]:
         """
         Return the target whose tight belief holds the same object as target i's, or None.
 
@@ -321,8 +328,8 @@ class StereoFrontEnd:
         if beliefs[i].phase != FILTER:
             return None
         x_i, P_i = beliefs[i].x, beliefs[i].P
-        for k in in_view:
-            if k == i or beliefs[k].phase != FILTER:
+        for k in range(len(beliefs)):  # in view or not: a search can settle on an object
+            if k == i or beliefs[k].phase != FILTER:  # held by a target out of view
                 continue
             d = x_i - beliefs[k].x
             if float(d @ np.linalg.solve(P_i + beliefs[k].P, d)) > self.gate:
