@@ -7,6 +7,7 @@ from activeloc_ros.estimation.pixel_filter import pixels_from_point
 from activeloc_ros.estimation.sample_belief import SampleBelief
 from activeloc_ros.estimation.stereo import StereoModel, world_to_camera
 from activeloc_ros.mission.model import SensorConfig
+from activeloc_ros.persistence import decode_array, encode_array
 import numpy as np
 import pytest
 
@@ -162,3 +163,16 @@ def test_associate_refuses_bad_probabilities():
         belief.associate(C, H, -0.5, [(Y1, np.eye(2), 0.5)])
     with pytest.raises(ValueError, match='association probabilities'):
         belief.associate(C, H, math.nan, [])
+
+
+def test_predictive_gates_on_the_seen_kernels_when_the_heaviest_are_out_of_view():
+    belief = SampleBelief(np.zeros(2), 25.0 * np.eye(2), SENSOR, 'gaussian', n_samples=1000,
+                          seed=2)
+    state = belief.state()  # nearly all the weight behind the camera, a trace in front
+    x = decode_array(state['x'])
+    w = np.where(x[:, 0] < 0.0, 1.0, 1e-9)
+    state['w'] = encode_array(w / w.sum())
+    belief.restore(state)
+    y = np.array([30.0, 0.0])  # far: long along the ray, no Kalman step reaches behind
+    log_p, m2 = belief.predictive(y, STEREO.world_cov(y, C, H), C, H)
+    assert math.isfinite(log_p) and 0.0 <= m2 < math.inf  # the seen kernels gate it

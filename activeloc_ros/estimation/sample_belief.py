@@ -472,7 +472,8 @@ class SampleBelief:
         of the triangulated point y: in pixel mode the
         density of z times |det dz/dy| = f^2 b / Z^3 at y, so that beliefs of either mode
         and a clutter density per m^2 compare. Mahalanobis^2 is the least of the visible
-        kernels carrying weight (w_i >= KERNEL_WEIGHT_MIN max w): a detection is inside the
+        kernels carrying weight (w_i >= KERNEL_WEIGHT_MIN times the largest visible w_i; the
+        largest of all may be out of view, leaving none): a detection is inside the
         gate when some part of the belief could have produced it. A point behind the
         camera, or a picture that sees no sample, gives (-inf, inf).
         """
@@ -490,7 +491,7 @@ class SampleBelief:
             return -math.inf, math.inf
         if self.mode == 'pixel':  # p(y) = p(z) |det dz/dy|, |det dz/dy| = f^2 b / Z^3
             log_p += math.log(self.stereo.f ** 2 * self.stereo.b) - 3.0 * math.log(cam[1])
-        carrying = log_w >= math.log(KERNEL_WEIGHT_MIN) + math.log(float(np.max(self._w)))
+        carrying = log_w >= math.log(KERNEL_WEIGHT_MIN) + float(np.max(log_w))  # of the seen
         return log_p, float(np.min(maha[carrying]))
 
     def _log_seen_weights(self, means, centre, heading) -> np.ndarray:
