@@ -4,7 +4,9 @@ import math
 
 from activeloc_ros.estimation.detection import detection_probability
 from activeloc_ros.estimation.stereo import camera_to_world, StereoModel, world_to_camera
-from activeloc_ros.estimation.target_belief import FILTER, NEGATIVE, SEARCH, TargetBelief
+from activeloc_ros.estimation.target_belief import (
+    FILTER, MAX_SEARCH_REOPENS, NEGATIVE, SEARCH, TargetBelief,
+)
 from activeloc_ros.mission.model import SensorConfig
 from activeloc_ros.perception.frontend import (
     check_association, check_clutter_rate, StereoFrontEnd,
@@ -319,12 +321,19 @@ def test_a_filter_on_the_object_of_a_target_out_of_view_re_opens_too():
     assert 'object of target 0' in report.outcome(1).update.reason
 
 
-def test_a_search_whose_every_sample_was_surely_seen_re_opens_from_its_prior():
+def collapsed_search(n_reopened=0):
+    """Return a search that lost its support: every sample 20 m ahead, within 1 cm."""
     belief = TargetBelief([15.0, 0.0], 100.0 * np.eye(2), SENSOR, 'gaussian', 'world', seed=3)
-    state = belief.state()  # a search that lost its support: every sample 20 m ahead
+    state = belief.state()
     x = decode_array(state['samples']['x'])
-    state['samples']['x'] = encode_array([20.0, 0.0] + 0.01 * (x - x.mean(0)))
+    state['samples']['x'] = encode_array([20.0, 0.0] + 0.001 * (x - x.mean(0)))
+    state['n_reopened'] = n_reopened
     belief.restore(state)
+    return belief
+
+
+def test_a_collapsed_search_whose_every_sample_was_surely_seen_re_opens_from_its_prior():
+    belief = collapsed_search()
     report = StereoFrontEnd(SENSOR).process([belief], np.zeros((0, 3)), C, H)
     update = report.outcome(0).update
     assert update.reinitialised and 'searched out' in update.reason
@@ -332,3 +341,14 @@ def test_a_search_whose_every_sample_was_surely_seen_re_opens_from_its_prior():
     assert belief.phase == SEARCH and np.sqrt(np.trace(belief.samples.cov)) > 5.0
     seen = detection_probability(STEREO, samples, C, H, 'gaussian') > 0.0
     assert float(weights @ seen) < 0.01  # the prior again, less what this picture saw
+
+
+def test_a_refuted_search_stays_when_it_is_wide_or_has_re_opened_enough():
+    wide = TargetBelief([20.0, 0.0], 2.5 * np.eye(2), SENSOR, 'gaussian', 'world', seed=3)
+    assert wide.phase == SEARCH  # tr 5 m^2, all of it in view: the miss is impossible
+    spent = collapsed_search(n_reopened=MAX_SEARCH_REOPENS)
+    for belief in (wide, spent):
+        before = belief.samples.mean.copy()
+        update = StereoFrontEnd(SENSOR).process([belief], np.zeros((0, 3)), C, H).targets[0]
+        assert not update.update.reinitialised
+        np.testing.assert_array_equal(belief.samples.mean, before)

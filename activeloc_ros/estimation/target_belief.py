@@ -68,6 +68,10 @@ GH_POINTS = 12
 MISS_CONTRADICTION = 1e-3
 """A miss less likely than this under the belief (filter or samples) re-opens the search."""
 
+MAX_SEARCH_REOPENS = 4
+"""A collapsed search a miss refutes re-opens from the prior only while the belief has
+re-opened fewer times than this (TargetBelief._reopen_searched_out)."""
+
 MISS_EVIDENCE_NATS = math.log(1e3)
 """Evidence against a tight belief, sum of -log(1 - P_D) over the pictures it missed since its
 last detection, at which its search re-opens: a right filter misses so many with probability
@@ -502,8 +506,10 @@ class TargetBelief:
         heading = float(check_vector('heading', [heading], 1)[0])
         self.n_negative += 1
         if self.samples is not None:
+            collapsed = float(np.trace(self.samples.cov)) < self._tight_trace
             probability = self.samples.miss(centre, heading)
-            if probability < MISS_CONTRADICTION:
+            if probability < MISS_CONTRADICTION and collapsed and \
+                    self.n_reopened < MAX_SEARCH_REOPENS:
                 return self._reopen_searched_out(centre, heading, f'a miss of probability '
                                                  f'{probability:.3g} under the belief')
             return BeliefUpdate(NEGATIVE)
@@ -513,14 +519,28 @@ class TargetBelief:
         """
         Start the search again from the prior, with this miss: the samples were wrong.
 
-        A miss below MISS_CONTRADICTION under a search, as under a filter, says the belief
-        was wrong, and a sample set that sure has lost the target's support: a miss of P_D
-        0.998 had left a few samples 10 m away, which the next misses (each of probability
-        below 10^-3) could not move. Kept, the planner looked at them 60 times and gave the
-        target up (close layout, one false detection per picture).
+        A miss below MISS_CONTRADICTION under a search collapsed as tight as a filter
+        (tr(cov) below the hand-over's bound: a search that could not be handed over, its
+        samples on too few points) says the belief was wrong, as under a filter, and that
+        the sample set has lost the target's support: a miss of P_D 0.998 had left a few
+        samples 10 m away, which the next misses (each of probability below 10^-3) could not
+        move. Kept, the planner looked at them 60 times and gave the target up (close
+        layout, one false detection per picture). A wide search that a miss refutes is not
+        re-opened: its prior is what the view refuted, and re-opened from it on every such
+        miss, a 2-target mission in gaussian mode (p_d = 1 in view) lost its searches' misses
+        224 times and ran 6607 steps instead of 168; collapsed searches there, on clutter,
+        were refuted 28 times in 800 pictures, hence the bound MAX_SEARCH_REOPENS on the
+        belief's re-openings, beyond which a refuted search stays as it is (the planner
+        then gives the target up, as it did before this rule).
+
+        If this view refutes the prior as well (a fresh search from the prior finds the miss
+        below MISS_CONTRADICTION too), re-opening cannot help: the samples are kept.
         """
+        kept, n_reopened = self.samples, self.n_reopened
         update = self.reopen(f'{why}: searched out')
-        self.samples.miss(centre, heading)
+        if self.samples.miss(centre, heading) < MISS_CONTRADICTION:
+            self.samples, self.n_reopened = kept, n_reopened  # as if never re-opened
+            return BeliefUpdate(NEGATIVE, f'{why}, and under the prior too')
         return update
 
     def _node_detection(self, centre, heading):
