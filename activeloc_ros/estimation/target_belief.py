@@ -331,7 +331,8 @@ class TargetBelief:
         log_p = -0.5 * m2 - 0.5 * math.log(float(np.linalg.det(S))) - math.log(2.0 * math.pi)
         return log_p + log_jac, m2
 
-    def detection_density(self, y, Q, centre, heading, pose_cov=None) -> Tuple[float, float]:
+    def detection_density(self, y, Q, centre, heading, pose_cov=None,
+                          log_seen: Optional[float] = None) -> Tuple[float, float]:
         """
         Return (log p(y, visible), Mahalanobis^2) of a detection y (2,), Q (2, 2); no change.
 
@@ -345,17 +346,36 @@ class TargetBelief:
         (README, "Detections, association and clutter"): within 3 % where P(visible) >= 0.5,
         0.4 times the truth at P(visible) = 0.03 with the detection inside the range.
         Mahalanobis^2 is :meth:`predictive`'s.
+
+        :param log_seen: :meth:`log_seen_probability` of this picture, if the caller scoring
+            several detections of it has it already (None: computed here).
         """
         log_p, m2 = self.predictive(y, Q, centre, heading, pose_cov)
-        if self.samples is not None or not math.isfinite(log_p):
+        if not math.isfinite(log_p):
             return log_p, m2
-        pts = self.filter.x + _NODES @ np.linalg.cholesky(self.filter.P).T  # x + L u
-        visible = detection_probability(self.stereo, pts, centre, heading, 'gaussian',
-                                        world=self._world) > 0.0
-        p_visible = float(_NODE_WEIGHTS @ visible)
-        if not p_visible > 0.0:
+        if log_seen is None:
+            log_seen = self.log_seen_probability(centre, heading)
+        if log_seen == -math.inf:
             return -math.inf, m2
-        return log_p + math.log(p_visible), m2
+        return log_p + log_seen, m2
+
+    def log_seen_probability(self, centre, heading) -> float:
+        """
+        Return the log of the factor :meth:`detection_density` puts on the predictive.
+
+        log P(visible) of a picture from (centre (2,), heading) on the filter's
+        Gauss-Hermite nodes (-inf if none is in view); 0 for the sample set, whose
+        predictive leaves the unseen kernels out itself. It depends on the picture only, not
+        on the detection.
+        """
+        if self.samples is not None:
+            return 0.0
+        centre = check_vector('rig centre', centre)
+        heading = float(check_vector('heading', [heading], 1)[0])
+        visible = detection_probability(self.stereo, self._filter_nodes(), centre, heading,
+                                        'gaussian', world=self._world) > 0.0
+        p_visible = float(_NODE_WEIGHTS @ visible)
+        return math.log(p_visible) if p_visible > 0.0 else -math.inf
 
     def reopen(self, why: str) -> BeliefUpdate:
         """
@@ -543,9 +563,13 @@ class TargetBelief:
             return BeliefUpdate(NEGATIVE, f'{why}, and under the prior too')
         return update
 
+    def _filter_nodes(self) -> np.ndarray:
+        """Return the filter's Gauss-Hermite nodes (n, 2), x + L u (L L^T = P)."""
+        return self.filter.x + _NODES @ np.linalg.cholesky(self.filter.P).T
+
     def _node_detection(self, centre, heading):
         """Return the filter's Gauss-Hermite nodes (n, 2) and their p_d (n,) of a picture."""
-        pts = self.filter.x + _NODES @ np.linalg.cholesky(self.filter.P).T  # x + L u
+        pts = self._filter_nodes()
         return pts, detection_probability(self.stereo, pts, centre, heading, self.mode,
                                           self.dropout, world=self._world)
 

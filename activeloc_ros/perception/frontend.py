@@ -299,9 +299,10 @@ class StereoFrontEnd:
         for row, i in enumerate(in_view):
             if p_detect[row] <= 0.0:
                 continue
+            log_seen = beliefs[i].log_seen_probability(centre, heading)  # the picture's
             for j in valid:
                 log_p, m2 = beliefs[i].detection_density(points[j], covs[j], centre, heading,
-                                                         pose_cov)
+                                                         pose_cov, log_seen)
                 if m2 <= self.gate and math.isfinite(log_p):
                     log_ratio[row, j] = log_drop + log_p - log_kappa  # log e_ij / kappa_j
         with np.errstate(divide='ignore'):
