@@ -28,7 +28,7 @@ from activeloc_ros.estimation.target_belief import belief_seed, FILTER, TargetBe
 from activeloc_ros.mission.model import Mission
 from activeloc_ros.mission.scenarios import draw_true_positions, TruthMode
 from activeloc_ros.perception.camera_sim import clutter_stream, in_sight, simulate_picture
-from activeloc_ros.perception.frontend import StereoFrontEnd
+from activeloc_ros.perception.frontend import prior_log_density, StereoFrontEnd
 from activeloc_ros.planners.base import CLOSED, FAILED, OPEN, Planner
 from activeloc_ros.planners.search import SearchPlanner
 from activeloc_ros.world.world import World
@@ -144,6 +144,10 @@ class TargetResult:
 
 CALIBRATION_BINS = 10
 
+WRONG_KINDS = ('took_clutter', 'took_other_object', 'left_to_clutter', 'left_to_search',
+               'left_to_named_search')
+"""The kinds of wrong hard decisions against the followed objects (DetectionCounts)."""
+
 
 @dataclass
 class DetectionCounts:
@@ -169,6 +173,13 @@ class DetectionCounts:
     names in close layouts are the priors' guess (README, "Evidence"); these counts are the
     association's own errors, the renames apart (as multi-object tracking scores
     mismatches apart from identity switches).
+
+    ``tracked_kinds`` splits the wrong ones by WRONG_KINDS: a filter took clutter, or another
+    object's detection; a followed object's detection was left to clutter, or taken by a
+    searching target, whose prior names the object less well than the follower's does
+    (``left_to_search``) or better (``left_to_named_search``: the follower holds the
+    search's object by rule 6's naming, so the detection went to the target the object is
+    called after, and rule 6 re-opens the follower once the search is tight).
     """
 
     pictures: int = 0
@@ -183,6 +194,8 @@ class DetectionCounts:
     tracked: List[Tuple[bool, bool]] = field(default_factory=list)
     """Every detection as (hard decision, wrong) against the objects the filters followed
     at the time, in the order of records."""
+    tracked_kinds: dict = field(default_factory=lambda: dict.fromkeys(WRONG_KINDS, 0))
+    """The wrong ones of them by kind (WRONG_KINDS)."""
 
     def _columns(self):
         """Return (truth, label, hard, truth is a target, label is wrong) arrays (N,)."""
@@ -267,13 +280,15 @@ class DetectionCounts:
         """Return those of them that were wrong."""
         return sum(hard and wrong for hard, wrong in self.tracked)
 
-    def add(self, truth_labels, report, tight, follows=None) -> None:
+    def add(self, truth_labels, report, tight, follows=None, names=None) -> None:
         """
         Count one picture: its true labels (N,) against the front end's PictureReport.
 
         :param tight: per target, whether its belief was tight before the picture.
         :param follows: per target, the object (truth index) its filter followed before the
             picture, -1 while searching; None: the ``tracked_`` counts are not kept.
+        :param names: (T, T) booleans, names[i, k]: target i's prior makes filter k's
+            estimate likelier than k's own prior does (before the picture; None: never).
         """
         truth, got = np.asarray(truth_labels), np.asarray(report.labels)
         self.pictures += 1
@@ -285,8 +300,14 @@ class DetectionCounts:
                 followers = [k for k, o in enumerate(follows) if t >= 0 and o == t]
                 if g >= 0 and follows[g] >= 0:  # a filter took it
                     self.tracked.append((True, follows[g] != t))
+                    kind = 'took_clutter' if t < 0 else 'took_other_object'
                 else:  # left to clutter or to a search: wrong if a filter followed it
                     self.tracked.append((bool(followers), bool(followers)))
+                    kind = 'left_to_clutter' if g < 0 else 'left_to_named_search' if \
+                        names is not None and all(names[g, k] for k in followers) else \
+                        'left_to_search'
+                if self.tracked[-1][1]:
+                    self.tracked_kinds[kind] += 1
         self.fallbacks += int(report.fallbacks)
         for outcome in report.targets:
             for j, beta in outcome.betas.items():
@@ -476,9 +497,13 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
             tight = [f.phase == FILTER for f in filters]
             follows = [int(np.argmin(np.sum((truths - f.x) ** 2, axis=1))) if t else -1
                        for f, t in zip(filters, tight)]
+            names = np.array([[not tight[g] and tight[k] and
+                               prior_log_density(filters[g], filters[k].x) >
+                               prior_log_density(filters[k], filters[k].x)
+                               for k in range(len(filters))] for g in range(len(filters))])
             report = frontend.process(filters, picture.detections, centre, heading,
                                       pose_cov, requested=i)
-            counts.add(picture.labels, report, tight, follows)
+            counts.add(picture.labels, report, tight, follows, names)
             shown.append((picture.detections, centre, heading, pose_cov))
             for outcome in report.targets:
                 measured[outcome.index] += outcome.measured

@@ -68,6 +68,35 @@ def test_hard_decisions_are_scored_against_the_objects_followed_at_the_time():
     assert (counts.tracked_hard, counts.tracked_wrong) == (3, 2)
     # By name, object 1's detection to target 0 is wrong too: 3 of the 3 hard decisions.
     assert counts.tight_wrong == 3
+    assert counts.tracked_kinds == {'took_clutter': 1, 'took_other_object': 0,
+                                    'left_to_clutter': 1, 'left_to_search': 0,
+                                    'left_to_named_search': 0}
+
+
+def test_wrong_hard_decisions_are_split_by_kind():
+    from types import SimpleNamespace
+    from activeloc_ros.direct_loop import DetectionCounts
+    counts = DetectionCounts()
+    # Filters 0 and 1 follow objects 1 and 0, target 2 searches; its prior names filter 1's
+    # estimate better than target 1's prior does, filter 0's not.
+    names = np.zeros((3, 3), dtype=bool)
+    names[2, 1] = True
+    follows = [1, 0, -1]
+    # Object 0's detection to filter 0 (it follows object 1), object 1's to the search.
+    counts.add([0, 1], SimpleNamespace(labels=np.array([0, 2]), fallbacks=0, targets=[]),
+               [True, True, False], follows, names)
+    # Object 0's detection to the search, whose prior names it: a rename under way.
+    counts.add([0], SimpleNamespace(labels=np.array([2]), fallbacks=0, targets=[]),
+               [True, True, False], follows, names)
+    assert counts.tracked == [(True, True), (True, True), (True, True)]
+    assert counts.tracked_kinds == {'took_clutter': 0, 'took_other_object': 1,
+                                    'left_to_clutter': 0, 'left_to_search': 1,
+                                    'left_to_named_search': 1}
+    # Without names, a followed object's detection a search took is never the named one's.
+    plain = DetectionCounts()
+    plain.add([0], SimpleNamespace(labels=np.array([2]), fallbacks=0, targets=[]),
+              [True, True, False], follows)
+    assert plain.tracked_kinds['left_to_search'] == 1
 
 
 def test_ambiguous_targets_are_those_the_priors_would_name_otherwise():

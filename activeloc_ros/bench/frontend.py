@@ -31,7 +31,8 @@ one layout per seed). Reported per configuration, over every target of every see
   mission's final beliefs (``StereoFrontEnd.labels``); and the calibration of the
   association probabilities beta;
 * the hard decisions scored against the object each filter followed at the time instead
-  (``DetectionCounts.tracked_wrong``: the association's errors, the renames apart).
+  (``DetectionCounts.tracked_wrong``: the association's errors, the renames apart), and
+  those by kind (``tracked_kinds``, listed under the table).
 """
 
 import json
@@ -41,7 +42,7 @@ import sys
 import time
 from typing import List, Sequence
 
-from activeloc_ros.direct_loop import DetectionCounts, draw_truths, run_mission
+from activeloc_ros.direct_loop import DetectionCounts, draw_truths, run_mission, WRONG_KINDS
 from activeloc_ros.mission.config import load_mission
 from activeloc_ros.mission.layouts import close_layout_mission, parse_layout
 from activeloc_ros.offline import cached_policy
@@ -187,7 +188,10 @@ def summarize(rows: List[dict], counts: List[dict]) -> dict:
             'mis_associated_tight': det['tight_wrong'] / tight if tight else math.nan,
             'mis_associated_search': (wrong - det['tight_wrong']) / (total - tight)
             if total > tight else math.nan,
-            'calibration_n': n.tolist(), 'calibration_hits': hits.tolist()})
+            'calibration_n': n.tolist(), 'calibration_hits': hits.tolist(),
+            'tracked_kinds': {k: int(sum(c['detections']['tracked_kinds'][k]
+                                         for c in counts if c['detections']))
+                              for k in WRONG_KINDS}})
     return out
 
 
@@ -234,6 +238,7 @@ def run(mission_arg: str, seeds: int, layouts: Sequence[str] = DEFAULT_LAYOUTS,
                                        'targets', 'clutter', 'swapped', 'lost', 'false',
                                        'tight_targets', 'tight_clutter', 'tight_wrong',
                                        'fallbacks', 'tracked_hard', 'tracked_wrong')},
+                                   'tracked_kinds': dict(d.tracked_kinds),
                                    'calibration_n': list(d.calibration_n),
                                    'calibration_hits': list(d.calibration_hits),
                                    'set': rescored(d.records, d.final, sigma)}})
@@ -307,6 +312,28 @@ def calibration_lines(report: dict) -> List[str]:
     return lines
 
 
+KIND_NAMES = {'took_clutter': 'a filter took clutter',
+              'took_other_object': "a filter took another object's detection",
+              'left_to_clutter': "a followed object's detection called clutter",
+              'left_to_search': 'taken by a search',
+              'left_to_named_search': 'taken by the search its prior names'}
+
+
+def kind_lines(report: dict) -> List[str]:
+    """Return, per layout and front-end configuration, the wrong hard decisions by kind."""
+    lines = []
+    for entry in report['layouts']:
+        for res in entry['results']:
+            kinds = res['summary'].get('tracked_kinds')
+            if kinds is None:
+                continue
+            lines.append(f"{entry['layout']} {res['config']}: wrong hard decisions against "
+                         'the followed objects, '
+                         f"{res['summary']['detections']['tracked_wrong']}: " +
+                         ', '.join(f'{KIND_NAMES[k]} {kinds[k]}' for k in WRONG_KINDS))
+    return lines
+
+
 def main(mission_arg: str, seeds: int, out: Path, layouts: Sequence[str] = DEFAULT_LAYOUTS,
          clutter: Sequence[float] = DEFAULT_CLUTTER,
          associations: Sequence[str] = DEFAULT_ASSOCIATIONS, noise: str = 'pixel',
@@ -314,7 +341,8 @@ def main(mission_arg: str, seeds: int, out: Path, layouts: Sequence[str] = DEFAU
     """Run the comparison; print the tables; write JSON and markdown to `out`."""
     report = run(mission_arg, seeds, layouts, clutter, associations, noise, estimator)
     text = markdown(report) + '\n\n' + ''.join(f'- {line}\n'
-                                               for line in calibration_lines(report))
+                                               for line in calibration_lines(report) +
+                                               kind_lines(report))
     out.mkdir(parents=True, exist_ok=True)
     stem = f'frontend_{noise}_{estimator}_{seeds}'
     (out / f'{stem}.json').write_text(json.dumps(report, indent=1) + '\n')

@@ -335,13 +335,17 @@ class StereoFrontEnd:
             d = x_i - beliefs[k].x
             if float(d @ np.linalg.solve(P_i + beliefs[k].P, d)) > self.gate:
                 continue
-            if _prior_log_density(beliefs[i], x_i) < _prior_log_density(beliefs[k], x_i):
+            if prior_log_density(beliefs[i], x_i) < prior_log_density(beliefs[k], x_i):
                 return k
         return None
 
 
-def _prior_log_density(belief, x) -> float:
-    """Return log N(x; prior) of a target's prior (up to the common constant)."""
+def prior_log_density(belief, x) -> float:
+    """
+    Return log N(x; prior) of a target's prior (up to the common constant).
+
+    How rule 6 names an object two targets hold: the one whose prior makes it likelier.
+    """
     x0, P0 = belief.prior
     d = np.asarray(x, dtype=float) - x0
     return -0.5 * float(d @ np.linalg.solve(P0, d)) - 0.5 * math.log(np.linalg.det(P0))
