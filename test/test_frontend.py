@@ -352,3 +352,58 @@ def test_a_refuted_search_stays_when_it_is_wide_or_has_re_opened_enough():
         update = StereoFrontEnd(SENSOR).process([belief], np.zeros((0, 3)), C, H).targets[0]
         assert not update.update.reinitialised
         np.testing.assert_array_equal(belief.samples.mean, before)
+
+
+def test_an_uncertain_picture_moves_a_filter_to_the_moment_match_of_its_branches():
+    # A world filter well inside the view, dropout 0.3: a miss leaves N(x, P) as it is
+    # (1 - p_d = 0.3 over the whole Gaussian), a detection is the Kalman step. At beta 0.6
+    # for the detection the filter holds the mixture's moments, not the detection alone.
+    x, P = np.array([10.0, 0.5]), 0.2 * np.eye(2)
+    y = np.array([10.6, 0.1])
+    Q = STEREO.world_cov(y, C, H)
+    K = P @ np.linalg.inv(P + Q)  # x+ = x + K (y - x), P+ = (I - K) P
+    x1, P1 = x + K @ (y - x), (np.eye(2) - K) @ P
+    for beta, want_x, want_P in (
+            (0.6, 0.4 * x + 0.6 * x1, None),
+            (0.995, x1, P1)):  # the branch is sure enough: the detection alone
+        belief = TargetBelief(x, P, SENSOR, 'gaussian', 'world', dropout=0.3)
+        update = belief.associate(C, H, 1.0 - beta, [(y, Q, beta)])
+        assert update.result == 'fused'
+        if want_P is None:  # sum_b beta_b (P_b + (x_b - x)(x_b - x)^T), by hand
+            want_P = np.zeros((2, 2))
+            for b, (xb, Pb) in zip((0.4, 0.6), ((x, P), (x1, P1))):
+                want_P += b * (Pb + np.outer(xb - want_x, xb - want_x))
+        np.testing.assert_allclose(belief.x, want_x, atol=1e-9)
+        np.testing.assert_allclose(belief.P, want_P, atol=1e-9)
+    # the most probable branch a miss: the picture counts as a miss
+    belief = TargetBelief(x, P, SENSOR, 'gaussian', 'world', dropout=0.3)
+    assert belief.associate(C, H, 0.7, [(y, Q, 0.3)]).result == NEGATIVE
+    np.testing.assert_allclose(belief.x, 0.7 * x + 0.3 * x1, atol=1e-9)
+    assert belief.n_negative == 1
+
+
+def test_a_pixel_filter_takes_the_moment_match_of_its_branches_too():
+    # The branches run on copies through the public updates; the merge is their moments.
+    import copy
+    x, P = np.array([14.0, 1.0]), np.diag([0.3, 0.01])
+    belief = TargetBelief(x, P, SENSOR, 'pixel', 'pixel', dropout=0.2)
+    dets = [camera_to_world([1.1, 14.5], C, H), camera_to_world([0.9, 13.2], C, H)]
+    betas = [0.2, 0.5, 0.3]
+    branches = []
+    for b in range(3):
+        other = copy.deepcopy(belief)
+        if b == 0:
+            other.miss(C, H)
+        else:
+            assert other.detect(dets[b - 1], STEREO.world_cov(dets[b - 1], C, H),
+                                C, H).result == 'fused'
+        assert other.phase == FILTER
+        branches.append((other.x, other.P))
+    mean = sum(w * xb for w, (xb, _) in zip(betas, branches))
+    cov = sum(w * (Pb + np.outer(xb - mean, xb - mean)) for w, (xb, Pb) in zip(betas, branches))
+    picture = [(d, STEREO.world_cov(d, C, H), w) for d, w in zip(dets, betas[1:])]
+    update = belief.associate(C, H, betas[0], picture)
+    assert update.result == 'fused' and belief.phase == FILTER
+    np.testing.assert_allclose(belief.x, mean, atol=1e-9)
+    np.testing.assert_allclose(belief.P, cov, atol=1e-12)
+    assert belief.filter.n_fused == 1  # the counters of the most probable branch

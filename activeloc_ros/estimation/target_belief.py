@@ -37,6 +37,7 @@ The kf node and the direct loop both hold one of these per target, so that a mis
 one process and over DDS stay identical.
 """
 
+import copy
 from dataclasses import dataclass
 import math
 from typing import Optional, Tuple
@@ -64,6 +65,11 @@ FUSED, REJECTED, NEGATIVE = 'fused', 'rejected', 'negative'
 
 GH_POINTS = 12
 """Gauss-Hermite nodes per axis of a miss's moment match after hand-over."""
+
+HARD_BRANCH = 0.99
+"""A tight belief takes a picture's most probable branch alone only if it has at least this
+share of the association's probability; else the moment match of the branches
+(:meth:`TargetBelief._merge_branches`)."""
 
 MISS_CONTRADICTION = 1e-3
 """A miss less likely than this under the belief (filter or samples) re-opens the search."""
@@ -427,9 +433,13 @@ class TargetBelief:
         searching, the sample set takes the whole mixture (SampleBelief.associate): a
         wide belief keeps the hypotheses until later pictures tell them apart. A tight
         belief takes the branch `choice` (0: the miss, k: detections[k - 1]; None: the most
-        probable), a detection (:meth:`detect`) or a miss (:meth:`miss`): inside a tight
-        gate the alternatives are rare, and the pixel filter's batch of measurements
-        cannot hold a mixture.
+        probable), a detection (:meth:`detect`) or a miss (:meth:`miss`), when that branch
+        holds at least HARD_BRANCH of the probability: the pixel filter's batch of
+        measurements cannot hold a mixture. Otherwise it takes the moment match of the
+        branches (:meth:`_merge_branches`, the PDA filter's update): on a close layout a
+        filter missed its object (P_D 0.87), took a false detection on its predictive at
+        beta 0.53, settled 0.7 m off sure to 1.4 cm, and the mission ended with an object
+        never found.
 
         The result is FUSED if `choice` is a detection, else NEGATIVE.
         """
@@ -437,6 +447,11 @@ class TargetBelief:
         best = int(np.argmax(weights)) if choice is None else int(choice)
         if not 0 <= best <= len(detections):
             raise ValueError(f'choice must be in [0, {len(detections)}], got {choice!r}')
+        if self.samples is None and detections and max(weights) < HARD_BRANCH * sum(weights):
+            merged = self._merge_branches(centre, heading, weights, detections, pose_cov,
+                                          best)
+            if merged is not None:
+                return merged
         if self.samples is None or len(detections) == 0 or max(weights) >= 1.0 - BRANCH_MIN:
             if best == 0:
                 return self.miss(centre, heading)
@@ -456,6 +471,64 @@ class TargetBelief:
         if best == 0:
             self.n_negative += 1
         return self._hand_over_if_tight(result)
+
+    def _merge_branches(self, centre, heading, weights, detections, pose_cov,
+                        best: int) -> Optional[BeliefUpdate]:
+        """
+        Fuse an uncertain picture into the filter as the moment match of its branches (PDA).
+
+        Each branch (0: the miss, k: detections[k - 1]) of weight beta_b >= BRANCH_MIN is
+        applied to a copy of the filter, giving N(x_b, P_b); the filter becomes
+
+            x = sum_b beta_b x_b,  P = sum_b beta_b (P_b + (x_b - x)(x_b - x)^T)
+
+        (a pixel filter rebased there, its batch folded into the new prior), keeping the
+        counters of branch `best`. A branch the filter's own gate rejects is dropped. None
+        (the filter untouched) when a branch would re-open the search, no branch is left,
+        or the match is not tight: the caller then takes branch `best` alone.
+        """
+        total = float(sum(weights))
+        saved = self.filter
+        counters = (self.n_negative, self.n_reopened, self.miss_evidence)
+        branches = []  # (beta, filter after the branch, branch)
+        for b, w in enumerate(weights):
+            if w < BRANCH_MIN * total:
+                continue
+            self.filter = copy.deepcopy(saved)
+            try:
+                if b == 0:
+                    update = self.miss(centre, heading)
+                else:
+                    y, Q, _ = detections[b - 1]
+                    update = self.detect(y, Q, centre, heading, pose_cov)
+                after, reopened = self.filter, self.samples is not None or \
+                    update.reinitialised
+            finally:  # a malformed input raises with the belief as it was
+                self.samples, self.filter = None, saved
+                self.n_negative, self.n_reopened, self.miss_evidence = counters
+            if reopened:
+                return None
+            if update.result != REJECTED:
+                branches.append((w, after, b))
+        if not branches:
+            return None
+        beta = np.array([w for w, _, _ in branches])
+        beta = beta / beta.sum()
+        xs = np.array([f.x for _, f, _ in branches])
+        x = beta @ xs  # x = sum_b beta_b x_b
+        d = xs - x
+        P = np.einsum('b,bij->ij', beta, np.array([f.P for _, f, _ in branches])) + \
+            (beta[:, None] * d).T @ d  # sum_b beta_b (P_b + d_b d_b^T)
+        P = 0.5 * (P + P.T)
+        if not float(np.trace(P)) < self._tight_trace:
+            return None
+        self.filter = next((f for _, f, b in branches if b == best),
+                           branches[int(np.argmax(beta))][1])
+        self._set_filter(x, P)
+        if best == 0:
+            self.n_negative += 1
+        return BeliefUpdate(NEGATIVE if best == 0 else FUSED,
+                            f'moment match of {len(branches)} association branches')
 
     # --- updates ---------------------------------------------------------------------
     def detect(self, y, Q, centre, heading, pose_cov=None) -> BeliefUpdate:

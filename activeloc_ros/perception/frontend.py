@@ -27,9 +27,15 @@ taken from and that pose's covariance) and the beliefs of all targets
    the wrong one.
 5. Update every target in view (``TargetBelief.associate``): a searching belief takes the
    mixture of the marginals, a tight one the branch of the most probable association event
-   (gnn's), which also labels each detection (a target, or clutter) and says whether the
-   picture counts as a measurement of a target or a miss. A target in view without any
-   detection gets a miss (negative information).
+   (gnn's) when that branch holds at least HARD_BRANCH (99 %) of its probability, else the
+   moment match of its branches (the PDA filter's update). The event also labels each
+   detection (a target, or clutter) and says whether the picture counts as a measurement
+   of a target or a miss. A target in view without any detection gets a miss (negative
+   information). Measured on 60 close layouts at one false detection per picture, against
+   the most probable branch alone: 360 of 360 objects found against 359 (a filter that
+   missed its object took a false detection at beta 0.53 and settled 0.7 m off, sure to
+   1.4 cm, and that object was never found), decisions wrong against the followed objects
+   1.1 % against 1.4 %.
 6. Two targets are two objects: a tight belief in view whose estimate is, within the gate,
    the same point as another tight belief's (in view or not) re-opens its search from its
    prior, if its prior makes that point the less likely of the two
