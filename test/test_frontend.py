@@ -407,3 +407,30 @@ def test_a_pixel_filter_takes_the_moment_match_of_its_branches_too():
     np.testing.assert_allclose(belief.x, mean, atol=1e-9)
     np.testing.assert_allclose(belief.P, cov, atol=1e-12)
     assert belief.filter.n_fused == 1  # the counters of the most probable branch
+
+
+def test_a_filter_re_opens_when_a_search_its_object_is_named_after_takes_its_detection():
+    # Filter 0 sits at (12, 0) with its prior 20 m away; search 1's prior is centred there.
+    # The most probable event gave the detection to the search (beta 0.6), inside the
+    # filter's gate: the object is the search's by rule 6's naming, the filter re-opens.
+    front = StereoFrontEnd(SENSOR)
+    filt = tight([12.0, 0.0], 0.01 * np.eye(2))
+    filt.prior = (np.array([12.0, 20.0]), 100.0 * np.eye(2))
+    search = TargetBelief([12.0, 0.5], 100.0 * np.eye(2), SENSOR, 'gaussian', 'world')
+    assert (filt.phase, search.phase) == (FILTER, SEARCH)
+    labels = np.array([1])
+    beta = np.array([[0.6, 0.4], [0.4, 0.6]])  # rows: filter, search; columns: miss, det 0
+    log_ratio = np.zeros((2, 1))
+    held = front._held_for_searches([filt, search], [0, 1], [0], labels, beta, log_ratio)
+    assert held == [(0, 1)]
+    # not when the filter's own prior names its estimate better, the search's beta is
+    # below RENAME_BETA, or the detection is outside the filter's gate
+    filt.prior = (np.array([12.0, 0.0]), 100.0 * np.eye(2))
+    assert front._held_for_searches([filt, search], [0, 1], [0], labels, beta,
+                                    log_ratio) == []
+    filt.prior = (np.array([12.0, 20.0]), 100.0 * np.eye(2))
+    low = np.array([[0.6, 0.4], [0.6, 0.4]])
+    assert front._held_for_searches([filt, search], [0, 1], [0], labels, low,
+                                    log_ratio) == []
+    gated = np.array([[-math.inf], [0.0]])
+    assert front._held_for_searches([filt, search], [0, 1], [0], labels, beta, gated) == []

@@ -42,7 +42,12 @@ taken from and that pose's covariance) and the beliefs of all targets
    (``TargetBelief.reopen``). Measured on close layouts: without it two estimates settled
    on one object and its neighbour was never found; compared with the targets in view only,
    a search that settled, out of the view of the object's holder, on an object another
-   target held ended the mission there (54 m from its own object).
+   target held ended the mission there (54 m from its own object). The same holds before
+   the search is tight: a search that takes a detection inside a filter's gate (beta at
+   least RENAME_BETA), and whose prior makes the filter's estimate likelier than the
+   filter's own prior does, re-opens that filter at once. Measured on 60 close layouts at
+   one false detection per picture: decisions wrong against the followed objects 74 ->
+   68 of about 6770 (a third of them were a search and a filter on one object).
 7. A tight belief whose misses refute it re-opens its search around itself
    (``TargetBelief.note_picture``: the sum of -log(1 - P_D) over its misses since its last
    detection reaches MISS_EVIDENCE_NATS); a picture where another target took a detection
@@ -73,6 +78,9 @@ ASSOCIATIONS = ('jpda', 'gnn')
 
 P_D_MIN = 1e-3
 """A target whose belief gives the picture a smaller detection probability is not in view."""
+
+RENAME_BETA = 0.5
+"""Rule 6 for a search: the least beta_ij with which it takes a filter's object's detection."""
 
 CLUTTER_RATE_MIN = 1e-6
 """Floor of the clutter rate in the scores: a detection outside every gate is always clutter."""
@@ -261,6 +269,11 @@ class StereoFrontEnd:
             detection = None if choice == 0 else choice - 1
             outcomes.append(TargetOutcome(i, float(p_detect[row]), float(beta[row, 0]),
                                           dict(dets), detection, update))
+        for row_k, i in self._held_for_searches(beliefs, in_view, valid, labels, beta,
+                                                log_ratio):
+            k = in_view[row_k]
+            outcomes[row_k].update = beliefs[k].reopen(
+                f'target {i}, whose prior names its object better, took its detection')
         for row, outcome in enumerate(outcomes):
             belief = beliefs[outcome.index]
             duplicate = self._duplicate_of(beliefs, outcome.index)
@@ -322,6 +335,31 @@ class StereoFrontEnd:
                 labels[choice - 1] = i
         return _Scores(points, covs, invalid, valid, in_view, p_detect, log_ratio, log_miss,
                        event, labels)
+
+    @staticmethod
+    def _held_for_searches(beliefs, in_view, valid, labels, beta, log_ratio):
+        """
+        Return [(row of filter k, search i)]: k holds the object search i took (rule 6).
+
+        A searching target i that the most probable event gives detection j, with beta_ij >=
+        RENAME_BETA, inside the gate of filter k, whose estimate i's prior makes likelier
+        than k's prior does: by rule 6's naming that object is i's, and k re-opens now
+        rather than once i is tight.
+        """
+        rows = {i: row for row, i in enumerate(in_view)}
+        held = []
+        for j in valid:
+            i = int(labels[j])
+            if i < 0 or beliefs[i].phase == FILTER or beta[rows[i], 1 + j] < RENAME_BETA:
+                continue
+            for row_k, k in enumerate(in_view):
+                if beliefs[k].phase != FILTER or not np.isfinite(log_ratio[row_k, j]) or \
+                        any(r == row_k for r, _ in held):
+                    continue
+                x_k = beliefs[k].x
+                if prior_log_density(beliefs[i], x_k) > prior_log_density(beliefs[k], x_k):
+                    held.append((row_k, i))
+        return held
 
     def _duplicate_of(self, beliefs, i: int) -> Optional[int]:
         """
