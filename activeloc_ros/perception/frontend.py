@@ -47,7 +47,7 @@ taken from and that pose's covariance) and the beliefs of all targets
    least RENAME_BETA), and whose prior makes the filter's estimate likelier than the
    filter's own prior does, re-opens that filter at once. Measured on 60 close layouts at
    one false detection per picture: decisions wrong against the followed objects 74 ->
-   68 of about 6770 (a third of them were a search and a filter on one object).
+   68 of about 6770 (31 of the 74 were a search and a filter on one object).
 7. A tight belief whose misses refute it re-opens its search around itself
    (``TargetBelief.note_picture``: the sum of -log(1 - P_D) over its misses since its last
    detection reaches MISS_EVIDENCE_NATS); a picture where another target took a detection
