@@ -12,6 +12,7 @@ its own, the second calls ``run_sim`` with the solve replaced; DDS stays on this
 import json
 import os
 import signal
+import time
 
 import mission_harness as h
 import pytest
@@ -72,11 +73,15 @@ def test_an_interrupted_sim_resumes_from_its_state_files(tmp_path):
     from activeloc_ros.persistence import read_state
     mission_path = h.write_mission(tmp_path, seed=2)
     policy_path = h.write_policy(mission_path)
-    common = {'seed': 2, 'noise': 'gaussian', 'time_scale': 20.0, 'progress': False}
+    common = {'seed': 2, 'noise': 'gaussian', 'time_scale': 10.0, 'progress': False}
+    tic = time.perf_counter()
     full = run_sim(mission_path, policy_path, str(tmp_path / 'full'), **common)
+    took = time.perf_counter() - tic
     assert full['completed']
     out = str(tmp_path / 'cut')
-    cut = run_sim(mission_path, policy_path, out, timeout_s=1.5, **common)
+    # cut half way through, whatever the machine's speed: a fixed 1.5 s cut the 1.8 s
+    # mission of a busy machine, and let a quick one finish
+    cut = run_sim(mission_path, policy_path, out, timeout_s=0.5 * took, **common)
     assert not cut['completed'] and 0 < cut['steps'] < full['steps']
     resumed = run_sim(mission_path, policy_path, out, resume=True, **common)
     assert resumed['completed']
