@@ -497,9 +497,9 @@ def run_mission(mission: Mission, planner: Planner, seed: int = 0, noise: str = 
             tight = [f.phase == FILTER for f in filters]
             follows = [int(np.argmin(np.sum((truths - f.x) ** 2, axis=1))) if t else -1
                        for f, t in zip(filters, tight)]
-            names = np.array([[not tight[g] and tight[k] and
-                               prior_log_density(filters[g], filters[k].x) >
-                               prior_log_density(filters[k], filters[k].x)
+            own = [prior_log_density(f, f.x) for f in filters]  # once per picture
+            names = np.array([[not tight[g] and tight[k] and  # as prior_names (rule 6)
+                               prior_log_density(filters[g], filters[k].x) > own[k]
                                for k in range(len(filters))] for g in range(len(filters))])
             report = frontend.process(filters, picture.detections, centre, heading,
                                       pose_cov, requested=i)

@@ -9,12 +9,13 @@ from activeloc_ros.estimation.target_belief import (
 )
 from activeloc_ros.mission.model import SensorConfig
 from activeloc_ros.perception.frontend import (
-    check_association, check_clutter_rate, StereoFrontEnd,
+    check_association, check_clutter_rate, prior_names, StereoFrontEnd,
 )
 from activeloc_ros.perception.stereo_detections import CLUTTER, INVALID, StereoIntrinsics
 from activeloc_ros.persistence import decode_array, encode_array
 import numpy as np
 import pytest
+from scipy.stats import multivariate_normal
 
 SENSOR = SensorConfig()
 STEREO = StereoModel(SENSOR)
@@ -297,6 +298,18 @@ def test_a_miss_beside_a_neighbour_taking_the_detection_is_no_evidence():
     p_b = b.detection_probability(C, H)
     front.process([a, b], np.empty((0, 3)), C, H)
     assert b.miss_evidence == pytest.approx(5.0 - math.log(1.0 - p_b))
+
+
+def test_a_prior_names_a_point_by_its_density_spread_included():
+    # Rule 6's naming is by density, spread included: at (0, 0.9) the narrow prior is 2.8
+    # sigma off and the wide one 0.4 sigma, yet the narrow one's density is the higher.
+    narrow = TargetBelief([0.0, 0.0], 0.1 * np.eye(2), SENSOR, 'pixel', 'world', seed=1)
+    wide = TargetBelief([0.0, 3.0], 25.0 * np.eye(2), SENSOR, 'pixel', 'world', seed=2)
+    for x in ([0.3, 0.4], [0.0, 1.2], [5.0, 0.0], [0.0, 0.9]):
+        dens = [multivariate_normal(b.prior[0], b.prior[1]).logpdf(x) for b in (narrow, wide)]
+        assert prior_names(narrow, wide, x) == (dens[0] > dens[1])
+        assert prior_names(wide, narrow, x) == (dens[1] > dens[0])
+    assert prior_names(narrow, wide, [0.0, 0.9]) and prior_names(wide, narrow, [0.0, 1.2])
 
 
 def test_of_two_filters_on_one_object_the_less_likely_one_re_opens():

@@ -356,8 +356,7 @@ class StereoFrontEnd:
                 if beliefs[k].phase != FILTER or not np.isfinite(log_ratio[row_k, j]) or \
                         any(r == row_k for r, _ in held):
                     continue
-                x_k = beliefs[k].x
-                if prior_log_density(beliefs[i], x_k) > prior_log_density(beliefs[k], x_k):
+                if prior_names(beliefs[i], beliefs[k], beliefs[k].x):
                     held.append((row_k, i))
         return held
 
@@ -379,7 +378,7 @@ class StereoFrontEnd:
             d = x_i - beliefs[k].x
             if float(d @ np.linalg.solve(P_i + beliefs[k].P, d)) > self.gate:
                 continue
-            if prior_log_density(beliefs[i], x_i) < prior_log_density(beliefs[k], x_i):
+            if prior_names(beliefs[k], beliefs[i], x_i):
                 return k
         return None
 
@@ -393,3 +392,8 @@ def prior_log_density(belief, x) -> float:
     x0, P0 = belief.prior
     d = np.asarray(x, dtype=float) - x0
     return -0.5 * float(d @ np.linalg.solve(P0, d)) - 0.5 * math.log(np.linalg.det(P0))
+
+
+def prior_names(a, b, x) -> bool:
+    """Return True if target a's prior makes the point x likelier than target b's does."""
+    return prior_log_density(a, x) > prior_log_density(b, x)
