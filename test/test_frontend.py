@@ -287,17 +287,24 @@ def test_empty_pictures_refute_a_filter_too_and_a_detection_starts_again(clutter
 def test_a_miss_beside_a_neighbour_taking_the_detection_is_no_evidence():
     # Two filters 15 cm apart (each at its prior's mean, so rule 6 re-opens neither), one
     # detection inside both gates: the nearer takes it, and the other's miss is no
-    # evidence against it (the object it sees is there); an empty picture is.
+    # evidence against it (the object it sees is there): it is left as it was, and its
+    # misses are not counted. An empty picture is evidence: a miss moves it.
     a = TargetBelief([25.0, 0.0], 0.01 * np.eye(2), SENSOR, 'pixel', 'world', seed=1)
     b = TargetBelief([25.0, 0.15], 0.01 * np.eye(2), SENSOR, 'pixel', 'world', seed=2)
     b.miss_evidence = 5.0
+    x_b, P_b = b.x.copy(), b.P.copy()
     front = StereoFrontEnd(SENSOR, clutter_rate=1.0)
     report = front.process([a, b], image([[25.0, 0.0]]), C, H)
     assert report.labels.tolist() == [0] and not report.outcome(1).measured
+    assert 'target 0 took the detection' in report.outcome(1).update.reason
     assert (a.phase, b.phase) == (FILTER, FILTER) and b.miss_evidence == 5.0
+    np.testing.assert_array_equal(b.x, x_b)
+    np.testing.assert_array_equal(b.P, P_b)
+    assert b.n_negative == 0
     p_b = b.detection_probability(C, H)
     front.process([a, b], np.empty((0, 3)), C, H)
     assert b.miss_evidence == pytest.approx(5.0 - math.log(1.0 - p_b))
+    assert b.n_negative == 1 and not np.allclose(b.P, P_b)
 
 
 def test_a_prior_names_a_point_by_its_density_spread_included():

@@ -35,7 +35,13 @@ taken from and that pose's covariance) and the beliefs of all targets
    the most probable branch alone: 360 of 360 objects found against 359 (a filter that
    missed its object took a false detection at beta 0.53 and settled 0.7 m off, sure to
    1.4 cm, and that object was never found), decisions wrong against the followed objects
-   1.1 % against 1.4 %.
+   1.1 % against 1.4 %. A tight belief whose most probable event is a miss while another
+   target took a detection inside its gate is left as it was: the picture cannot tell its
+   object's miss from its object's detection taken by that target, and when that target
+   is a search sitting on its object (a search at P_D 0.996 took the detection at beta
+   0.99), the miss moved the filter to E[x | miss], 1.8 m off the object it held. Measured
+   on 60 close layouts at one false detection per picture: decisions wrong against the
+   followed objects 77 -> 66.
 6. Two targets are two objects: a tight belief in view whose estimate is, within the gate,
    the same point as another tight belief's (in view or not) re-opens its search from its
    prior, if its prior makes that point the less likely of the two
@@ -51,7 +57,7 @@ taken from and that pose's covariance) and the beliefs of all targets
 7. A tight belief whose misses refute it re-opens its search around itself
    (``TargetBelief.note_picture``: the sum of -log(1 - P_D) over its misses since its last
    detection reaches MISS_EVIDENCE_NATS); a picture where another target took a detection
-   inside its gate is no evidence (rule 6's case). A filter sure of the wrong place calls its
+   inside its gate is no evidence (rule 5). A filter sure of the wrong place calls its
    own target's detections clutter, so the filter's lock-out recovery (which counts gate
    rejections) never fires, and a filter at the sensor's range edge drifts away with every
    miss until it gates clutter (measured on a close layout at one false detection per
@@ -68,7 +74,7 @@ from typing import List, NamedTuple, Optional, Sequence
 from activeloc_ros.estimation.detection import measurable_area
 from activeloc_ros.estimation.kalman import chi2_gate
 from activeloc_ros.estimation.stereo import camera_to_world, StereoModel
-from activeloc_ros.estimation.target_belief import BeliefUpdate, FILTER, FUSED
+from activeloc_ros.estimation.target_belief import BeliefUpdate, FILTER, FUSED, NEGATIVE
 from activeloc_ros.mission.model import SensorConfig
 from activeloc_ros.perception.association import gnn, jpda
 from activeloc_ros.perception.stereo_detections import CLUTTER, INVALID, StereoIntrinsics
@@ -262,10 +268,15 @@ class StereoFrontEnd:
         for row, i in enumerate(in_view):
             dets = [(j, beta[row, 1 + j]) for j in valid if beta[row, 1 + j] > 0.0]
             choice = int(np.argmax(event[row]))  # 0: missed, 1 + j: detection j
-            update = beliefs[i].associate(
-                centre, heading, float(beta[row, 0]),
-                [(points[j], covs[j], b) for j, b in dets], pose_cov,
-                choice=0 if choice == 0 else 1 + [j for j, _ in dets].index(choice - 1))
+            taker = self._taker_in_gate(i, row, labels, log_ratio)
+            if choice == 0 and taker is not None and beliefs[i].phase == FILTER:
+                update = BeliefUpdate(NEGATIVE, f'target {taker} took the detection in its '
+                                                f'gate: no evidence, the filter is left as it was')
+            else:
+                update = beliefs[i].associate(
+                    centre, heading, float(beta[row, 0]),
+                    [(points[j], covs[j], b) for j, b in dets], pose_cov,
+                    choice=0 if choice == 0 else 1 + [j for j, _ in dets].index(choice - 1))
             detection = None if choice == 0 else choice - 1
             outcomes.append(TargetOutcome(i, float(p_detect[row]), float(beta[row, 0]),
                                           dict(dets), detection, update))
@@ -280,9 +291,8 @@ class StereoFrontEnd:
             if duplicate is not None:
                 outcome.update = belief.reopen(f'it sat on the object of target {duplicate}')
                 continue
-            if any(labels[j] not in (outcome.index, CLUTTER)
-                   for j in np.flatnonzero(np.isfinite(log_ratio[row]))):
-                continue  # another target took a detection in its gate: rule 6's case
+            if self._taker_in_gate(outcome.index, row, labels, log_ratio) is not None:
+                continue  # no evidence: rule 5
             lost = belief.note_picture(outcome.detection is None, outcome.p_detect)
             if lost is not None:
                 outcome.update = lost
@@ -335,6 +345,14 @@ class StereoFrontEnd:
                 labels[choice - 1] = i
         return _Scores(points, covs, invalid, valid, in_view, p_detect, log_ratio, log_miss,
                        event, labels)
+
+    @staticmethod
+    def _taker_in_gate(i: int, row: int, labels, log_ratio) -> Optional[int]:
+        """Return another target the picture gave a detection inside target i's gate, or None."""
+        for j in np.flatnonzero(np.isfinite(log_ratio[row])):
+            if labels[j] not in (i, CLUTTER):
+                return int(labels[j])
+        return None
 
     @staticmethod
     def _held_for_searches(beliefs, in_view, valid, labels, beta, log_ratio):
