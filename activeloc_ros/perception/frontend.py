@@ -41,7 +41,8 @@ taken from and that pose's covariance) and the beliefs of all targets
    is a search sitting on its object (a search at P_D 0.996 took the detection at beta
    0.99), the miss moved the filter to E[x | miss], 1.8 m off the object it held. Measured
    on 60 close layouts at one false detection per picture: decisions wrong against the
-   followed objects 77 -> 66.
+   followed objects 77 -> 66 (10 layouts without clutter 5 -> 8, at five per picture 37 ->
+   43: within the layouts' spread), H lower at all three rates.
 6. Two targets are two objects: a tight belief in view whose estimate is, within the gate,
    the same point as another tight belief's (in view or not) re-opens its search from its
    prior, if its prior makes that point the less likely of the two
