@@ -266,10 +266,12 @@ class StereoFrontEnd:
         beta, fallbacks = (event, 0) if self.association == 'gnn' else \
             jpda(log_ratio, log_miss)
         outcomes = []
+        takers = [self._taker_in_gate(i, row, labels, log_ratio)
+                  for row, i in enumerate(in_view)]  # rules 5 and 7: no evidence
         for row, i in enumerate(in_view):
             dets = [(j, beta[row, 1 + j]) for j in valid if beta[row, 1 + j] > 0.0]
             choice = int(np.argmax(event[row]))  # 0: missed, 1 + j: detection j
-            taker = self._taker_in_gate(i, row, labels, log_ratio)
+            taker = takers[row]
             if choice == 0 and taker is not None and beliefs[i].phase == FILTER:
                 update = BeliefUpdate(NEGATIVE, f'target {taker} took the detection in its '
                                                 f'gate: no evidence, the filter is left as it was')
@@ -292,7 +294,7 @@ class StereoFrontEnd:
             if duplicate is not None:
                 outcome.update = belief.reopen(f'it sat on the object of target {duplicate}')
                 continue
-            if self._taker_in_gate(outcome.index, row, labels, log_ratio) is not None:
+            if takers[row] is not None:
                 continue  # no evidence: rule 5
             lost = belief.note_picture(outcome.detection is None, outcome.p_detect)
             if lost is not None:
