@@ -121,6 +121,26 @@ def test_close_layouts_keep_a_neighbour_within_two_sigma():
         assert np.all(d.min(axis=1) < 2.0 * sigma) and np.all(d >= 10.0)
 
 
+def test_the_mission_interval_is_the_bootstrap_of_the_pooled_share():
+    # Against a plain loop: resample the missions with replacement, pool their counts.
+    rng = np.random.default_rng(3)
+    total = rng.integers(50, 200, size=30)
+    wrong = rng.binomial(total, rng.uniform(0.0, 0.03, size=30))
+    shares = []
+    for _ in range(20000):
+        k = rng.integers(0, 30, size=30)
+        shares.append(wrong[k].sum() / total[k].sum())
+    low, high = frontend.mission_interval(wrong, total)
+    assert low < wrong.sum() / total.sum() < high
+    assert [low, high] == pytest.approx(np.percentile(shares, [2.5, 97.5]), rel=0.03)
+
+
+def test_the_mission_interval_needs_two_missions_and_detections():
+    assert np.isnan(frontend.mission_interval([1], [10])).all()
+    assert np.isnan(frontend.mission_interval([0, 0], [0, 0])).all()
+    assert frontend.mission_interval([1, 2, 3], [100, 200, 300]) == pytest.approx([0.01, 0.01])
+
+
 def test_a_small_run_reports_what_it_counted(tmp_path, monkeypatch):
     monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path / 'cache'))
     report = frontend.run('hex10', 1, ['close:2'], [1.0], ['jpda'], noise='gaussian',
@@ -133,6 +153,12 @@ def test_a_small_run_reports_what_it_counted(tmp_path, monkeypatch):
     assert sum(s['calibration_n']) >= det['targets'] - det['lost']
     assert s['detections_set']['targets'] == det['targets']
     assert 'mis_associated' not in results[0]['summary']
+    per = s['per_mission']
+    assert (sum(per['tracked_wrong']), sum(per['detections'])) == \
+        (det['tracked_wrong'], det['targets'] + det['clutter'])
+    assert np.isnan(s['mis_decided_tracked_ci95']).all()  # one mission: no spread
+    assert f"{det['tracked_wrong']} of {det['targets'] + det['clutter']} detections" in \
+        ' '.join(frontend.kind_lines(report))
     table = frontend.markdown(report)
     assert '| all/jpda/1 |' in table and '**random2_seed0**' not in table
 

@@ -32,7 +32,10 @@ one layout per seed). Reported per configuration, over every target of every see
   association probabilities beta;
 * the hard decisions scored against the object each filter followed at the time instead
   (``DetectionCounts.tracked_wrong``: the association's errors, the renames apart), and
-  those by kind (``tracked_kinds``, listed under the table).
+  those by kind (``tracked_kinds``, listed under the table), per mission
+  (``per_mission``), and the 95 % bootstrap interval of their share of all detections over
+  the missions (``mis_decided_tracked_ci95``: the layouts differ more than most changes of
+  the front end do).
 """
 
 import json
@@ -134,6 +137,30 @@ def configurations(clutter: Sequence[float], associations: Sequence[str]):
     return out
 
 
+def mission_interval(wrong, total, confidence: float = 0.95, resamples: int = 9999,
+                     seed: int = 0) -> List[float]:
+    """
+    Return [low, high]: the percentile bootstrap interval of sum(wrong) / sum(total).
+
+    wrong, total (M,): one mission's counts each; the missions are resampled, since the
+    decisions of one mission are not independent (one wrong filter makes several). [nan,
+    nan] for fewer than two missions or no detections.
+    """
+    wrong, total = np.asarray(wrong, dtype=float), np.asarray(total, dtype=float)
+    if len(wrong) < 2 or not np.sum(total) > 0.0:
+        return [math.nan, math.nan]
+
+    def share(w, t, axis=-1):
+        with np.errstate(invalid='ignore', divide='ignore'):
+            return np.sum(w, axis=axis) / np.sum(t, axis=axis)
+
+    ci = stats.bootstrap((wrong, total), share, paired=True, vectorized=True,
+                         n_resamples=resamples, confidence_level=confidence,
+                         method='percentile',
+                         random_state=np.random.default_rng(seed)).confidence_interval
+    return [float(ci.low), float(ci.high)]
+
+
 def summarize(rows: List[dict], counts: List[dict]) -> dict:
     """Return the summary of a configuration's target rows and detection counts."""
     nees = np.array([r['nees'] for r in rows])
@@ -172,6 +199,9 @@ def summarize(rows: List[dict], counts: List[dict]) -> dict:
                 for k in ('targets', 'clutter', 'wrong', 'tight', 'tight_wrong',
                           'final_wrong')}
         searching = sets['targets'] + sets['clutter'] - sets['tight']
+        missions = [c['detections'] for c in counts if c['detections']]
+        per_mission = {'tracked_wrong': [int(m['tracked_wrong']) for m in missions],
+                       'detections': [int(m['targets'] + m['clutter']) for m in missions]}
         out.update({
             'detections_set': sets,
             'mis_associated_set': sets['wrong'] / total if total else math.nan,
@@ -182,6 +212,9 @@ def summarize(rows: List[dict], counts: List[dict]) -> dict:
             'mis_associated_set_final': sets['final_wrong'] / total if total else math.nan,
             'mis_decided_set': sets['tight_wrong'] / total if total else math.nan,
             'mis_decided_tracked': det['tracked_wrong'] / total if total else math.nan,
+            'mis_decided_tracked_ci95': mission_interval(per_mission['tracked_wrong'],
+                                                         per_mission['detections']),
+            'per_mission': per_mission,
             'mis_associated_tracked': det['tracked_wrong'] / det['tracked_hard']
             if det['tracked_hard'] else math.nan,
             'detections': det, 'mis_associated': wrong / total if total else math.nan,
@@ -324,12 +357,18 @@ def kind_lines(report: dict) -> List[str]:
     lines = []
     for entry in report['layouts']:
         for res in entry['results']:
-            kinds = res['summary'].get('tracked_kinds')
+            s = res['summary']
+            kinds = s.get('tracked_kinds')
             if kinds is None:
                 continue
+            det = s['detections']
+            low, high = s['mis_decided_tracked_ci95']
+            spread = '' if math.isnan(low) else \
+                f', 95 % interval over the missions {100 * low:.2f}-{100 * high:.2f} %'
             lines.append(f"{entry['layout']} {res['config']}: wrong hard decisions against "
-                         'the followed objects, '
-                         f"{res['summary']['detections']['tracked_wrong']}: " +
+                         f"the followed objects, {det['tracked_wrong']} of "
+                         f"{det['targets'] + det['clutter']} detections "
+                         f"({100 * s['mis_decided_tracked']:.2f} %{spread}): " +
                          ', '.join(f'{KIND_NAMES[k]} {kinds[k]}' for k in WRONG_KINDS))
     return lines
 
