@@ -2,7 +2,7 @@
 
 import math
 
-from activeloc_ros.estimation.detection import detection_probability
+from activeloc_ros.estimation.detection import detection_probability, measurable_area
 from activeloc_ros.estimation.stereo import camera_to_world, StereoModel, world_to_camera
 from activeloc_ros.estimation.target_belief import (
     FILTER, MAX_SEARCH_REOPENS, NEGATIVE, SEARCH, TargetBelief,
@@ -212,37 +212,74 @@ def test_invalid_detections_are_labelled_and_never_fused():
     assert report.labels.tolist() == [INVALID] and not report.targets[0].measured
 
 
-def refuted_after(p_detects, nats=math.log(1e3)):
-    """Return the 1-based picture whose misses first reach `nats` against the filter."""
+def refuted_after(p_detects, elsewhere=None, nats=math.log(1e3)):
+    """
+    Return the 1-based picture whose misses first reach `nats` against the filter.
+
+    `elsewhere`: each picture's log(1 + sum_j N(y_j; prior, Q_j) / kappa), or None (0).
+    """
     total = 0.0
     for n, p in enumerate(p_detects, start=1):
         total += -math.log(1.0 - p)  # a miss is 1 / (1 - P_D) likelier elsewhere
+        total += 0.0 if elsewhere is None else elsewhere[n - 1]
         if total >= nats:
             return n
     return None
 
 
+def clutter_under_prior(y, prior_mean, prior_cov, clutter_rate=1.0):
+    """Return log(1 + N(y; x0, P0 + Q(y)) / kappa) for one clutter-labelled point y."""
+    kappa = clutter_rate / measurable_area(STEREO)
+    Q = STEREO.world_cov(np.asarray(y, dtype=float), C, H)
+    return math.log1p(multivariate_normal(prior_mean, prior_cov + Q).pdf(y) / kappa)
+
+
 def test_a_filter_sure_of_the_wrong_place_re_opens_when_its_misses_refute_it():
     # The truth is 1 m aside of a filter with sigma 1 cm, 25 m away in pixel noise (P_D
     # about 0.6, so one miss is plausible): its detections fall outside the gate and are
-    # labelled clutter. The search re-opens at the picture whose misses are 1000 times
-    # likelier if the target is not where the filter says.
+    # labelled clutter. Each picture is 1 / (1 - P_D) times likelier if the target is not
+    # where the filter says, and 1 + N(y; prior, Q) / kappa times more if it may be the
+    # detection the filter called clutter: the search re-opens at the picture where that
+    # reaches 1000, sooner than on the misses alone.
     belief = TargetBelief([25.0, 0.0], 1e-4 * np.eye(2), SENSOR, 'pixel', 'world', seed=1)
-    belief.prior = (np.array([25.0, 0.0]), 100.0 * np.eye(2))  # a 10 m prior, a sure filter
+    x0, P0 = np.array([25.0, 0.0]), 100.0 * np.eye(2)  # a 10 m prior, a sure filter
+    belief.prior = (x0, P0)
     front = StereoFrontEnd(SENSOR, clutter_rate=1.0)
     assert 0.5 < belief.detection_probability(C, H) < 0.9
-    phases, p_detects = [], []
+    phases, p_detects, evidence = [], [], []
     while belief.phase == FILTER and len(phases) < 30:
         p_detects.append(belief.detection_probability(C, H))
         report = front.process([belief], image([[25.0, 1.0]]), C, H)
         assert report.labels.tolist() == [CLUTTER]
         phases.append(belief.phase)
-    n = refuted_after(p_detects)
-    assert n is not None and n >= 5  # one picture at P_D 0.6 refutes nothing
+        evidence.append(belief.miss_evidence)
+    elsewhere = clutter_under_prior([25.0, 1.0], x0, P0)
+    assert evidence[0] == pytest.approx(-math.log(1.0 - p_detects[0]) + elsewhere, rel=1e-3)
+    n = refuted_after(p_detects, [elsewhere] * len(p_detects))
+    assert n is not None and n >= 2  # one picture at P_D 0.6 refutes nothing
+    assert n < refuted_after(p_detects + [p_detects[-1]] * 30)
     assert phases == [FILTER] * (n - 1) + [SEARCH]
     assert report.targets[0].update.reinitialised and belief.n_reopened == 1
     report = front.process([belief], image([[25.0, 1.0]]), C, H)
     assert report.labels.tolist() == [0]  # the re-opened search takes it
+
+
+def test_clutter_the_prior_cannot_have_made_adds_no_evidence():
+    # The same filter, its detection called clutter, under a 10 cm prior at the filter:
+    # the point 1 m away is 10 sigma out of it, so only the miss counts.
+    belief = TargetBelief([25.0, 0.0], 1e-4 * np.eye(2), SENSOR, 'pixel', 'world', seed=1)
+    belief.prior = (np.array([25.0, 0.0]), 0.01 * np.eye(2))
+    p = belief.detection_probability(C, H)
+    StereoFrontEnd(SENSOR, clutter_rate=1.0).process([belief], image([[25.0, 1.0]]), C, H)
+    assert belief.miss_evidence == pytest.approx(-math.log(1.0 - p), rel=1e-9)
+
+
+@pytest.mark.parametrize('value', [-0.1, math.nan, math.inf])
+def test_a_bad_elsewhere_evidence_is_refused_and_changes_nothing(value):
+    belief = tight([25.0, 0.0])
+    with pytest.raises(ValueError, match='log_elsewhere'):
+        belief.note_picture(True, 0.5, value)
+    assert belief.miss_evidence == 0.0
 
 
 def test_a_search_re_opened_around_a_filter_stays_within_the_prior():

@@ -81,7 +81,8 @@ re-opened fewer times than this (TargetBelief._reopen_searched_out)."""
 MISS_EVIDENCE_NATS = math.log(1e3)
 """Evidence against a tight belief, sum of -log(1 - P_D) over the pictures it missed since its
 last detection, at which its search re-opens: a right filter misses so many with probability
-at most 10^-3 (:meth:`TargetBelief.note_picture`)."""
+at most 10^-3 (:meth:`TargetBelief.note_picture`; the front end's clutter evidence adds to
+it, and makes that more often)."""
 
 REOPEN_SIGMA_M = 5.0
 """Least spread (m) of a re-opened search: a contradicted filter is wrong by more than its P
@@ -395,7 +396,8 @@ class TargetBelief:
         return BeliefUpdate(NEGATIVE, f'search re-opened from the prior: {why}',
                             reinitialised=True)
 
-    def note_picture(self, missed: bool, p_detect: float) -> Optional[BeliefUpdate]:
+    def note_picture(self, missed: bool, p_detect: float,
+                     log_elsewhere: float = 0.0) -> Optional[BeliefUpdate]:
         """
         Weigh a tight belief's misses against it; re-open its search when they refute it.
 
@@ -406,17 +408,25 @@ class TargetBelief:
         recovery never sees a rejection. A miss of probability P_D under the filter is
         1 / (1 - P_D) times likelier if the target is not where the filter says, so the
         evidence against it is the sum of -log(1 - P_D) over its misses since its last
-        detection (a fused detection, or a search, starts it again at 0). At
-        MISS_EVIDENCE_NATS the search re-opens around the filter, as a contradicted miss
-        does (:meth:`_reopen_around_filter`). Returns that update, or None.
+        detection (a fused detection, or a search, starts it again at 0). A picture whose
+        detections the filter left to clutter adds what they say for "elsewhere":
+        `log_elsewhere`. At MISS_EVIDENCE_NATS the search re-opens around the filter, as a
+        contradicted miss does (:meth:`_reopen_around_filter`). Returns that update, or None.
 
         :param missed: the picture counted as a miss of this target (it was in view).
         :param p_detect: the picture's P_D under the belief before the picture, in [0, 1].
+        :param log_elsewhere: log of how much likelier the picture's other detections are if
+            the target is anywhere its prior allows than if it is where the filter says,
+            >= 0 (the front end's rule 7); 0 counts the miss alone.
         """
+        log_elsewhere = float(log_elsewhere)
+        if not (math.isfinite(log_elsewhere) and log_elsewhere >= 0.0):
+            raise ValueError(f'log_elsewhere must be a finite number >= 0, got {log_elsewhere!r}')
         if self.samples is not None or not missed:
             self.miss_evidence = 0.0
             return None
         self.miss_evidence -= math.log1p(-min(max(float(p_detect), 0.0), 1.0 - 1e-12))
+        self.miss_evidence += log_elsewhere
         if self.max_rejections is None or self.miss_evidence < MISS_EVIDENCE_NATS:
             return None
         evidence, self.miss_evidence = self.miss_evidence, 0.0

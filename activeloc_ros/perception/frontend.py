@@ -58,11 +58,17 @@ taken from and that pose's covariance) and the beliefs of all targets
 7. A tight belief whose misses refute it re-opens its search around itself
    (``TargetBelief.note_picture``: the sum of -log(1 - P_D) over its misses since its last
    detection reaches MISS_EVIDENCE_NATS); a picture where another target took a detection
-   inside its gate is no evidence (rule 5). A filter sure of the wrong place calls its
-   own target's detections clutter, so the filter's lock-out recovery (which counts gate
-   rejections) never fires, and a filter at the sensor's range edge drifts away with every
-   miss until it gates clutter (measured on a close layout at one false detection per
-   picture: one target took 40 such pictures and failed).
+   inside its gate is no evidence (rule 5). The detections a missing filter left to clutter
+   count too: if the target is not where the filter says, one of them may be it, where its
+   prior places it, which makes the picture 1 + sum_j N(y_j; x0, P0 + Q_j) / kappa times
+   likelier than under the filter (``_log_elsewhere``). Measured on 60 close layouts at
+   one false detection per picture: 4 missions changed, a filter re-opening 1-11 pictures
+   sooner; decisions wrong against the followed objects 66 -> 61 (all in one layout), H
+   0.549 -> 0.536. Why the rule: a filter sure of the wrong place calls its own target's
+   detections clutter, so the filter's lock-out recovery (which counts gate rejections)
+   never fires, and a filter at the sensor's range edge drifts away with every miss until
+   it gates clutter (measured on a close layout at one false detection per picture: one
+   target took 40 such pictures and failed).
 
 A target that is not in view is not touched. The kf node and the direct loop run this same
 code, so a mission over DDS and in one process agree.
@@ -73,6 +79,7 @@ import math
 from typing import List, NamedTuple, Optional, Sequence
 
 from activeloc_ros.estimation.detection import measurable_area
+from activeloc_ros.estimation.gaussian_sum import gaussian_logpdf
 from activeloc_ros.estimation.kalman import chi2_gate
 from activeloc_ros.estimation.stereo import camera_to_world, StereoModel
 from activeloc_ros.estimation.target_belief import BeliefUpdate, FILTER, FUSED, NEGATIVE
@@ -296,7 +303,9 @@ class StereoFrontEnd:
                 continue
             if takers[row] is not None:
                 continue  # no evidence: rule 5
-            lost = belief.note_picture(outcome.detection is None, outcome.p_detect)
+            missed = outcome.detection is None
+            lost = belief.note_picture(missed, outcome.p_detect, self._log_elsewhere(
+                belief, points, covs, labels) if missed and belief.phase == FILTER else 0.0)
             if lost is not None:
                 outcome.update = lost
         return PictureReport(outcomes, labels, points, invalid, fallbacks)
@@ -348,6 +357,28 @@ class StereoFrontEnd:
                 labels[choice - 1] = i
         return _Scores(points, covs, invalid, valid, in_view, p_detect, log_ratio, log_miss,
                        event, labels)
+
+    def _log_elsewhere(self, belief, points, covs, labels) -> float:
+        """
+        Return log(1 + sum_j N(y_j; x0, P0 + Q_j) / kappa) over the clutter-labelled j (rule 7).
+
+        What the detections a missing filter left to clutter add against it. The alternative
+        to the filter is the target out of view (the miss's 1 / (1 - P_D),
+        :meth:`TargetBelief.note_picture`'s) or at one of those detections, as its prior
+        N(x0, P0) places it (its detection probability at a point it was seen at taken as
+        1): that makes the picture 1 + sum_j N(y_j; x0, P0 + Q_j) / kappa times likelier
+        than all of them clutter. That alternative is not one distribution: under a right
+        filter its mean over the clutter is 1 + P_D,0 (P_D,0 the prior's share of the
+        picture), so a right filter re-opens more often than the 10^-3 of the misses alone.
+        The proper alternative, the target anywhere its prior allows ((1 - P_D,0) in place
+        of the 1), re-opened wrong filters later, and measured worse (README).
+        """
+        x0, P0 = belief.prior
+        clutter = np.flatnonzero(labels == CLUTTER)
+        if len(clutter) == 0:
+            return 0.0
+        log_n = [float(gaussian_logpdf(points[j], x0, P0 + covs[j])) for j in clutter]
+        return float(np.logaddexp(0.0, np.logaddexp.reduce(log_n) - self.log_clutter_density))
 
     @staticmethod
     def _taker_in_gate(i: int, row: int, labels, log_ratio) -> Optional[int]:
