@@ -344,7 +344,8 @@ def _register_bench(subparsers):
                     'detections per picture through the front end (jpda or gnn), on the same '
                     'seeds and truths (whole prior), for a preset and a close layout; report '
                     'localized targets, NEES beyond 99.9 %, H, pictures, mis-associated '
-                    'detections and the calibration of the association probabilities.')
+                    'detections (with a 95 % bootstrap interval over the missions) and the '
+                    'calibration of the association probabilities.')
     _add_mission_argument(frontend)
     frontend.add_argument('--seeds', type=int, default=20, help='seeds 0..N-1 (default: 20)')
     frontend.add_argument('--layouts', default='preset,close:6', metavar='LIST',
