@@ -347,7 +347,10 @@ def _register_bench(subparsers):
                     'detections (with a 95 % bootstrap interval over the missions) and the '
                     'calibration of the association probabilities.')
     _add_mission_argument(frontend)
-    frontend.add_argument('--seeds', type=int, default=20, help='seeds 0..N-1 (default: 20)')
+    frontend.add_argument('--seeds', type=int, default=20,
+                          help='seeds K..K+N-1, K from --first-seed (default: 20)')
+    frontend.add_argument('--first-seed', type=int, default=0, metavar='K',
+                          help='first seed, to extend an earlier run (default: 0)')
     frontend.add_argument('--layouts', default='preset,close:6', metavar='LIST',
                           help='comma-separated: preset (the mission) and/or close:M '
                                '(default: preset,close:6)')
@@ -512,8 +515,10 @@ def _cmd_bench_frontend(args) -> int:
     if not layouts or not associations:
         raise MissionError('bench frontend', '', '--layouts and --association must not be '
                                                  'empty')
+    if args.first_seed < 0:
+        raise MissionError('--first-seed', '', f'must be >= 0, got {args.first_seed}')
     return frontend.main(args.mission, _positive_seeds(args.seeds), Path(args.out), layouts,
-                         clutter, associations, args.noise, args.estimator)
+                         clutter, associations, args.noise, args.estimator, args.first_seed)
 
 
 def _cmd_bench_figures(args) -> int:

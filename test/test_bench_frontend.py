@@ -163,7 +163,19 @@ def test_a_small_run_reports_what_it_counted(tmp_path, monkeypatch):
     assert '| all/jpda/1 |' in table and '**random2_seed0**' not in table
 
 
+def test_a_run_from_a_later_seed_runs_the_layouts_of_those_seeds(tmp_path, monkeypatch):
+    monkeypatch.setenv('XDG_CACHE_HOME', str(tmp_path / 'cache'))
+    missions = frontend.layout_missions('close:2', 'hex10', 2, first_seed=3)
+    for seed, (mission, _) in zip((3, 4), missions):
+        assert mission_to_dict(mission) == mission_to_dict(close_layout_mission(2, seed))
+    report = frontend.run('hex10', 1, ['close:2'], [1.0], ['jpda'], noise='gaussian',
+                          estimator='world', progress=False, first_seed=3)
+    assert {r['seed'] for r in report['layouts'][0]['results'][1]['targets']} == {3}
+    assert '(1 seeds from 3,' in frontend.markdown(report)
+
+
 @pytest.mark.parametrize('args, message', [
+    (['--first-seed', '-1'], '--first-seed'),
     (['--layouts', 'random:3'], "unknown layout 'random:3'"),
     (['--clutter', '-1'], 'clutter_rate must be'),
     (['--association', 'nearest'], 'association must be'),

@@ -63,14 +63,19 @@ DEFAULT_CLUTTER = (0.0, 1.0, 5.0)
 DEFAULT_ASSOCIATIONS = ('jpda', 'gnn')
 
 
-def layout_missions(layout: str, mission_arg: str, seeds: int):
-    """Return [(mission, truths (M, 2))] per seed of a layout ('preset' or 'close:M')."""
+def layout_missions(layout: str, mission_arg: str, seeds: int, first_seed: int = 0):
+    """
+    Return [(mission, truths (M, 2))] per seed of a layout ('preset' or 'close:M').
+
+    Seeds first_seed .. first_seed + seeds - 1: a run can extend an earlier one.
+    """
     m = parse_layout(layout, kinds=('close',))
+    chosen = range(first_seed, first_seed + seeds)
     if m is None:
         mission = load_mission(mission_arg)
-        return [(mission, draw_truths(mission, s, mode='full')) for s in range(seeds)]
+        return [(mission, draw_truths(mission, s, mode='full')) for s in chosen]
     out = []
-    for s in range(seeds):
+    for s in chosen:
         mission = close_layout_mission(m, s)
         out.append((mission, np.array([t.true_position for t in mission.targets])))
     return out
@@ -231,10 +236,11 @@ def summarize(rows: List[dict], counts: List[dict]) -> dict:
 def run(mission_arg: str, seeds: int, layouts: Sequence[str] = DEFAULT_LAYOUTS,
         clutter: Sequence[float] = DEFAULT_CLUTTER,
         associations: Sequence[str] = DEFAULT_ASSOCIATIONS, noise: str = 'pixel',
-        estimator: str = 'pixel', progress: bool = True) -> dict:
-    """Run every configuration of every layout over seeds 0..seeds-1; return the report."""
-    report = {'mission': mission_arg, 'seeds': seeds, 'noise': noise, 'estimator': estimator,
-              'truths': 'full', 'planner': 'dp', 'lost_error_m': LOST_ERROR_M, 'layouts': []}
+        estimator: str = 'pixel', progress: bool = True, first_seed: int = 0) -> dict:
+    """Run every configuration of every layout over seeds first_seed.. (seeds of them)."""
+    report = {'mission': mission_arg, 'seeds': seeds, 'first_seed': first_seed, 'noise': noise,
+              'estimator': estimator, 'truths': 'full', 'planner': 'dp',
+              'lost_error_m': LOST_ERROR_M, 'layouts': []}
     configs = configurations(clutter, associations)
     bar = None
     if progress:
@@ -242,13 +248,13 @@ def run(mission_arg: str, seeds: int, layouts: Sequence[str] = DEFAULT_LAYOUTS,
         bar = tqdm(total=seeds * len(configs) * len(layouts), desc='missions',
                    file=sys.stderr, leave=False, delay=1.0)
     for layout in layouts:
-        missions = layout_missions(layout, mission_arg, seeds)
+        missions = layout_missions(layout, mission_arg, seeds, first_seed)
         policies = {}
         entry = {'layout': layout, 'results': []}
         for label, kwargs in configs:
             rows, counts = [], []
             tic = time.perf_counter()
-            for seed, (mission, truths) in enumerate(missions):
+            for seed, (mission, truths) in enumerate(missions, start=first_seed):
                 if mission.sha256 not in policies:
                     policies[mission.sha256] = cached_policy(mission, log=lambda m: None)
                 result = run_mission(mission, make_planner('dp', mission,
@@ -320,7 +326,9 @@ def markdown(report: dict) -> str:
     """Return one markdown table per layout, a row per configuration."""
     parts = []
     for entry in report['layouts']:
-        rows = [f"**{entry['layout']}** ({report['seeds']} seeds, {report['noise']} noise, "
+        first = report.get('first_seed', 0)
+        seeds = f"{report['seeds']} seeds" + (f' from {first}' if first else '')
+        rows = [f"**{entry['layout']}** ({seeds}, {report['noise']} noise, "
                 f"{report['estimator']} estimator, truths from the whole prior)", '',
                 '| configuration | ' + ' | '.join(label for _, label in COLUMNS) + ' |',
                 '|---|' + '---:|' * len(COLUMNS)]
@@ -376,14 +384,15 @@ def kind_lines(report: dict) -> List[str]:
 def main(mission_arg: str, seeds: int, out: Path, layouts: Sequence[str] = DEFAULT_LAYOUTS,
          clutter: Sequence[float] = DEFAULT_CLUTTER,
          associations: Sequence[str] = DEFAULT_ASSOCIATIONS, noise: str = 'pixel',
-         estimator: str = 'pixel') -> int:
+         estimator: str = 'pixel', first_seed: int = 0) -> int:
     """Run the comparison; print the tables; write JSON and markdown to `out`."""
-    report = run(mission_arg, seeds, layouts, clutter, associations, noise, estimator)
+    report = run(mission_arg, seeds, layouts, clutter, associations, noise, estimator,
+                 first_seed=first_seed)
     text = markdown(report) + '\n\n' + ''.join(f'- {line}\n'
                                                for line in calibration_lines(report) +
                                                kind_lines(report))
     out.mkdir(parents=True, exist_ok=True)
-    stem = f'frontend_{noise}_{estimator}_{seeds}'
+    stem = f'frontend_{noise}_{estimator}_{seeds}' + (f'_from{first_seed}' if first_seed else '')
     (out / f'{stem}.json').write_text(json.dumps(report, indent=1) + '\n')
     (out / f'{stem}.md').write_text(text)
     print(text)
