@@ -378,6 +378,34 @@ def test_a_filter_on_the_object_of_a_target_out_of_view_re_opens_too():
     assert 'object of target 0' in report.outcome(1).update.reason
 
 
+def test_a_filter_out_of_view_on_the_object_of_a_target_in_view_re_opens_too():
+    # The mirror case: the camera looks away, only the requested target a is in view, and
+    # b's filter, out of view, sits on a's object. b re-opens (its prior names that point
+    # less well), and the report says so, with b marked out of view.
+    a = TargetBelief([25.0, 0.0], 0.5 * np.eye(2), SENSOR, 'pixel', 'world', seed=1)
+    b = TargetBelief([25.0, 3.0], 0.5 * np.eye(2), SENSOR, 'pixel', 'world', seed=2)
+    b.filter.x = np.array([25.02, 0.01])
+    assert b.detection_probability(C, math.pi) < 1e-3
+    report = StereoFrontEnd(SENSOR).process([a, b], np.zeros((0, 3)), C, math.pi, requested=0)
+    assert [(t.index, t.in_view) for t in report.targets] == [(0, True), (1, False)]
+    assert (a.phase, b.phase) == (FILTER, SEARCH) and b.n_reopened == 1
+    assert report.outcome(1).update.reinitialised
+    assert 'object of target 0' in report.outcome(1).update.reason
+
+
+def test_a_filter_out_of_view_elsewhere_or_better_named_is_left_alone():
+    a = TargetBelief([25.0, 0.0], 0.5 * np.eye(2), SENSOR, 'pixel', 'world', seed=1)
+    b = TargetBelief([25.0, 3.0], 0.5 * np.eye(2), SENSOR, 'pixel', 'world', seed=2)
+    b.filter.x = np.array([25.0, 2.0])  # 2 m from a's: another object
+    report = StereoFrontEnd(SENSOR).process([a, b], np.zeros((0, 3)), C, math.pi, requested=0)
+    assert [t.index for t in report.targets] == [0] and b.phase == FILTER
+    a.filter.x = np.array([25.01, 2.98])  # now a sits on b's object, named after b
+    b.filter.x = np.array([25.0, 3.0])
+    report = StereoFrontEnd(SENSOR).process([a, b], np.zeros((0, 3)), C, math.pi, requested=0)
+    assert [t.index for t in report.targets] == [0]
+    assert (a.phase, b.phase) == (SEARCH, FILTER)  # the one in view is the duplicate
+
+
 def collapsed_search(n_reopened=0):
     """Return a search that lost its support: every sample 20 m ahead, within 1 cm."""
     belief = TargetBelief([15.0, 0.0], 100.0 * np.eye(2), SENSOR, 'gaussian', 'world', seed=3)

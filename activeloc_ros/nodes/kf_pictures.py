@@ -307,7 +307,7 @@ class PictureInput:
             (StatusKey.STAMP, stamp_to_text(stamp)), ('detections', len(report.labels)),
             ('associated', report.n_associated), ('clutter', report.n_clutter),
             ('invalid', len(report.invalid)),
-            ('in_view', ','.join(names[t.index] for t in report.targets)),
+            ('in_view', ','.join(names[t.index] for t in report.targets if t.in_view)),
             ('labels', labels), ('association', self.frontend.association),
             ('clutter_rate', f'{self.frontend.clutter_rate:g}'),
             ('fallbacks', report.fallbacks),

@@ -49,7 +49,12 @@ taken from and that pose's covariance) and the beliefs of all targets
    (``TargetBelief.reopen``). Measured on close layouts: without it two estimates settled
    on one object and its neighbour was never found; compared with the targets in view only,
    a search that settled, out of the view of the object's holder, on an object another
-   target held ended the mission there (54 m from its own object). The same holds before
+   target held ended the mission there (54 m from its own object). A filter out of view
+   whose estimate is the same point as a filter's in view, and whose prior names it less
+   well, re-opens too (an outcome with ``in_view`` False): a search drawn onto an object
+   by its history's detections became a filter on it while the object's holder was out of
+   view, and the mission ended with two estimates on one object and another never found
+   (close layout 111, one false detection per picture). The same holds before
    the search is tight: a search that takes a detection inside a filter's gate (beta at
    least RENAME_BETA), and whose prior makes the filter's estimate likelier than the
    filter's own prior does, re-opens that filter at once. Measured on 60 close layouts at
@@ -70,8 +75,9 @@ taken from and that pose's covariance) and the beliefs of all targets
    it gates clutter (measured on a close layout at one false detection per picture: one
    target took 40 such pictures and failed).
 
-A target that is not in view is not touched. The kf node and the direct loop run this same
-code, so a mission over DDS and in one process agree.
+A target that is not in view is not touched, but for rule 6's re-opening of a filter out of
+view. The kf node and the direct loop run this same code, so a mission over DDS and in one
+process agree.
 """
 
 from dataclasses import dataclass, field
@@ -107,7 +113,8 @@ class TargetOutcome:
 
     index: the target; p_detect: P_D,i; beta_miss and betas {detection: beta}: the
     association's probabilities; detection: the most probable branch's detection (None:
-    the picture counted as a miss); update: the belief's BeliefUpdate.
+    the picture counted as a miss); update: the belief's BeliefUpdate; in_view: False for
+    a target out of view whose filter rule 6 re-opened (a target in view holds its object).
     """
 
     index: int
@@ -116,6 +123,7 @@ class TargetOutcome:
     betas: dict
     detection: Optional[int]
     update: BeliefUpdate
+    in_view: bool = True
 
     @property
     def measured(self) -> bool:
@@ -308,6 +316,10 @@ class StereoFrontEnd:
                 belief, points, covs, labels) if missed and belief.phase == FILTER else 0.0)
             if lost is not None:
                 outcome.update = lost
+        for k, i in self._duplicates_out_of_view(beliefs, in_view):
+            outcomes.append(TargetOutcome(
+                k, beliefs[k].detection_probability(centre, heading), 1.0, {}, None,
+                beliefs[k].reopen(f'it sat on the object of target {i}'), in_view=False))
         return PictureReport(outcomes, labels, points, invalid, fallbacks)
 
     def labels(self, beliefs: Sequence, detections, centre, heading,
@@ -423,16 +435,40 @@ class StereoFrontEnd:
         """
         if beliefs[i].phase != FILTER:
             return None
-        x_i, P_i = beliefs[i].x, beliefs[i].P
         for k in range(len(beliefs)):  # in view or not: a search can settle on an object
-            if k == i or beliefs[k].phase != FILTER:  # held by a target out of view
-                continue
-            d = x_i - beliefs[k].x
-            if float(d @ np.linalg.solve(P_i + beliefs[k].P, d)) > self.gate:
-                continue
-            if prior_names(beliefs[k], beliefs[i], x_i):
+            if k != i and self._same_object(beliefs[i], beliefs[k]) and \
+                    prior_names(beliefs[k], beliefs[i], beliefs[i].x):  # held out of view
                 return k
         return None
+
+    def _duplicates_out_of_view(self, beliefs, in_view) -> List[tuple]:
+        """
+        Return [(k, i)]: filter k, out of view, holds the object of filter i, in view.
+
+        Rule 6 the other way round: a search settles on an object (drawn there by its
+        history's detections) while the filter that holds it, and that its prior names
+        less well, is out of view. Checked only for the targets in view, that filter kept
+        its estimate and the mission ended with two estimates on one object and another
+        object never found (seen on a close layout at one false detection per picture).
+        """
+        seen = set(in_view)
+        out = []
+        for i in in_view:
+            if beliefs[i].phase != FILTER:
+                continue
+            for k in range(len(beliefs)):
+                if k not in seen and all(k != d for d, _ in out) and \
+                        self._same_object(beliefs[i], beliefs[k]) and \
+                        prior_names(beliefs[i], beliefs[k], beliefs[k].x):
+                    out.append((k, i))
+        return out
+
+    def _same_object(self, a, b) -> bool:
+        """Return True if a and b are filters whose estimates are one point within the gate."""
+        if a.phase != FILTER or b.phase != FILTER:
+            return False
+        d = a.x - b.x
+        return float(d @ np.linalg.solve(a.P + b.P, d)) <= self.gate  # d^T (P_a + P_b)^-1 d
 
 
 def prior_log_density(belief, x) -> float:
