@@ -416,7 +416,7 @@ class TargetBelief:
         :param missed: the picture counted as a miss of this target (it was in view).
         :param p_detect: the picture's P_D under the belief before the picture, in [0, 1].
         :param log_elsewhere: log of how much likelier the picture's other detections are if
-            the target is anywhere its prior allows than if it is where the filter says,
+            the target is not where the filter says (one of them may be it) than if it is,
             >= 0 (the front end's rule 7); 0 counts the miss alone.
         """
         log_elsewhere = float(log_elsewhere)

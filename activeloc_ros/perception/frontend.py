@@ -435,9 +435,10 @@ class StereoFrontEnd:
         """
         if beliefs[i].phase != FILTER:
             return None
-        for k in range(len(beliefs)):  # in view or not: a search can settle on an object
+        # any filter, in view or not: a search can settle on an object held out of view
+        for k in range(len(beliefs)):
             if k != i and self._same_object(beliefs[i], beliefs[k]) and \
-                    prior_names(beliefs[k], beliefs[i], beliefs[i].x):  # held out of view
+                    prior_names(beliefs[k], beliefs[i], beliefs[i].x):
                 return k
         return None
 
