@@ -303,6 +303,7 @@ class StereoFrontEnd:
             k = in_view[row_k]
             outcomes[row_k].update = beliefs[k].reopen(
                 f'target {i}, whose prior names its object better, took its detection')
+        clutter = np.flatnonzero(labels == CLUTTER)  # rule 7's, the same for every target
         for row, outcome in enumerate(outcomes):
             belief = beliefs[outcome.index]
             duplicate = self._duplicate_of(beliefs, outcome.index)
@@ -313,7 +314,7 @@ class StereoFrontEnd:
                 continue  # no evidence: rule 5
             missed = outcome.detection is None
             lost = belief.note_picture(missed, outcome.p_detect, self._log_elsewhere(
-                belief, points, covs, labels) if missed and belief.phase == FILTER else 0.0)
+                belief, points, covs, clutter) if missed and belief.phase == FILTER else 0.0)
             if lost is not None:
                 outcome.update = lost
         for k, i in self._duplicates_out_of_view(beliefs, in_view):
@@ -370,9 +371,11 @@ class StereoFrontEnd:
         return _Scores(points, covs, invalid, valid, in_view, p_detect, log_ratio, log_miss,
                        event, labels)
 
-    def _log_elsewhere(self, belief, points, covs, labels) -> float:
+    def _log_elsewhere(self, belief, points, covs, clutter) -> float:
         """
         Return log(1 + sum_j N(y_j; x0, P0 + Q_j) / kappa) over the clutter-labelled j (rule 7).
+
+        clutter: the indices of the picture's detections labelled clutter.
 
         What the detections a missing filter left to clutter add against it. The alternative
         to the filter is the target out of view (the miss's 1 / (1 - P_D),
@@ -386,7 +389,6 @@ class StereoFrontEnd:
         of the 1), re-opened wrong filters later, and measured worse (README).
         """
         x0, P0 = belief.prior
-        clutter = np.flatnonzero(labels == CLUTTER)
         if len(clutter) == 0:
             return 0.0
         log_n = [float(gaussian_logpdf(points[j], x0, P0 + covs[j])) for j in clutter]
@@ -452,16 +454,16 @@ class StereoFrontEnd:
         its estimate and the mission ended with two estimates on one object and another
         object never found (seen on a close layout at one false detection per picture).
         """
-        seen = set(in_view)
+        done = set(in_view)  # in view: rule 6 itself; re-opened: once
         out = []
         for i in in_view:
             if beliefs[i].phase != FILTER:
                 continue
             for k in range(len(beliefs)):
-                if k not in seen and all(k != d for d, _ in out) and \
-                        self._same_object(beliefs[i], beliefs[k]) and \
+                if k not in done and self._same_object(beliefs[i], beliefs[k]) and \
                         prior_names(beliefs[i], beliefs[k], beliefs[k].x):
                     out.append((k, i))
+                    done.add(k)
         return out
 
     def _same_object(self, a, b) -> bool:
